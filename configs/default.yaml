@@ -32,5 +32,6 @@ params:
   robot_margin: 0.02
   robot_scale: 1.0
   min_cluster_points: 10
-  max_missed: 5
+  max_coast: 0.12                # s: a track without a measurement is predicted this long, then deleted (5 frames at 45 fps)
+  max_coast_tentative: 0.12
   min_hits: 3

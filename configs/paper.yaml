@@ -30,5 +30,6 @@ params:
   robot_margin: 0.02            # paper: "all points inside and on the model are removed"; jaxtrack pads by 2 cm
   robot_scale: 1.0
   min_cluster_points: 10        # not in the paper; jaxtrack noise floor
-  max_missed: 5                 # the paper never deletes tracks; jaxtrack deletes after 5 missed frames
+  max_coast: 0.12               # the paper never deletes tracks; jaxtrack deletes after 0.12 s (5 frames at 45 fps) without a measurement
+  max_coast_tentative: 0.12
   min_hits: 3                   # not in the paper; jaxtrack confirms after 3 hits

@@ -35,7 +35,32 @@ passes the gate wins over a smaller one right at the prediction, swapping identi
 two objects pass near each other. Greedy nearest-first fixes both at the cost of a short
 loop of (M, K) argmins (mutual-best rounds, usually a handful; see ``_assign_greedy``).
 
-Everything is pure, jittable, vmappable over ``params``, with fixed shapes.
+Uncertainty-aware gating (``Config.gating = "mahalanobis"``, :func:`mahalanobis_gates`):
+the track's Kalman prediction ``p`` and the innovation covariance ``S = P_pos + R`` give
+the squared Mahalanobis distance ``d2 = (z - p)^T S^-1 (z - p)`` of a cluster centroid
+``z``; the pair is admissible when ``d2 < gate_chi2`` (a chi-square quantile with 3
+degrees of freedom), so the gate of a coasting or newborn track grows with its
+uncertainty and shrinks as it settles. A cluster whose bounding box overlaps the track's
+predicted box (the track's last box moved with the prediction, grown by ``box_pad``) is
+admissible as well: a depth camera measures the centroid of the *visible* surface, which
+jumps by up to half the object's size when the view changes (a camera handover, the arm
+hiding half of it), while the points stay inside the object's extent. There are no size
+gates in this mode (an object's visible point count changes 20-fold in a handover). The
+assignment cost is the Gaussian negative log-likelihood ``d2 + ln det S``.
+
+Merges and fragments (``Config.split_merges``): after the one-to-one assignment,
+
+* :func:`shared_clusters` — a confirmed track left without a cluster whose best admissible
+  cluster went to another confirmed track shares that cluster (two objects merged into one
+  voxel component); :func:`split_voxels` then gives each voxel of a shared cluster to the
+  sharing track whose predicted box is nearest (ties: nearest predicted centroid) and
+  measures each track on its own voxels, so both keep their ids through the merge and
+  after the split;
+* :func:`fragment_owners` — a cluster nobody took that exactly one track admits is a
+  fragment of that track's object (partly hidden, cut by the robot filter): its points are
+  folded into that track's measurement instead of starting a new track.
+
+Everything is pure, jittable, vmappable over the parameters, with fixed shapes.
 """
 
 from __future__ import annotations
@@ -44,9 +69,10 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
-from .types import ASSIGNMENT_MODES, ClusterTable, Params
+from .types import ASSIGNMENT_MODES, AssociationParams, ClusterTable, VoxelTable, pytree_dataclass
 
-__all__ = ["gating_position", "gate_matrices", "assign"]
+__all__ = ["gating_position", "gate_matrices", "mahalanobis_gates", "assign", "shared_clusters",
+           "fragment_owners", "split_voxels", "SplitMeasurement"]
 
 
 def gating_position(z_last: Float[Array, "M 3"], velocity: Float[Array, "M 3"],
@@ -66,7 +92,7 @@ def gating_position(z_last: Float[Array, "M 3"], velocity: Float[Array, "M 3"],
 def gate_matrices(pred_pos: Float[Array, "M 3"], has_velocity: Bool[Array, "M"],
                   track_volume: Float[Array, "M"], track_n: Int[Array, "M"],
                   track_alive: Bool[Array, "M"], clusters: ClusterTable,
-                  params: Params) -> tuple[Float[Array, "M K"], Bool[Array, "M K"]]:
+                  ap: AssociationParams) -> tuple[Float[Array, "M K"], Bool[Array, "M K"]]:
     """All-pairs distances and the admissibility mask.
 
     Args:
@@ -76,7 +102,7 @@ def gate_matrices(pred_pos: Float[Array, "M 3"], has_velocity: Bool[Array, "M"],
       track_n: (M,) n(r), its point count.
       track_alive: (M,) bool; empty slots admit nothing.
       clusters: ClusterTable with K slots; invalid slots admit nothing.
-      params: uses ``d_th1, d_th2, f_V, f_n``.
+      ap: ``AssociationParams`` (uses ``d_th1, d_th2, f_V, f_n``).
 
     Returns:
       dist: (M, K) ``||pred_pos[r] - centroid[c]||`` for every pair (not masked).
@@ -95,15 +121,15 @@ def gate_matrices(pred_pos: Float[Array, "M 3"], has_velocity: Bool[Array, "M"],
         dtype = pred_pos.dtype
         diff = pred_pos[:, None, :] - clusters.centroid[None, :, :].astype(dtype)
         dist = jnp.sqrt(jnp.sum(diff * diff, axis=-1))
-        d_th = jnp.where(has_velocity, jnp.asarray(params.d_th1, dtype), jnp.asarray(params.d_th2, dtype))
+        d_th = jnp.where(has_velocity, jnp.asarray(ap.d_th1, dtype), jnp.asarray(ap.d_th2, dtype))
         v_r = track_volume.astype(dtype)[:, None]
         n_r = track_n.astype(dtype)[:, None]
         dV = jnp.abs(clusters.volume.astype(dtype)[None, :] - v_r)
         dn = jnp.abs(clusters.n_points.astype(dtype)[None, :] - n_r)
         gate = (
             (dist < d_th[:, None])
-            & (dV < jnp.asarray(params.f_V, dtype) * v_r)
-            & (dn < jnp.asarray(params.f_n, dtype) * n_r)
+            & (dV < jnp.asarray(ap.f_V, dtype) * v_r)
+            & (dn < jnp.asarray(ap.f_n, dtype) * n_r)
             & track_alive[:, None]
             & clusters.valid[None, :]
         )
@@ -174,3 +200,144 @@ def assign(dist: Float[Array, "M K"], gate: Bool[Array, "M K"], mode: str = "gre
         if mode == "paper":
             return _assign_paper(gate)
         return _assign_greedy(dist, gate)
+
+
+def _box_overlap(pred, box_lo, box_hi, pad, clusters: ClusterTable):
+    """(M, K) bool: the track's predicted box ``[pred + box_lo - pad, pred + box_hi + pad]``
+    overlaps the cluster's bounding box."""
+    lo = (pred + box_lo - pad)[:, None, :]
+    hi = (pred + box_hi + pad)[:, None, :]
+    return jnp.all((lo <= clusters.bbox_max[None]) & (clusters.bbox_min[None] <= hi), axis=-1)
+
+
+def mahalanobis_gates(pred_pos: Float[Array, "M 3"], S_inv: Float[Array, "M 3 3"], logdet: Float[Array, "M"],
+                      box_lo: Float[Array, "M 3"], box_hi: Float[Array, "M 3"], track_alive: Bool[Array, "M"],
+                      clusters: ClusterTable, ap: AssociationParams
+                      ) -> tuple[Float[Array, "M K"], Bool[Array, "M K"]]:
+    """Innovation-covariance gate and assignment cost for every (track, cluster) pair.
+
+    Args:
+      pred_pos: (M, 3) Kalman-predicted positions.
+      S_inv, logdet: (M, 3, 3) inverse and (M,) log-determinant of the innovation
+        covariance (:func:`jaxtrack.kalman.innovation_inverse`).
+      box_lo, box_hi: (M, 3) the track's extent relative to its centroid.
+      track_alive: (M,) bool; clusters: K slots; ap: uses ``gate_chi2`` and ``box_pad``.
+
+    Returns:
+      cost: (M, K) ``d2 + ln det S`` (not masked); gate: (M, K) bool, ``d2 < gate_chi2`` or
+      the predicted box overlaps the cluster's box, both slots in use.
+    """
+    with jax.named_scope("associate_mahalanobis"):
+        dtype = pred_pos.dtype
+        y = [clusters.centroid[None, :, i].astype(dtype) - pred_pos[:, None, i] for i in range(3)]
+        d2 = sum(S_inv[:, i, j][:, None] * y[i] * y[j] for i in range(3) for j in range(3))
+        overlap = _box_overlap(pred_pos, box_lo, box_hi, jnp.asarray(ap.box_pad, dtype), clusters)
+        gate = (((d2 < jnp.asarray(ap.gate_chi2, dtype)) | overlap)
+                & track_alive[:, None] & clusters.valid[None, :])
+        return d2 + logdet[:, None], gate
+
+
+def shared_clusters(cost: Float[Array, "M K"], gate: Bool[Array, "M K"], track_cluster: Int[Array, "M"],
+                    confirmed: Bool[Array, "M"]) -> tuple[Int[Array, "M"], Bool[Array, "K"]]:
+    """Clusters that two or more confirmed tracks claim after the one-to-one assignment.
+
+    A confirmed track without a cluster whose best admissible cluster (lowest cost) was
+    assigned to another confirmed track shares it; so does that cluster's owner.
+
+    Returns:
+      share: (M,) int32 the cluster each track shares (-1 none); shared: (K,) bool.
+    """
+    m, k = gate.shape
+    best = jnp.argmin(jnp.where(gate, cost, jnp.inf), axis=1).astype(jnp.int32)
+    has = jnp.any(gate, axis=1)
+    owner = jnp.full((k,), -1, jnp.int32).at[jnp.where(track_cluster >= 0, track_cluster, k)].set(
+        jnp.arange(m, dtype=jnp.int32), mode="drop")
+    owner_ok = (owner >= 0) & confirmed[jnp.clip(owner, 0)]
+    joins = confirmed & (track_cluster < 0) & has & owner_ok[best]
+    shared = jnp.zeros((k,), bool).at[jnp.where(joins, best, k)].set(True, mode="drop")
+    share = jnp.where(joins, best, jnp.where((track_cluster >= 0) & shared[jnp.clip(track_cluster, 0)],
+                                             track_cluster, -1))
+    return share.astype(jnp.int32), shared
+
+
+def fragment_owners(gate: Bool[Array, "M K"], cluster_used: Bool[Array, "K"], measured: Bool[Array, "M"]
+                    ) -> Int[Array, "K"]:
+    """(K,) int32: the track a left-over cluster is a fragment of, -1 for none.
+
+    A valid cluster nobody took (``~cluster_used``) that exactly one track admits, a track
+    measured this frame, belongs to that track's object."""
+    n_adm = jnp.sum(gate.astype(jnp.int32), axis=0)
+    only = jnp.argmax(gate, axis=0).astype(jnp.int32)
+    ok = (~cluster_used) & (n_adm == 1) & measured[only]
+    return jnp.where(ok, only, -1)
+
+
+@pytree_dataclass
+class SplitMeasurement:
+    """What :func:`split_voxels` measures for each track (M slots).
+
+    Attributes:
+      n_points (M,) int32 points of the track's voxels (0: none); centroid (M,3) their
+      count-weighted mean of voxel centres; bbox_min, bbox_max (M,3) the voxels' extent.
+    """
+
+    n_points: Int[Array, "M"]
+    centroid: Float[Array, "M 3"]
+    bbox_min: Float[Array, "M 3"]
+    bbox_max: Float[Array, "M 3"]
+
+
+def voxel_centres(cells: Int[Array, "V"], grid_origin, grid_shape, voxel_size) -> Float[Array, "V 3"]:
+    """Base-frame centres of linear grid cells ``i + gx*(j + gy*k)``."""
+    gx, gy, _ = grid_shape
+    ijk = jnp.stack([cells % gx, (cells // gx) % gy, cells // (gx * gy)], axis=-1).astype(jnp.float32)
+    return jnp.asarray(grid_origin, jnp.float32) + (ijk + 0.5) * jnp.float32(voxel_size)
+
+
+MAX_SHARING = 4  # tracks that can split clusters in one frame (static work size)
+
+
+def split_voxels(voxels: VoxelTable, share: Int[Array, "M"], pred_pos: Float[Array, "M 3"],
+                 box_lo: Float[Array, "M 3"], box_hi: Float[Array, "M 3"], *, grid_origin, grid_shape,
+                 voxel_size) -> SplitMeasurement:
+    """Split the voxels of shared clusters between the tracks that share them.
+
+    Each voxel of a cluster in ``share`` goes to the sharing track whose predicted box
+    (``pred + box_lo .. pred + box_hi``) is nearest to the voxel centre (0 inside), ties to
+    the nearest predicted centroid, then the lowest track slot. Voxels are weighted by their
+    point counts; boxes extend half a voxel beyond the voxel centres. At most
+    ``MAX_SHARING`` tracks (the lowest slots) are measured this way in one frame; the others
+    get no measurement (they coast).
+    """
+    with jax.named_scope("associate_split"):
+        m = share.shape[0]
+        ns = min(MAX_SHARING, m)
+        key = jnp.where(share >= 0, -jnp.arange(m, dtype=jnp.float32), -jnp.inf)
+        _, sel = jax.lax.top_k(key, ns)                                                # (ns,) lowest slots first
+        sel_share = jnp.where(jnp.isfinite(key[sel]), share[sel], -1)
+        p, lo, hi = pred_pos[sel], pred_pos[sel] + box_lo[sel], pred_pos[sel] + box_hi[sel]
+        c = voxel_centres(voxels.cell, grid_origin, grid_shape, voxel_size)          # (V,3)
+        out = [jnp.maximum(jnp.maximum(lo[:, None, i] - c[None, :, i], c[None, :, i] - hi[:, None, i]), 0.0)
+               for i in range(3)]
+        cen_d2 = sum((c[None, :, i] - p[:, None, i]) ** 2 for i in range(3))
+        score = out[0] ** 2 + out[1] ** 2 + out[2] ** 2 + 1e-3 * cen_d2              # (ns,V)
+        cand = (sel_share[:, None] >= 0) & (sel_share[:, None] == voxels.cluster[None, :]) & (voxels.count[None, :] > 0)
+        score = jnp.where(cand, score, jnp.inf)
+        owner = jnp.argmin(score, axis=0)                                              # (V,)
+        mine = cand & (jnp.arange(ns)[:, None] == owner[None, :])                      # (ns,V)
+        w = jnp.where(mine, voxels.count[None, :], 0).astype(jnp.float32)
+        n = jnp.sum(w, axis=1)
+        cen = jnp.stack([jnp.sum(w * c[None, :, i], axis=1) for i in range(3)], -1) / jnp.maximum(n, 1.0)[:, None]
+        half = 0.5 * jnp.float32(voxel_size)
+        bmin = jnp.stack([jnp.min(jnp.where(mine, c[None, :, i], jnp.inf), axis=1) for i in range(3)], -1) - half
+        bmax = jnp.stack([jnp.max(jnp.where(mine, c[None, :, i], -jnp.inf), axis=1) for i in range(3)], -1) + half
+        has = (n > 0)[:, None]
+        rows = jnp.where(sel_share >= 0, sel, m)
+
+        def scatter(v, fill):
+            return jnp.full((m,) + v.shape[1:], fill, v.dtype).at[rows].set(v, mode="drop")
+
+        return SplitMeasurement(n_points=scatter(n.astype(jnp.int32), 0),
+                                centroid=scatter(jnp.where(has, cen, 0.0), 0.0),
+                                bbox_min=scatter(jnp.where(has, bmin, 0.0), 0.0),
+                                bbox_max=scatter(jnp.where(has, bmax, 0.0), 0.0))

@@ -62,20 +62,21 @@ def stage_functions(config: Config, robot):
     from . import tracks as _tracks
 
     def cuts(params, frame):
-        points, _, in_range, in_crop = pipeline.cut_points(params, frame, config=config)
+        points, _, in_range, in_crop = pipeline.cut_points(params.perception, frame, config=config)
         return points, in_range & in_crop
 
     def self_filter(params, frame, points, cand, robot):
         from .robot import forward_kinematics, self_filter as sf
 
         t = forward_kinematics(robot, frame.joints)
-        return sf(robot, t, points, cand, params.robot_margin, params.robot_scale)
+        return sf(robot, t, points, cand, params.perception.robot_margin, params.perception.robot_scale)
 
     def cluster(params, points, keep, sdf):
-        return _cluster.cluster_points(points, keep, params.min_cluster_points, config, robot_distance=sdf)
+        return _cluster.cluster_points(points, keep, params.perception.min_cluster_points, config, robot_distance=sdf,
+                                       source=_cluster.point_sources(config))
 
-    def track(params, state, table, stamp):
-        return _tracks.step(params, state, table, stamp, config.assignment, q_model=config.q_model)
+    def track(params, state, table, stamp, voxels):
+        return _tracks.step(params, state, table, stamp, config, voxels=voxels)
 
     return {
         "deproject_and_cuts": jax.jit(cuts),
@@ -142,11 +143,12 @@ def _bench_case(name: str, rec: Recording, config: Config, params: Params, robot
         sf_out = [(k, jnp.full(k.shape, jnp.inf)) for _, k in cut_out]
     cl_args = [(params, p, k, sdf) for (p, _), (k, sdf) in zip(cut_out, sf_out)]
     stages["cluster"] = time_calls(st["cluster"], cl_args)
-    tables = [st["cluster"](*a).table for a in cl_args]
+    res = [st["cluster"](*a) for a in cl_args]
     tr_args, s = [], tracker.init()
-    for fr, tb in zip(sub, tables):
-        tr_args.append((params, s, tb, fr.stamp))
-        s = st["track"](params, s, tb, fr.stamp)[0]
+    for fr, r in zip(sub, res):
+        vx = r.voxels if config.split_merges else None
+        tr_args.append((params, s, r.table, fr.stamp, vx))
+        s = st["track"](params, s, r.table, fr.stamp, vx)[0]
     stages["track"] = time_calls(st["track"], tr_args)
     result["stages"] = stages
 
@@ -187,7 +189,7 @@ def _scaling(config: Config, params: Params, robot, rec: Recording, quick: bool)
             pts = rng.uniform(-1.5, 1.5, (n, 3)).astype(np.float32)
         frames = [Frame(stamp=jnp.float32(i / 45), joints=jnp.asarray(rec.joints[i % len(rec)], jnp.float32),
                         points=jnp.asarray(pts), valid=jnp.ones((n,), bool)) for i in range(20 if quick else 40)]
-        s = TrackerState.init(cfg.max_tracks)
+        s = TrackerState.init(cfg.max_tracks, cfg.num_sources)
         fn = jax.jit(lambda p, s, f, r: pipeline.step(p, s, f, config=cfg, robot=r))
         st = time_calls(fn, [(params, s, f, robot) for f in frames])
         out["points"].append({"points": n, **st})
@@ -195,7 +197,7 @@ def _scaling(config: Config, params: Params, robot, rec: Recording, quick: bool)
     frames = _device_frames(rec, 20 if quick else 40)
     for m in ms:
         cfg = config.replace(max_tracks=m, max_clusters=max(config.max_clusters, m))
-        s = TrackerState.init(cfg.max_tracks)
+        s = TrackerState.init(cfg.max_tracks, cfg.num_sources)
         fn = jax.jit(lambda p, s, f, r: pipeline.step(p, s, f, config=cfg, robot=r))
         st = time_calls(fn, [(params, s, f, robot) for f in frames])
         out["tracks"].append({"tracks": m, "clusters": cfg.max_clusters, **st})

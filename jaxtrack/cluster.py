@@ -61,11 +61,12 @@ import numpy as np
 from jax import lax
 from jaxtyping import Array, Bool, Float, Int
 
-from .types import ClusterTable, Config
+from .types import ClusterTable, Config, VoxelTable
 
 __all__ = [
     "ClusterResult",
     "cluster_points",
+    "point_sources",
     "label_voxels",
     "voxel_indices",
     "neighbour_offsets",
@@ -91,7 +92,7 @@ def neighbour_offsets() -> np.ndarray:
 
 
 @partial(jax.tree_util.register_dataclass,
-         data_fields=["table", "labels", "outside_grid", "clustered", "noise",
+         data_fields=["table", "voxels", "labels", "outside_grid", "clustered", "noise",
                       "voxels_dropped", "clusters", "clusters_dropped"],
          meta_fields=[])
 @dataclass
@@ -100,6 +101,8 @@ class ClusterResult:
 
     Attributes:
       table: ClusterTable with K = ``config.max_clusters`` slots, largest (most points) first.
+      voxels: VoxelTable (``config.max_voxels`` slots): the occupied voxels, their point
+        counts and cluster slots (what the tracker splits when two tracks share a cluster).
       labels: (N,) int32 cluster slot of each point (0..K-1), -1 for invalid points, points
         outside the grid, noise, dropped voxels and clusters beyond K.
       outside_grid: () int32 valid points outside the grid (or not finite).
@@ -111,6 +114,7 @@ class ClusterResult:
     """
 
     table: ClusterTable
+    voxels: VoxelTable
     labels: Int[Array, "N"]
     outside_grid: Int[Array, ""]
     clustered: Int[Array, ""]
@@ -123,6 +127,16 @@ class ClusterResult:
 # --------------------------------------------------------------------------------------
 # Small building blocks
 # --------------------------------------------------------------------------------------
+
+
+def point_sources(config: Config) -> Int[Array, "N"]:
+    """(N_total,) int32 source index of each slot of the step's flat point array: depth
+    pixels of camera ``c`` are source ``c``, the point input (``Frame.points``) is source
+    ``num_cameras``."""
+    i = jnp.arange(config.total_points, dtype=jnp.int32)
+    if not config.num_cameras:
+        return jnp.zeros_like(i)
+    return jnp.minimum(i // (config.image_height * config.image_width), config.num_cameras)
 
 
 def _grid_strides(shape) -> tuple[int, int, int]:
@@ -325,9 +339,10 @@ def _moments_volume(rel, lab_i, mean_rel, n_f, k: int):
     return jnp.float32(MOMENTS_BOX) * jnp.sqrt(jnp.maximum(det, 0.0))
 
 
-def _cluster_compact(pts, ok, rd, min_points, config: Config, voxel_buckets):
-    """Clustering of P points (``ok`` marks the valid in-grid ones). Returns
-    ``(table, labels (P,), clustered, noise, voxels_dropped, clusters)``."""
+def _cluster_compact(pts, ok, rd, src, min_points, config: Config, voxel_buckets):
+    """Clustering of P points (``ok`` marks the valid in-grid ones, ``src`` each point's
+    source camera). Returns ``(table, voxels, labels (P,), clustered, noise,
+    voxels_dropped, clusters)``."""
     p = pts.shape[0]
     k = int(config.max_clusters)
     vmax = int(min(config.max_voxels, p))
@@ -377,6 +392,8 @@ def _cluster_compact(pts, ok, rd, min_points, config: Config, voxel_buckets):
             volume = _moments_volume(rel, lab_i, mean_rel, n_f, k)
         else:
             volume = n_voxels.astype(jnp.float32) * jnp.float32(config.voxel_size) ** 3
+        n_src = config.num_sources
+        cam = jnp.zeros((k, n_src), jnp.int32).at[lab_i, jnp.clip(src, 0, n_src - 1)].add(1, mode="drop")
         table = ClusterTable(
             centroid=jnp.where(v3, centre + mean_rel, 0.0),
             n_points=n_points.astype(jnp.int32),
@@ -385,20 +402,27 @@ def _cluster_compact(pts, ok, rd, min_points, config: Config, voxel_buckets):
             bbox_min=bmin,
             bbox_max=bmax,
             robot_distance=jnp.where(valid, -mx[:, 6], jnp.inf),
+            camera_points=cam,
             valid=valid,
         )
         clustered = jnp.sum(n_points)
-    return table, lab, clustered, noise, voxels_dropped, clusters
+        pad = int(config.max_voxels) - vmax
+        voxels = VoxelTable(
+            cell=jnp.pad(vcell, (0, pad)),
+            count=jnp.pad(jnp.where(voxel_cluster >= 0, vcount, 0), (0, pad)),
+            cluster=jnp.pad(voxel_cluster, (0, pad), constant_values=-1),
+        )
+    return table, voxels, lab, clustered, noise, voxels_dropped, clusters
 
 
 def _compact_blocks(config: Config, *, block: int, nblocks: int, voxel_buckets):
     """One point bucket: gather the ``nblocks`` active blocks (all blocks when
     ``nblocks`` equals their number), cluster them, scatter the labels back."""
 
-    def branch(points, valid, rd, act, rank, min_points):
+    def branch(points, valid, rd, source, act, rank, min_points):
         total = valid.shape[0] // block
         if nblocks == total:
-            pts, vc, rdc, src = points, valid, rd, None
+            pts, vc, rdc, srcc, src = points, valid, rd, source, None
         else:
             with jax.named_scope("compact"):
                 src = jnp.full((nblocks,), total, jnp.int32).at[jnp.where(act, rank, nblocks)].set(
@@ -406,16 +430,17 @@ def _compact_blocks(config: Config, *, block: int, nblocks: int, voxel_buckets):
                 pts = points.reshape(total, 3 * block).at[src].get(mode="fill", fill_value=0.0).reshape(-1, 3)
                 vc = valid.reshape(total, block).at[src].get(mode="fill", fill_value=False).reshape(-1)
                 rdc = rd.reshape(total, block).at[src].get(mode="fill", fill_value=0.0).reshape(-1)
+                srcc = source.reshape(total, block).at[src].get(mode="fill", fill_value=0).reshape(-1)
         inside = _inside(pts, config)
         okc = vc & inside
         outside = jnp.sum((vc & ~inside).astype(jnp.int32))
-        table, lab, clustered, noise, dropped, clusters = _cluster_compact(
-            pts, okc, rdc, min_points, config, voxel_buckets)
+        table, voxels, lab, clustered, noise, dropped, clusters = _cluster_compact(
+            pts, okc, rdc, srcc, min_points, config, voxel_buckets)
         if src is not None:
             with jax.named_scope("labels"):
                 lab = jnp.full((total, block), -1, jnp.int32).at[src].set(
                     lab.reshape(nblocks, block), mode="drop", unique_indices=True).reshape(-1)
-        return table, lab, clustered, noise, dropped, clusters, outside
+        return table, voxels, lab, clustered, noise, dropped, clusters, outside
 
     return branch
 
@@ -429,7 +454,7 @@ def _block_size(n: int) -> int:
 
 def cluster_points(points: Float[Array, "N 3"], valid: Bool[Array, "N"], min_points,
                    config: Config, robot_distance: Optional[Float[Array, "N"]] = None,
-                   *, point_buckets: Sequence[int] = POINT_BUCKETS,
+                   source: Optional[Int[Array, "N"]] = None, *, point_buckets: Sequence[int] = POINT_BUCKETS,
                    voxel_buckets: Sequence[int] = VOXEL_BUCKETS) -> ClusterResult:
     """Cluster a padded point cloud into K cluster slots (jittable; ``config`` static).
 
@@ -440,6 +465,9 @@ def cluster_points(points: Float[Array, "N 3"], valid: Bool[Array, "N"], min_poi
       config: static ``Config`` (grid, voxel size, max_voxels, max_clusters, volume_mode).
       robot_distance: optional (N,) float32 signed distance of each point to the robot;
         the table holds each cluster's minimum (inf when None).
+      source: optional (N,) int32 source (camera) index of each point, ``0 ..
+        config.num_sources - 1``; the table counts each cluster's points per source
+        (``camera_points``; all in source 0 when None). See :func:`point_sources`.
       point_buckets, voxel_buckets: static work sizes (see module docstring).
     Returns:
       ``ClusterResult`` (table of K = config.max_clusters slots, largest first; labels (N,);
@@ -451,6 +479,7 @@ def cluster_points(points: Float[Array, "N 3"], valid: Bool[Array, "N"], min_poi
     min_points = jnp.asarray(min_points, jnp.int32)
     has_rd = robot_distance is not None
     rd = jnp.asarray(robot_distance, jnp.float32) if has_rd else jnp.zeros((n,), jnp.float32)
+    source = jnp.zeros((n,), jnp.int32) if source is None else jnp.asarray(source, jnp.int32)
     block = _block_size(n)
     total = -(-n // block)
     with jax.named_scope("cluster"):
@@ -463,19 +492,21 @@ def cluster_points(points: Float[Array, "N 3"], valid: Bool[Array, "N"], min_poi
                 pad = total * block - n
                 points = jnp.pad(points, ((0, pad), (0, 0)))
                 valid, rd = jnp.pad(valid, (0, pad)), jnp.pad(rd, (0, pad))
+                source = jnp.pad(source, (0, pad))
             act = valid.reshape(total, block).any(axis=1)
             rank, nact = _exclusive_count(act)
         sizes = _buckets([-(-b // block) for b in point_buckets], total)
         branches = [_compact_blocks(config, block=block, nblocks=s, voxel_buckets=voxel_buckets)
                     for s in sizes]
-        table, labels, clustered, noise, dropped, clusters, outside_grid = lax.switch(
-            _bucket_index(nact, sizes), branches, points, valid, rd, act, rank, min_points)
+        table, voxels, labels, clustered, noise, dropped, clusters, outside_grid = lax.switch(
+            _bucket_index(nact, sizes), branches, points, valid, rd, source, act, rank, min_points)
         labels = labels[:n]
         if not has_rd:
             table = dataclasses.replace(table, robot_distance=jnp.full_like(table.robot_distance, jnp.inf))
     k = int(config.max_clusters)
     return ClusterResult(
         table=table,
+        voxels=voxels,
         labels=labels,
         outside_grid=outside_grid,
         clustered=clustered,

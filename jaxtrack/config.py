@@ -150,20 +150,22 @@ def _coerce_param(name: str, value: Any, default: jnp.ndarray, where: str):
     return jnp.asarray(arr)
 
 
-_NONNEG = ("d_th1", "d_th2", "f_V", "f_n", "q_diag", "p0_pos", "p0_vel", "range_min", "min_cluster_points", "max_missed", "min_hits")
+_NONNEG = ("d_th1", "d_th2", "f_V", "f_n", "gate_chi2", "box_pad", "q_diag", "p0_pos", "p0_vel", "view_gain",
+           "range_min", "min_cluster_points", "max_coast", "max_coast_tentative", "min_hits")
 _POS = ("dt_nominal", "r_diag", "range_max", "robot_scale")
 
 
 def _check_params(p: Params, where: str) -> None:
     for n in _NONNEG:
-        if np.any(np.asarray(getattr(p, n)) < 0):
-            raise ConfigError(f"{where}params.{n}: must be >= 0, got {np.asarray(getattr(p, n)).tolist()}")
+        if np.any(np.asarray(p.get(n)) < 0):
+            raise ConfigError(f"{where}params.{n}: must be >= 0, got {np.asarray(p.get(n)).tolist()}")
     for n in _POS:
-        if np.any(np.asarray(getattr(p, n)) <= 0):
-            raise ConfigError(f"{where}params.{n}: must be > 0, got {np.asarray(getattr(p, n)).tolist()}")
-    if np.any(np.asarray(p.crop_min) >= np.asarray(p.crop_max)):
+        if np.any(np.asarray(p.get(n)) <= 0):
+            raise ConfigError(f"{where}params.{n}: must be > 0, got {np.asarray(p.get(n)).tolist()}")
+    pp = p.perception
+    if np.any(np.asarray(pp.crop_min) >= np.asarray(pp.crop_max)):
         raise ConfigError(f"{where}params.crop_min must be below params.crop_max on every axis")
-    if float(p.range_min) >= float(p.range_max):
+    if float(pp.range_min) >= float(pp.range_max):
         raise ConfigError(f"{where}params.range_min must be below params.range_max")
 
 
@@ -201,12 +203,13 @@ def parse_config(data: dict, where: str = "", base_dir: Path | None = None) -> T
     if not isinstance(par_in, dict):
         raise ConfigError(f"{where}params: expected a mapping, got {par_in!r}")
     pdef = Params()
-    pfields = {f.name for f in dataclasses.fields(Params)}
+    pfields = set(Params.field_names())
     bad = sorted(set(par_in) - pfields)
     if bad:
-        raise ConfigError(f"{where}params: unknown key(s) {bad}; known keys: {sorted(pfields)}")
-    pkw = {k: _coerce_param(k, v, getattr(pdef, k), where) for k, v in par_in.items()}
-    params = dataclasses.replace(pdef, **pkw)
+        hint = " (max_missed is now max_coast, in seconds)" if "max_missed" in bad else ""
+        raise ConfigError(f"{where}params: unknown key(s) {bad}{hint}; known keys: {sorted(pfields)}")
+    pkw = {k: _coerce_param(k, v, pdef.get(k), where) for k, v in par_in.items()}
+    params = pdef.replace(**pkw)
     _check_params(params, where)
 
     robot = data.get("robot")
@@ -230,9 +233,9 @@ def default_params() -> Params:
 
 def params_to_dict(params: Params) -> dict:
     out = {}
-    for f in dataclasses.fields(Params):
-        v = np.asarray(getattr(params, f.name))
-        out[f.name] = v.item() if v.ndim == 0 else v.tolist()
+    for name, value in params.flat().items():
+        v = np.asarray(value)
+        out[name] = v.item() if v.ndim == 0 else v.tolist()
     return out
 
 

@@ -301,8 +301,8 @@ def near_robot_report(rec, scenario, robot, ids, counted) -> dict:
 
 
 def _limit_speeds(params) -> tuple[float, float]:
-    dt = float(np.asarray(params.dt_nominal))
-    return float(np.asarray(params.d_th2)) / dt, float(np.asarray(params.d_th1)) / dt
+    dt = float(np.asarray(params.filter.dt_nominal))
+    return float(np.asarray(params.association.d_th2)) / dt, float(np.asarray(params.association.d_th1)) / dt
 
 
 def speed_sweep_report(rec, ids, counted, params) -> Optional[dict]:
@@ -499,7 +499,7 @@ def run_demo(out="demo_out", scenario: str = "paper", config: Optional[str] = No
         "phantoms": phantom_report(rec, out_h, slot),
         "near_robot": near_robot_report(rec, sc, robot, ids, counted),
         "speed_sweep": speed_sweep_report(rec, ids, counted, p),
-        "volume_stability": volume_stability(rec.truth, out_h.clusters, float(np.asarray(p.f_V)), float(np.asarray(p.f_n))),
+        "volume_stability": volume_stability(rec.truth, out_h.clusters, float(np.asarray(p.association.f_V)), float(np.asarray(p.association.f_n))),
         "dropped": {k: int(np.sum(getattr(out_h.counts, k))) for k in
                     ("voxels_dropped", "clusters_dropped", "tracks_dropped", "outside_grid")},
     }

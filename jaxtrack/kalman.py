@@ -35,7 +35,7 @@ result stays symmetric positive definite in float32 where the simple ``(I-KH) P`
 Single-item maths (``predict_one``, ``update_one``: any state/measurement size, any F, H,
 Q, R) is written once and batched with ``vmap`` (dynamax style); ``predict``/``update``/
 ``init_state`` are the M-slot constant-velocity wrappers the tracker uses. All functions
-are pure, jittable and vmappable over ``params``.
+are pure, jittable and vmappable over the filter parameters (``Params.filter``, a ``FilterParams``).
 """
 
 from __future__ import annotations
@@ -45,7 +45,7 @@ import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 from jaxtyping import Array, Bool, Float
 
-from .types import Params
+from .types import FilterParams, Q_MODELS
 
 __all__ = [
     "Q_MODELS",
@@ -54,10 +54,9 @@ __all__ = [
     "transition",
     "predict",
     "update",
+    "innovation_inverse",
     "init_state",
 ]
-
-Q_MODELS = ("scaled", "cwna")
 
 
 # --------------------------------------------------------------------------------------
@@ -96,7 +95,7 @@ def update_one(x: Float[Array, "n"], P: Float[Array, "n n"], z: Float[Array, "m"
 # Constant-velocity model
 # --------------------------------------------------------------------------------------
 
-def transition(dt: Float[Array, ""], params: Params, q_model: str = "scaled") -> tuple[Float[Array, "6 6"], Float[Array, "6 6"]]:
+def transition(dt: Float[Array, ""], fp: FilterParams, q_model: str = "scaled") -> tuple[Float[Array, "6 6"], Float[Array, "6 6"]]:
     """Transition ``Phi(dt)`` (6, 6) and process noise ``Q(dt)`` (6, 6) for one step of ``dt`` s.
 
     ``q_model``: ``"scaled"`` (paper's diagonal Q per ``dt_nominal``, scaled by
@@ -105,21 +104,21 @@ def transition(dt: Float[Array, ""], params: Params, q_model: str = "scaled") ->
     """
     if q_model not in Q_MODELS:
         raise ValueError(f"q_model must be one of {Q_MODELS}, got {q_model!r}")
-    q = jnp.asarray(params.q_diag)
+    q = jnp.asarray(fp.q_diag)
     dtype = q.dtype
     dt = jnp.asarray(dt, dtype)
     eye = jnp.eye(3, dtype=dtype)
     zero = jnp.zeros((3, 3), dtype)
     F = jnp.block([[eye, dt * eye], [zero, eye]])
     if q_model == "scaled":
-        Q = jnp.diag(q) * (dt / jnp.asarray(params.dt_nominal, dtype))
+        Q = jnp.diag(q) * (dt / jnp.asarray(fp.dt_nominal, dtype))
     else:
-        qc = jnp.diag(q[3:] / jnp.asarray(params.dt_nominal, dtype))
+        qc = jnp.diag(q[3:] / jnp.asarray(fp.dt_nominal, dtype))
         Q = jnp.block([[qc * dt**3 / 3.0, qc * dt**2 / 2.0], [qc * dt**2 / 2.0, qc * dt]])
     return F, Q
 
 
-def predict(x: Float[Array, "M 6"], P: Float[Array, "M 6 6"], dt, params: Params,
+def predict(x: Float[Array, "M 6"], P: Float[Array, "M 6 6"], dt, fp: FilterParams,
             q_model: str = "scaled") -> tuple[Float[Array, "M 6"], Float[Array, "M 6 6"]]:
     """Predict all M slots over ``dt`` seconds (scalar, or (M,) per slot).
 
@@ -135,14 +134,48 @@ def predict(x: Float[Array, "M 6"], P: Float[Array, "M 6 6"], dt, params: Params
         nPpv = Ppv + d * Pvv
         nPvp = Pvp + d * Pvv
         Pn = jnp.concatenate([jnp.concatenate([nPpp, nPpv], -1), jnp.concatenate([nPvp, Pvv], -1)], -2)
-        Q = jax.vmap(lambda t: transition(t, params, q_model)[1])(dt)
+        Q = jax.vmap(lambda t: transition(t, fp, q_model)[1])(dt)
         Pn = Pn + Q
         return xn, 0.5 * (Pn + jnp.swapaxes(Pn, -1, -2))
 
 
+def _inv3(s):
+    """Closed-form inverse of 3x3 matrices given as nested lists of (M,) arrays.
+
+    Returns ``(inverse as nested lists, determinant (M,))``."""
+    co = [[s[1][1] * s[2][2] - s[1][2] * s[2][1], s[0][2] * s[2][1] - s[0][1] * s[2][2], s[0][1] * s[1][2] - s[0][2] * s[1][1]],
+          [s[1][2] * s[2][0] - s[1][0] * s[2][2], s[0][0] * s[2][2] - s[0][2] * s[2][0], s[0][2] * s[1][0] - s[0][0] * s[1][2]],
+          [s[1][0] * s[2][1] - s[1][1] * s[2][0], s[0][1] * s[2][0] - s[0][0] * s[2][1], s[0][0] * s[1][1] - s[0][1] * s[1][0]]]
+    det = s[0][0] * co[0][0] + s[0][1] * co[1][0] + s[0][2] * co[2][0]
+    inv_det = 1.0 / det
+    return [[co[i][j] * inv_det for j in range(3)] for i in range(3)], det
+
+
+def _innovation_entries(P, r):
+    """``S = P_pos + diag(r)`` as nested lists of (M,) arrays (symmetrised)."""
+    e = [[P[:, i, j] for j in range(3)] for i in range(3)]
+    return [[0.5 * (e[i][j] + e[j][i]) + (r[i] if i == j else 0.0) for j in range(3)] for i in range(3)]
+
+
+def innovation_inverse(P: Float[Array, "M 6 6"], fp: FilterParams
+                       ) -> tuple[Float[Array, "M 3 3"], Float[Array, "M"]]:
+    """Inverse and log-determinant of the innovation covariance ``S = H P H^T + R`` of every
+    slot (H = [I 0]): what the Mahalanobis gate and its assignment cost use."""
+    r = jnp.asarray(fp.r_diag, P.dtype)
+    g, det = _inv3(_innovation_entries(P, r))
+    Sinv = jnp.stack([jnp.stack(row, axis=-1) for row in g], axis=-2)
+    return Sinv, jnp.log(jnp.maximum(det, jnp.finfo(P.dtype).tiny))
+
+
 def update(x: Float[Array, "M 6"], P: Float[Array, "M 6 6"], z: Float[Array, "M 3"],
-           mask: Bool[Array, "M"], params: Params) -> tuple[Float[Array, "M 6"], Float[Array, "M 6 6"]]:
+           mask: Bool[Array, "M"], fp: FilterParams,
+           anchor: Float[Array, "M"] | None = None) -> tuple[Float[Array, "M 6"], Float[Array, "M 6 6"]]:
     """Update the slots where ``mask`` is true with their centroid measurement ``z`` (M, 3).
+
+    ``anchor`` (M,) in [0, 1], optional: that fraction of the innovation ``z - p`` moves the
+    position before the update without entering the gain (re-anchoring: a jump of the
+    visible-surface centroid that comes from a change of view, not from motion, must not
+    reach the velocity). ``anchor = 0`` is the plain Kalman update.
 
     Slots where ``mask`` is false keep ``x``/``P`` bit for bit (their ``z`` is ignored, even
     if NaN). Shapes never change.
@@ -157,18 +190,17 @@ def update(x: Float[Array, "M 6"], P: Float[Array, "M 6 6"], z: Float[Array, "M 
         # Joseph form for the optimal gain. Every entry is an (M,) array, so XLA:CPU runs
         # plain vector loops instead of tiny (6,6) contractions: 5.9 -> 1.1 ms for 256 vmapped
         # settings x 32 tracks on the 2-core CPU (the same maths as batched 6x6 products).
-        r = jnp.asarray(params.r_diag, x.dtype)
+        r = jnp.asarray(fp.r_diag, x.dtype)
         z_safe = jnp.where(mask[:, None], z, x[:, :3])  # keep NaNs of unused rows out of the maths
+        x_in = x
+        if anchor is not None:
+            w = jnp.where(mask, jnp.clip(jnp.asarray(anchor, x.dtype), 0.0, 1.0), 0.0)[:, None]
+            x_in = x.at[:, :3].add(w * (z_safe - x[:, :3]))
         e = [[P[:, i, j] for j in range(6)] for i in range(6)]
-        s = [[0.5 * (e[i][j] + e[j][i]) + (r[i] if i == j else 0.0) for j in range(3)] for i in range(3)]
-        co = [[s[1][1] * s[2][2] - s[1][2] * s[2][1], s[0][2] * s[2][1] - s[0][1] * s[2][2], s[0][1] * s[1][2] - s[0][2] * s[1][1]],
-              [s[1][2] * s[2][0] - s[1][0] * s[2][2], s[0][0] * s[2][2] - s[0][2] * s[2][0], s[0][2] * s[1][0] - s[0][0] * s[1][2]],
-              [s[1][0] * s[2][1] - s[1][1] * s[2][0], s[0][1] * s[2][0] - s[0][0] * s[2][1], s[0][0] * s[1][1] - s[0][1] * s[1][0]]]
-        inv_det = 1.0 / (s[0][0] * co[0][0] + s[0][1] * co[1][0] + s[0][2] * co[2][0])
-        g = [[co[i][j] * inv_det for j in range(3)] for i in range(3)]
+        g, _ = _inv3(_innovation_entries(P, r))
         k = [[e[i][0] * g[0][j] + e[i][1] * g[1][j] + e[i][2] * g[2][j] for j in range(3)] for i in range(6)]
-        y = [z_safe[:, j] - x[:, j] for j in range(3)]
-        xu = jnp.stack([x[:, i] + k[i][0] * y[0] + k[i][1] * y[1] + k[i][2] * y[2] for i in range(6)], axis=-1)
+        y = [z_safe[:, j] - x_in[:, j] for j in range(3)]
+        xu = jnp.stack([x_in[:, i] + k[i][0] * y[0] + k[i][1] * y[1] + k[i][2] * y[2] for i in range(6)], axis=-1)
         pu = [[None] * 6 for _ in range(6)]
         for i in range(6):
             for j in range(i, 6):
@@ -180,14 +212,14 @@ def update(x: Float[Array, "M 6"], P: Float[Array, "M 6 6"], z: Float[Array, "M 
         return (jnp.where(mask[:, None], xu, x), jnp.where(mask[:, None, None], Pu, P))
 
 
-def init_state(z: Float[Array, "... 3"], params: Params) -> tuple[Float[Array, "... 6"], Float[Array, "... 6 6"]]:
+def init_state(z: Float[Array, "... 3"], fp: FilterParams) -> tuple[Float[Array, "... 6"], Float[Array, "... 6 6"]]:
     """Birth state from a centroid: ``x = [z; 0]``, ``P = diag(p0_pos x3, p0_vel x3)``.
 
     Works on any leading shape of ``z`` (e.g. (3,) or (M, 3)).
     """
     z = jnp.asarray(z)
     x = jnp.concatenate([z, jnp.zeros_like(z)], axis=-1)
-    d = jnp.concatenate([jnp.broadcast_to(jnp.asarray(params.p0_pos, z.dtype), (3,)),
-                         jnp.broadcast_to(jnp.asarray(params.p0_vel, z.dtype), (3,))])
+    d = jnp.concatenate([jnp.broadcast_to(jnp.asarray(fp.p0_pos, z.dtype), (3,)),
+                         jnp.broadcast_to(jnp.asarray(fp.p0_vel, z.dtype), (3,))])
     P = jnp.broadcast_to(jnp.diag(d), z.shape[:-1] + (6, 6))
     return x, P

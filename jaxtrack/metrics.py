@@ -31,12 +31,12 @@ object ids to track ids, of the frames in which the pair is within the threshold
 Who counts: a ground-truth object counts in a frame while it is ``present``, at least
 ``min_visible`` of its points are seen (``n_visible``; default 10, the default
 ``min_cluster_points`` — an object the tracker cannot see as a cluster is not a miss) and its
-position is finite. A track counts as a hypothesis while its slot is alive (``id >= 0``,
-``status != TRACK_EMPTY``). ``include_tentative=True`` (default) also counts tentative tracks
-(fewer than ``min_hits`` matches): the paper reports every registered cluster from its first
-frame, and a ghost track is a false positive however short it lives; pass False to score
-confirmed tracks only. ``include_coasting=True`` (default) counts tracks that missed their
-cluster this frame at their predicted position, as the tracker reports them.
+position is finite. A track counts as a hypothesis, by the field's convention (as MOT
+benchmarks score online trackers), in the frames where it is confirmed and updated by a
+measurement (``status == TRACK_CONFIRMED``). ``include_tentative=True`` also counts tentative
+tracks (fewer than ``min_hits`` matches; the paper reports every registered cluster from its
+first frame); ``include_coasting=True`` also counts confirmed tracks predicted without a
+measurement this frame (``TRACK_COASTING``) at their predicted position.
 
 Velocity RMSE (:func:`velocity_rmse`): over the frames where an object is matched, the
 matched track has a valid velocity, and at least ``settle`` seconds have passed since the
@@ -54,7 +54,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
-from .types import TRACK_CONFIRMED, TRACK_EMPTY, TRACK_TENTATIVE, GroundTruth, TrackTable
+from .types import TRACK_COASTING, TRACK_CONFIRMED, TRACK_TENTATIVE, GroundTruth, TrackTable
 
 __all__ = [
     "DEFAULT_THRESHOLD",
@@ -98,14 +98,18 @@ def truth_mask(truth: GroundTruth, use: str = "visible_centroid", min_visible: i
     return pos, valid
 
 
-def hypothesis_mask(tracks: TrackTable, include_tentative: bool = True, include_coasting: bool = True) -> np.ndarray:
-    """(T,M) or (M,) bool: which track slots count as hypotheses (see the module docstring)."""
-    status = np.asarray(tracks.status)
-    ok = (np.asarray(tracks.id) >= 0) & (status != TRACK_EMPTY)
-    ok &= status >= (TRACK_TENTATIVE if include_tentative else TRACK_CONFIRMED)
-    if not include_coasting:
-        ok &= np.asarray(tracks.missed) == 0
-    return ok
+def hypothesis_mask(tracks: TrackTable, include_tentative: bool = False, include_coasting: bool = False,
+                    xp=np):
+    """(T,M) or (M,) bool: which track slots count as hypotheses (see the module docstring).
+
+    ``xp``: ``numpy`` (default) or ``jax.numpy`` (inside jitted scoring)."""
+    status = xp.asarray(tracks.status)
+    ok = (xp.asarray(tracks.id) >= 0) & (status == TRACK_CONFIRMED)
+    if include_tentative:
+        ok = ok | (status == TRACK_TENTATIVE)
+    if include_coasting:
+        ok = ok | (status == TRACK_COASTING)
+    return ok & (xp.asarray(tracks.id) >= 0)
 
 
 # --------------------------------------------------------------------------------------
@@ -167,8 +171,8 @@ def evaluate(
     threshold: float = DEFAULT_THRESHOLD,
     settle: float = 1.0,
     use: str = "visible_centroid",
-    include_tentative: bool = True,
-    include_coasting: bool = True,
+    include_tentative: bool = False,
+    include_coasting: bool = False,
     min_visible: int = DEFAULT_MIN_VISIBLE,
 ) -> dict:
     """Score a tracked recording with py-motmetrics.
@@ -296,7 +300,7 @@ class MOTCounts:
 
 
 def clear_mot_inputs(truth: GroundTruth, tracks: TrackTable, use: str = "visible_centroid",
-                     include_tentative: bool = True, include_coasting: bool = True,
+                     include_tentative: bool = False, include_coasting: bool = False,
                      min_visible: int = DEFAULT_MIN_VISIBLE) -> dict:
     """The arrays :func:`clear_mot_jax` takes, with the same counting rules as
     :func:`evaluate` (float32 / int32 / bool numpy; ``tracks`` may carry extra leading batch

@@ -8,16 +8,14 @@
 ``config`` (static) and ``robot`` (a pytree whose topology is static) are bound with
 ``functools.partial`` / ``Tracker``; ``params``, ``state`` and ``frame`` are traced, so
 ``jax.vmap`` over ``params`` sweeps parameters and ``lax.scan`` over frames runs a recording.
-The two halves are public too: ``perceive`` (per frame, independent of the tracking
-parameters) and ``track`` (per frame and setting), so that a sweep over tracking
-parameters runs perception once per frame (``jaxtrack.tune``).
+The two halves are public too: ``perceive`` (per frame; reads only ``params.perception``)
+and ``track`` (per frame and setting; reads the other groups), so that a sweep that leaves
+``params.perception`` alone runs perception once per frame (``jaxtrack.tune``).
 """
 
 from __future__ import annotations
 
-import dataclasses
 import functools
-from dataclasses import dataclass
 from typing import Any, Optional
 
 import jax
@@ -27,29 +25,42 @@ import numpy as np
 from . import cluster as _cluster
 from . import tracks as _tracks
 from .cameras import deproject
-from .types import ClusterTable, Config, Counts, Frame, Output, Params, TrackerState
+from .types import (
+    ClusterTable,
+    Config,
+    Counts,
+    Frame,
+    Output,
+    Params,
+    PerceptionCounts,
+    PerceptionParams,
+    TrackCounts,
+    TrackerState,
+    TrackTable,
+    VoxelTable,
+    pytree_dataclass,
+)
 
 __all__ = ["Perception", "Tracker", "perceive", "track", "step", "run", "flatten_points", "cut_points"]
 
-# Params fields that only perception reads (the rest only tracking reads).
-PERCEPTION_FIELDS = ("range_min", "range_max", "crop_min", "crop_max", "robot_margin", "robot_scale", "min_cluster_points")
 
-
-@jax.tree_util.register_dataclass
-@dataclass
+@pytree_dataclass
 class Perception:
     """What perception hands to tracking for one frame.
 
     Attributes:
       clusters: ClusterTable (K slots).
-      counts: Counts with the tracking entries zero (filled by ``track``).
+      counts: PerceptionCounts.
+      voxels: VoxelTable of the frame (only with ``Config.split_merges``, which splits
+        merged clusters voxel by voxel; else None).
       labels: (N_total,) per-point cluster slot or -1 (only with ``Config.point_labels``).
       points: (N_total, 3) base-frame points and keep (N_total,) the points that reached the
         clustering stage (only with ``Config.point_labels``; for plots and writers).
     """
 
     clusters: ClusterTable
-    counts: Counts
+    counts: PerceptionCounts
+    voxels: Optional[VoxelTable] = None
     labels: Optional[jax.Array] = None
     points: Optional[jax.Array] = None
     keep: Optional[jax.Array] = None
@@ -91,7 +102,7 @@ def flatten_points(frame: Frame, config: Config):
     return jnp.concatenate(pts), jnp.concatenate(finite), jnp.concatenate(rng)
 
 
-def cut_points(params: Params, frame: Frame, *, config: Config):
+def cut_points(pp: PerceptionParams, frame: Frame, *, config: Config):
     """Deprojection and the cheap cuts.
 
     Returns ``(points (N,3), finite (N,), in_range (N,), in_crop (N,))``: ``in_range`` is
@@ -101,8 +112,8 @@ def cut_points(params: Params, frame: Frame, *, config: Config):
     with jax.named_scope("deproject"):
         points, finite, z = flatten_points(frame, config)
     with jax.named_scope("cuts"):
-        z_ok = jnp.isnan(z) | ((z >= params.range_min) & (z <= params.range_max))
-        in_crop = jnp.all((points >= params.crop_min) & (points <= params.crop_max), axis=-1)
+        z_ok = jnp.isnan(z) | ((z >= pp.range_min) & (z <= pp.range_max))
+        in_crop = jnp.all((points >= pp.crop_min) & (points <= pp.crop_max), axis=-1)
     return points, finite, finite & z_ok, in_crop
 
 
@@ -111,21 +122,22 @@ def _count(mask) -> jax.Array:
 
 
 def perceive(params: Params, frame: Frame, *, config: Config, robot=None) -> Perception:
-    """Frame -> cluster table. Reads only ``PERCEPTION_FIELDS`` of ``params``."""
-    points, finite, in_range, in_crop = cut_points(params, frame, config=config)
+    """Frame -> cluster table. Reads only ``params.perception``."""
+    pp = params.perception
+    points, finite, in_range, in_crop = cut_points(pp, frame, config=config)
     candidate = in_range & in_crop
     if robot is not None:
         from .robot import forward_kinematics, self_filter
 
         with jax.named_scope("self_filter"):
             transforms = forward_kinematics(robot, frame.joints)
-            keep, sdf = self_filter(robot, transforms, points, candidate, params.robot_margin, params.robot_scale)
+            keep, sdf = self_filter(robot, transforms, points, candidate, pp.robot_margin, pp.robot_scale)
     else:
         keep, sdf = candidate, jnp.full(points.shape[:1], jnp.inf, jnp.float32)
     with jax.named_scope("cluster"):
-        res = _cluster.cluster_points(points, keep, params.min_cluster_points, config, robot_distance=sdf)
-    zero = jnp.asarray(0, jnp.int32)
-    counts = Counts(
+        res = _cluster.cluster_points(points, keep, pp.min_cluster_points, config, robot_distance=sdf,
+                                      source=_cluster.point_sources(config))
+    counts = PerceptionCounts(
         points_in=jnp.asarray(points.shape[0], jnp.int32),
         invalid=_count(~finite),
         out_of_range=_count(finite & ~in_range),
@@ -137,39 +149,29 @@ def perceive(params: Params, frame: Frame, *, config: Config, robot=None) -> Per
         voxels_dropped=res.voxels_dropped,
         clusters=res.clusters,
         clusters_dropped=res.clusters_dropped,
-        tracks_alive=zero,
-        tracks_born=zero,
-        tracks_died=zero,
-        tracks_dropped=zero,
-        matched=zero,
     )
+    voxels = res.voxels if config.split_merges else None
     if config.point_labels:
-        return Perception(res.table, counts, res.labels, points, keep)
-    return Perception(res.table, counts)
+        return Perception(res.table, counts, voxels, res.labels, points, keep)
+    return Perception(res.table, counts, voxels)
 
 
-def track(params: Params, state: TrackerState, perception: Perception, stamp, *, config: Config):
-    """Cluster table -> (new state, Output). Reads only the tracking fields of ``params``."""
+def track(params: Params, state: TrackerState, clusters: ClusterTable, stamp, *, config: Config,
+          voxels: VoxelTable | None = None) -> tuple[TrackerState, TrackTable, TrackCounts]:
+    """Cluster table -> (new state, TrackTable, TrackCounts). Reads ``params.association``,
+    ``params.filter`` and ``params.life``; ``voxels`` (the frame's VoxelTable) lets merged
+    clusters be split between tracks (``Config.split_merges``)."""
     with jax.named_scope("track"):
-        state, table, tc = _tracks.step(params, state, perception.clusters, stamp, config.assignment,
-                                        q_model=config.q_model)
-    counts = dataclasses.replace(
-        perception.counts,
-        tracks_alive=tc.tracks_alive,
-        tracks_born=tc.tracks_born,
-        tracks_died=tc.tracks_died,
-        tracks_dropped=tc.tracks_dropped,
-        matched=tc.matched,
-    )
-    out = Output(stamp=jnp.asarray(stamp, jnp.float32), tracks=table, clusters=perception.clusters, counts=counts,
-                 labels=perception.labels)
-    return state, out
+        return _tracks.step(params, state, clusters, stamp, config, voxels=voxels)
 
 
 def step(params: Params, state: TrackerState, frame: Frame, *, config: Config, robot=None):
     """One fused tracker step: ``(params, state, frame) -> (state, Output)``. Pure."""
     per = perceive(params, frame, config=config, robot=robot)
-    return track(params, state, per, frame.stamp, config=config)
+    state, table, tc = track(params, state, per.clusters, frame.stamp, config=config, voxels=per.voxels)
+    out = Output(stamp=jnp.asarray(frame.stamp, jnp.float32), tracks=table, clusters=per.clusters,
+                 counts=Counts(per.counts, tc), labels=per.labels)
+    return state, out
 
 
 def run(params: Params, state: TrackerState, frames: Frame, *, config: Config, robot=None, mask=None):
@@ -239,7 +241,7 @@ class Tracker:
 
     def init(self) -> TrackerState:
         """An empty tracker state."""
-        return TrackerState.init(self.config.max_tracks)
+        return TrackerState.init(self.config.max_tracks, self.config.num_sources)
 
     def step(self, state: TrackerState, frame: Frame, params: Params | None = None):
         """One frame: ``(state, frame) -> (state, Output)``."""

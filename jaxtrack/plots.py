@@ -312,9 +312,9 @@ def demo_figures(outdir, rec, out, slot, report: dict, robot=None, params=None) 
 
         fk_fn = jax.jit(forward_kinematics)
         sdf_fn = jax.jit(lambda r, q, p: robot_signed_distance(r, forward_kinematics(r, q), p))
-    margin = float(np.asarray(params.robot_margin)) if params is not None else 0.02
-    crop_hi = np.asarray(params.crop_max) if params is not None else np.array([2.0, 2.0, 2.0])
-    crop_lo = np.asarray(params.crop_min) if params is not None else np.array([-2.0, -2.0, 0.02])
+    margin = float(np.asarray(params.perception.robot_margin)) if params is not None else 0.02
+    crop_hi = np.asarray(params.perception.crop_max) if params is not None else np.array([2.0, 2.0, 2.0])
+    crop_lo = np.asarray(params.perception.crop_min) if params is not None else np.array([-2.0, -2.0, 0.02])
     panels = []
     for i in idx:
         p = _frame_points(rec, i)

@@ -46,8 +46,10 @@ the previous one:
    ``[p(c); 0]``. All alive tracks are predicted, matched ones updated with ``p(c)``.
 8. Life cycle (:meth:`ReferenceTracker._life_cycle`): matched -> ``hits += 1``,
    ``missed = 0``; unmatched -> ``missed += 1``; every alive track ``age += 1``; a track
-   with ``missed > max_missed`` dies (it survives ``max_missed`` missed frames); ``has_velocity`` once ``hits >= 2`` (the second
-   observation); status tentative while ``hits < min_hits``, then confirmed. Clusters no
+   whose time since its last match exceeds ``max_coast`` s (``max_coast_tentative`` while
+   ``hits < min_hits``) dies; ``has_velocity`` once ``hits >= 2`` (the second
+   observation); status tentative while ``hits < min_hits``, then confirmed when matched
+   this frame and coasting when not. Clusters no
    track matched are born, in cluster order (largest first), into the lowest free track
    slots with increasing ids (never reused); births beyond ``max_tracks`` are counted as
    ``tracks_dropped``.
@@ -61,7 +63,7 @@ from typing import Iterable, Optional
 import numpy as np
 
 from .cameras import deproject_numpy
-from .types import TRACK_CONFIRMED, TRACK_EMPTY, TRACK_TENTATIVE, Config, Frame, Params, Shapes, TrackTable
+from .types import TRACK_COASTING, TRACK_CONFIRMED, TRACK_EMPTY, TRACK_TENTATIVE, Config, Frame, Params, Shapes, TrackTable
 
 __all__ = [
     "LINKAGE_FACTOR",
@@ -404,7 +406,7 @@ def algorithm1(tracks: list, has_velocity: list, clusters: dict, stamp: float, p
 
 
 def _params_numpy(params: Params) -> dict:
-    return {f.name: np.asarray(getattr(params, f.name)).astype(np.float64) for f in dataclasses.fields(params)}
+    return {name: np.asarray(v).astype(np.float64) for name, v in params.flat().items()}
 
 
 class ReferenceTracker:
@@ -521,7 +523,8 @@ class ReferenceTracker:
                 tr.missed = 0
             else:
                 tr.missed += 1
-            if tr.missed > int(p["max_missed"]):
+            limit = p["max_coast"] if tr.hits >= int(p["min_hits"]) else p["max_coast_tentative"]
+            if np.float32(stamp) - np.float32(tr.last_match_stamp) > np.float32(limit):
                 died += 1
             else:
                 survivors.append(tr)
@@ -576,10 +579,12 @@ class ReferenceTracker:
             has_velocity=np.array([t.hits >= 2 for t in trs], bool),
             n=np.array([t.n_points for t in trs], np.int64),
             V=np.array([t.volume for t in trs], np.float64),
-            status=np.array([TRACK_CONFIRMED if t.hits >= min_hits else TRACK_TENTATIVE for t in trs], np.int64),
+            status=np.array([TRACK_TENTATIVE if t.hits < min_hits else TRACK_CONFIRMED if t.missed == 0
+                             else TRACK_COASTING for t in trs], np.int64),
             age=np.array([t.age for t in trs], np.int64),
             hits=np.array([t.hits for t in trs], np.int64),
             missed=np.array([t.missed for t in trs], np.int64),
+            time_since_update=np.array([stamp - t.last_match_stamp for t in trs], np.float64),
             cluster=np.array([t.cluster for t in trs], np.int64),
             robot_distance=np.array([clusters["robot_distance"][t.cluster] if t.cluster >= 0 else np.inf
                                      for t in trs], np.float64),
@@ -609,12 +614,13 @@ def stack_track_tables(results: list, max_tracks: int, squeeze: bool = False) ->
         velocity_valid=np.zeros((T, M), bool), position_std=np.zeros((T, M, 3), np.float32),
         velocity_std=np.zeros((T, M, 3), np.float32), n_points=np.zeros((T, M), np.int32),
         volume=np.zeros((T, M), np.float32), age=np.zeros((T, M), np.int32), hits=np.zeros((T, M), np.int32),
-        missed=np.zeros((T, M), np.int32), cluster=np.full((T, M), -1, np.int32),
-        robot_distance=np.full((T, M), np.inf, np.float32),
+        missed=np.zeros((T, M), np.int32), time_since_update=np.zeros((T, M), np.float32),
+        cluster=np.full((T, M), -1, np.int32), robot_distance=np.full((T, M), np.inf, np.float32),
     )
     src = dict(id="ids", status="status", position="positions", velocity="velocities",
                velocity_valid="has_velocity", position_std="position_std", velocity_std="velocity_std",
-               n_points="n", volume="V", age="age", hits="hits", missed="missed", cluster="cluster",
+               n_points="n", volume="V", age="age", hits="hits", missed="missed",
+               time_since_update="time_since_update", cluster="cluster",
                robot_distance="robot_distance")
     for t, r in enumerate(results):
         s = r["tracks"]["slots"]

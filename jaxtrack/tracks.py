@@ -1,24 +1,35 @@
-"""The track table's life cycle for one frame: predict, gate, assign, update, birth, death.
+"""The track table's life cycle for one frame: predict, gate, assign, measure, update,
+birth, death.
 
-:func:`step` is pure, jittable (``mode`` static), vmappable over ``params`` and keeps every
+:func:`step` is pure, jittable (``config`` static), vmappable over ``params`` and keeps every
 shape fixed (M track slots, K cluster slots). Per frame, in order:
 
-1. ``dt = stamp - state.last_stamp`` (0 on the first frame, clamped at 0 if a stamp goes
-   backwards); the Kalman filter predicts every alive slot over dt.
-2. Gating position ``z_last + v * (stamp - last_match_stamp)`` for tracks with a velocity
-   (corrected Algorithm 1, :mod:`jaxtrack.associate`), ``z_last`` otherwise; gates and
-   assignment (``mode``: ``"greedy"`` or ``"paper"``).
-3. Matched tracks: masked KF update with the cluster centroid; ``z_last``,
-   ``last_match_stamp``, ``volume``, ``n_points`` taken from the cluster; ``hits += 1``,
-   ``missed = 0``; the velocity becomes valid at the second observation (birth counts as
-   the first). Unmatched alive tracks: ``missed += 1`` (prediction only).
-4. Death: a track with ``missed > params.max_missed`` is removed (its slot freed).
-5. Birth: valid clusters no track took, in cluster-slot order (largest first), fill the
-   free slots in slot order. Existing tracks are never evicted; clusters that find no free
-   slot are counted in ``tracks_dropped``. New ids count up from ``state.next_id`` and are
-   never reused within a run. A newborn has ``x = [centroid; 0]``, ``P = diag(p0)``,
-   ``age = 0``, ``hits = 1``. ``age`` counts frames since birth.
-6. Status: ``TRACK_TENTATIVE`` until ``hits >= params.min_hits``, then ``TRACK_CONFIRMED``.
+1. ``dt = stamp - state.last_stamp`` (0 on the first frame; a stamp that is not finite or
+   goes backwards predicts over 0 and is counted in ``dt_invalid``); the Kalman filter
+   predicts every alive slot over dt and each track's ``since_update`` grows by dt.
+2. Gates and cost (:mod:`jaxtrack.associate`): ``gating: fixed`` — the paper's gates on
+   ``z_last + v * since_update`` (corrected Algorithm 1); ``gating: mahalanobis`` — the
+   innovation-covariance gate or box overlap on the Kalman prediction. Then the assignment
+   (``assignment``: ``greedy`` one-to-one lowest cost first, or ``paper``).
+3. With ``split_merges``: clusters shared by two or more confirmed tracks are split by
+   voxel between them; left-over clusters that only one measured track admits are folded
+   into its measurement (fragments), so neither starts a new track.
+4. Each measured track: Kalman update with its centroid. When the view of the object
+   changes sharply — other cameras see it, or its visible point count jumps —
+   ``view_gain * view_change`` of the innovation re-anchors the position without reaching
+   the velocity (:func:`view_change`). ``z_last``, ``volume``, ``n_points``, the box and
+   the per-camera view are taken from the measurement; ``since_update = 0``, ``hits += 1``,
+   ``missed = 0``; the velocity is valid from the second observation (birth counts as the
+   first). Tracks without a measurement are predicted only ("coasting"): ``missed += 1``.
+5. Death: a confirmed track dies once ``since_update > max_coast`` seconds, a tentative one
+   once ``since_update > max_coast_tentative`` (the same behaviour at any frame rate).
+6. Birth: valid clusters that no track took, shared or folded, in cluster-slot order
+   (largest first), fill the free slots in slot order. Existing tracks are never evicted;
+   clusters that find no free slot are counted in ``tracks_dropped``. Ids count up from
+   ``state.next_id`` and are never reused within a run. A newborn has
+   ``x = [centroid; 0]``, ``P = diag(p0)``, ``age = 0``, ``hits = 1``.
+7. Status: ``TRACK_TENTATIVE`` until ``hits >= min_hits``; then ``TRACK_CONFIRMED`` in
+   frames with a measurement and ``TRACK_COASTING`` in frames without one.
 
 ``clusters.valid`` is trusted as "a real cluster" (the clustering stage applies
 ``min_cluster_points``).
@@ -26,49 +37,27 @@ shape fixed (M track slots, K cluster slots). Per frame, in order:
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Int
+from jaxtyping import Array, Bool, Float, Int
 
 from . import associate, kalman
 from .types import (
-    ASSIGNMENT_MODES,
+    TRACK_COASTING,
     TRACK_CONFIRMED,
     TRACK_EMPTY,
     TRACK_TENTATIVE,
     ClusterTable,
+    Config,
     Params,
+    TrackCounts,
     TrackerState,
     TrackTable,
+    VoxelTable,
+    pytree_dataclass,
 )
 
-__all__ = ["TrackCounts", "step", "track_table"]
-
-
-@dataclass
-class TrackCounts:
-    """Per-frame track counts (int32 scalars).
-
-    Attributes:
-      tracks_alive: alive tracks after the frame; tracks_born: births this frame;
-      tracks_died: deaths this frame; tracks_dropped: unmatched clusters that found no free
-      slot; matched: tracks matched to a cluster this frame.
-    """
-
-    tracks_alive: Int[Array, ""]
-    tracks_born: Int[Array, ""]
-    tracks_died: Int[Array, ""]
-    tracks_dropped: Int[Array, ""]
-    matched: Int[Array, ""]
-
-
-jax.tree_util.register_dataclass(
-    TrackCounts,
-    data_fields=["tracks_alive", "tracks_born", "tracks_died", "tracks_dropped", "matched"],
-    meta_fields=[],
-)
+__all__ = ["TrackCounts", "Measurement", "step", "track_table", "view_change"]
 
 
 def _births(free, candidates):
@@ -94,19 +83,113 @@ def _births(free, candidates):
     return born_cluster, jnp.where(takes, free_rank, 0), n_born, n_cand - n_born
 
 
-def track_table(state: TrackerState, cluster: Int[Array, "M"], clusters: ClusterTable,
-                params: Params) -> TrackTable:
+@pytree_dataclass
+class Measurement:
+    """What each track is measured with this frame (M slots).
+
+    Attributes:
+      has (M,) bool; centroid (M,3); n_points (M,) int32; volume (M,); bbox_min,
+      bbox_max (M,3); camera_points (M,S) int32; cluster (M,) int32 the cluster slot that
+      carries it (-1 none).
+    """
+
+    has: Bool[Array, "M"]
+    centroid: Float[Array, "M 3"]
+    n_points: Int[Array, "M"]
+    volume: Float[Array, "M"]
+    bbox_min: Float[Array, "M 3"]
+    bbox_max: Float[Array, "M 3"]
+    camera_points: Int[Array, "M S"]
+    cluster: Int[Array, "M"]
+
+
+def _direct(track_cluster, clusters: ClusterTable, dtype) -> Measurement:
+    c = jnp.clip(track_cluster, 0)
+    return Measurement(has=track_cluster >= 0, centroid=clusters.centroid[c].astype(dtype),
+                       n_points=clusters.n_points[c], volume=clusters.volume[c].astype(dtype),
+                       bbox_min=clusters.bbox_min[c].astype(dtype), bbox_max=clusters.bbox_max[c].astype(dtype),
+                       camera_points=clusters.camera_points[c], cluster=track_cluster)
+
+
+def _with_split(meas: Measurement, share, split: associate.SplitMeasurement, clusters: ClusterTable,
+                state: TrackerState) -> Measurement:
+    """Tracks that share a cluster are measured on their own voxels (no voxels: none)."""
+    sh = share >= 0
+    s3 = sh[:, None]
+    c = jnp.clip(share, 0)
+    n_c = jnp.maximum(clusters.n_points[c], 1).astype(jnp.float32)
+    cam = jnp.round(clusters.camera_points[c] * (split.n_points.astype(jnp.float32) / n_c)[:, None]).astype(jnp.int32)
+    return Measurement(
+        has=jnp.where(sh, split.n_points > 0, meas.has),
+        centroid=jnp.where(s3, split.centroid, meas.centroid),
+        n_points=jnp.where(sh, split.n_points, meas.n_points),
+        volume=jnp.where(sh, state.volume, meas.volume),
+        bbox_min=jnp.where(s3, split.bbox_min, meas.bbox_min),
+        bbox_max=jnp.where(s3, split.bbox_max, meas.bbox_max),
+        camera_points=jnp.where(s3, cam, meas.camera_points),
+        cluster=jnp.where(sh, jnp.where(split.n_points > 0, share, -1), meas.cluster),
+    )
+
+
+def _with_fragments(meas: Measurement, owner, clusters: ClusterTable) -> Measurement:
+    """Fold fragment clusters (``owner`` (K,) track slot or -1) into their track's measurement."""
+    m = meas.has.shape[0]
+    one = (owner[:, None] == jnp.arange(m, dtype=jnp.int32)[None, :]) & clusters.valid[:, None]   # (K,M)
+    w = one.astype(jnp.float32)
+    nk = clusters.n_points.astype(jnp.float32)
+    n_f = w.T @ nk
+    sum_f = w.T @ (nk[:, None] * clusters.centroid)
+    n_b = jnp.where(meas.has, meas.n_points, 0).astype(jnp.float32)
+    n = n_b + n_f
+    any_f = n_f > 0
+    f3 = any_f[:, None]
+    cen = (n_b[:, None] * meas.centroid + sum_f) / jnp.maximum(n, 1.0)[:, None]
+    fmin = jnp.min(jnp.where(one[:, :, None], clusters.bbox_min[:, None, :], jnp.inf), axis=0)
+    fmax = jnp.max(jnp.where(one[:, :, None], clusters.bbox_max[:, None, :], -jnp.inf), axis=0)
+    return Measurement(
+        has=meas.has,
+        centroid=jnp.where(f3, cen, meas.centroid),
+        n_points=(meas.n_points + n_f.astype(jnp.int32)).astype(jnp.int32),
+        volume=meas.volume + w.T @ clusters.volume,
+        bbox_min=jnp.where(f3, jnp.minimum(meas.bbox_min, fmin), meas.bbox_min),
+        bbox_max=jnp.where(f3, jnp.maximum(meas.bbox_max, fmax), meas.bbox_max),
+        camera_points=meas.camera_points + (one.astype(jnp.int32).T @ clusters.camera_points),
+        cluster=meas.cluster,
+    )
+
+
+def view_change(view: Float[Array, "M S"], n_track: Int[Array, "M"], camera_points: Int[Array, "M S"],
+                n_meas: Int[Array, "M"]) -> Float[Array, "M"]:
+    """How sharply the view of each track's object changed, in [0, 1].
+
+    The larger of the total-variation distance between the track's last per-camera
+    fractions and the measurement's (1 for a full camera handover) and the relative change
+    of the visible point count ``1 - min(n) / max(n)`` (0.95 for 10 -> 200 points). Both
+    move the visible-surface centroid without the object moving.
+    """
+    n = jnp.maximum(n_meas, 1).astype(jnp.float32)
+    frac = camera_points.astype(jnp.float32) / n[:, None]
+    tv = 0.5 * jnp.sum(jnp.abs(frac - view), axis=-1)
+    a, b = n_track.astype(jnp.float32), n_meas.astype(jnp.float32)
+    ratio = 1.0 - jnp.minimum(a, b) / jnp.maximum(jnp.maximum(a, b), 1.0)
+    return jnp.clip(jnp.maximum(tv, ratio), 0.0, 1.0)
+
+
+def track_table(state: TrackerState, cluster: Int[Array, "M"], measured: Bool[Array, "M"],
+                clusters: ClusterTable, params: Params) -> TrackTable:
     """The output table of ``state`` (M slots); empty slots are zeroed with id -1.
 
-    ``cluster`` (M,) is the cluster slot each track took this frame (-1 none); it selects
-    ``robot_distance`` from ``clusters`` (inf where none).
+    ``cluster`` (M,) is the cluster slot that measured each track this frame (-1 none); it
+    selects ``robot_distance`` from ``clusters`` (inf where none). ``measured`` (M,) tells
+    confirmed from coasting.
     """
     alive = state.alive
     a3 = alive[:, None]
     var = jnp.diagonal(state.P, axis1=-2, axis2=-1)
     std = jnp.sqrt(jnp.maximum(var, 0.0))
-    status = jnp.where(alive, jnp.where(state.hits >= params.min_hits, TRACK_CONFIRMED, TRACK_TENTATIVE),
-                       TRACK_EMPTY).astype(jnp.int32)
+    confirmed = state.hits >= params.life.min_hits
+    status = jnp.where(alive, jnp.where(confirmed, jnp.where(measured, TRACK_CONFIRMED, TRACK_COASTING),
+                                        TRACK_TENTATIVE), TRACK_EMPTY).astype(jnp.int32)
     cluster = jnp.where(alive, cluster, -1).astype(jnp.int32)
     rd = jnp.where(cluster >= 0, clusters.robot_distance[jnp.clip(cluster, 0)], jnp.inf)
     zero = lambda a: jnp.where(a3 if a.ndim == 2 else alive, a, 0)  # noqa: E731
@@ -123,81 +206,132 @@ def track_table(state: TrackerState, cluster: Int[Array, "M"], clusters: Cluster
         age=zero(state.age),
         hits=zero(state.hits),
         missed=zero(state.missed),
+        time_since_update=zero(state.since_update),
         cluster=cluster,
         robot_distance=rd.astype(state.x.dtype),
     )
 
 
-def step(params: Params, state: TrackerState, clusters: ClusterTable, stamp,
-         mode: str = "greedy", q_model: str = "scaled") -> tuple[TrackerState, TrackTable, TrackCounts]:
+def _associate(params: Params, state: TrackerState, xp, Pp, since, clusters: ClusterTable, config: Config):
+    """Gates, cost and the one-to-one (or paper) assignment."""
+    ap = params.association
+    if config.gating == "fixed":
+        pred = associate.gating_position(state.z_last, xp[:, 3:], state.has_velocity, since)
+        cost, gate = associate.gate_matrices(pred, state.has_velocity, state.volume, state.n_points,
+                                             state.alive, clusters, ap)
+    else:
+        pred = xp[:, :3]
+        S_inv, logdet = kalman.innovation_inverse(Pp, params.filter)
+        cost, gate = associate.mahalanobis_gates(pred, S_inv, logdet, state.box_lo, state.box_hi,
+                                                 state.alive, clusters, ap)
+    track_cluster, cluster_used = associate.assign(cost, gate, config.assignment)
+    return pred, cost, gate, track_cluster, cluster_used
+
+
+def _measure(params: Params, state: TrackerState, pred, cost, gate, track_cluster, cluster_used,
+             clusters: ClusterTable, voxels: VoxelTable | None, config: Config):
+    """Per-track measurements after merges and fragments. Returns (Measurement, used (K,),
+    n_shared, n_fragments)."""
+    dtype = state.x.dtype
+    meas = _direct(track_cluster, clusters, dtype)
+    zero = jnp.asarray(0, jnp.int32)
+    if not config.split_merges:
+        return meas, cluster_used, zero, zero
+    confirmed = state.alive & (state.hits >= params.life.min_hits)
+    share, shared = associate.shared_clusters(cost, gate, track_cluster, confirmed)
+    if voxels is not None:
+        def do_split(_):
+            sp = associate.split_voxels(voxels, share, pred, state.box_lo, state.box_hi,
+                                        grid_origin=config.grid_origin, grid_shape=config.grid_shape,
+                                        voxel_size=config.voxel_size)
+            return _with_split(meas, share, sp, clusters, state)
+
+        meas = jax.lax.cond(jnp.any(share >= 0), do_split, lambda _: meas, None)
+    used = cluster_used | shared
+    owner = associate.fragment_owners(gate & clusters.valid[None, :], used, meas.has)
+    meas = _with_fragments(meas, owner, clusters)
+    used = used | (owner >= 0)
+    return (meas, used, jnp.sum(shared.astype(jnp.int32)), jnp.sum((owner >= 0).astype(jnp.int32)))
+
+
+def step(params: Params, state: TrackerState, clusters: ClusterTable, stamp, config: Config,
+         voxels: VoxelTable | None = None) -> tuple[TrackerState, TrackTable, TrackCounts]:
     """Advance the track table by one frame.
 
     Args:
-      params: traced thresholds (``d_th1, d_th2, f_V, f_n``, KF noise, ``max_missed``,
-        ``min_hits``, ``p0_pos``, ``p0_vel``).
+      params: traced ``Params`` (reads ``association``, ``filter`` and ``life``).
       state: TrackerState with M slots.
       clusters: this frame's ClusterTable (K slots, largest first).
       stamp: () float seconds of this frame.
-      mode: static assignment mode, ``"greedy"`` or ``"paper"``.
-      q_model: static process-noise model (``jaxtrack.kalman.Q_MODELS``).
+      config: static ``Config`` (``assignment``, ``gating``, ``split_merges``, ``q_model``).
+      voxels: this frame's VoxelTable (needed to split merged clusters; without it shared
+        clusters are not split and the tracks that lost them coast).
 
     Returns:
       (new state, TrackTable of the new state, TrackCounts).
     """
-    if mode not in ASSIGNMENT_MODES:
-        raise ValueError(f"assignment mode must be one of {ASSIGNMENT_MODES}, got {mode!r}")
-    if q_model not in kalman.Q_MODELS:
-        raise ValueError(f"q_model must be one of {kalman.Q_MODELS}, got {q_model!r}")
     dtype = state.x.dtype
     stamp = jnp.asarray(stamp, dtype)
     alive = state.alive
+    fp, life = params.filter, params.life
     with jax.named_scope("tracks_predict"):
-        dt = jnp.where(state.frame_index > 0, jnp.maximum(stamp - state.last_stamp, 0.0), 0.0)
-        xp, Pp = kalman.predict(state.x, state.P, dt, params, q_model)
+        raw = stamp - state.last_stamp
+        bad = (state.frame_index > 0) & ~(jnp.isfinite(raw) & (raw >= 0))
+        dt = jnp.where((state.frame_index > 0) & ~bad, raw, 0.0)
+        stamp = jnp.where(jnp.isfinite(stamp), stamp, state.last_stamp)
+        xp, Pp = kalman.predict(state.x, state.P, dt, fp, config.q_model)
         xp = jnp.where(alive[:, None], xp, state.x)
         Pp = jnp.where(alive[:, None, None], Pp, state.P)
+        since = state.since_update + dt
 
     with jax.named_scope("tracks_associate"):
-        pred = associate.gating_position(state.z_last, xp[:, 3:], state.has_velocity,
-                                         stamp - state.last_match_stamp)
-        dist, gate = associate.gate_matrices(pred, state.has_velocity, state.volume, state.n_points,
-                                             alive, clusters, params)
-        track_cluster, cluster_used = associate.assign(dist, gate, mode)
-        matched = track_cluster >= 0
-        c = jnp.clip(track_cluster, 0)
+        pred, cost, gate, track_cluster, cluster_used = _associate(params, state, xp, Pp, since, clusters, config)
+        meas, used, n_shared, n_frag = _measure(params, state, pred, cost, gate, track_cluster, cluster_used,
+                                                clusters, voxels, config)
+        measured = meas.has & alive
 
     with jax.named_scope("tracks_update"):
-        z = clusters.centroid[c].astype(dtype)
-        xu, Pu = kalman.update(xp, Pp, z, matched, params)
-        m3 = matched[:, None]
+        anchor = jnp.asarray(fp.view_gain, dtype) * view_change(state.view, state.n_points,
+                                                                meas.camera_points, meas.n_points)
+        xu, Pu = kalman.update(xp, Pp, meas.centroid, measured, fp, anchor=anchor)
+        m3 = measured[:, None]
+        z = meas.centroid
+        n_m = jnp.maximum(meas.n_points, 1).astype(dtype)[:, None]
         z_last = jnp.where(m3, z, state.z_last)
-        last_match = jnp.where(matched, stamp, state.last_match_stamp)
-        volume = jnp.where(matched, clusters.volume[c].astype(dtype), state.volume)
-        n_points = jnp.where(matched, clusters.n_points[c], state.n_points)
-        has_velocity = state.has_velocity | (matched & (state.hits >= 1))
-        hits = state.hits + matched.astype(jnp.int32)
-        missed = jnp.where(matched, 0, state.missed + alive.astype(jnp.int32))
+        since_u = jnp.where(measured, 0.0, since)
+        volume = jnp.where(measured, meas.volume, state.volume)
+        n_points = jnp.where(measured, meas.n_points, state.n_points)
+        box_lo = jnp.where(m3, jnp.minimum(meas.bbox_min - z, 0.0), state.box_lo)
+        box_hi = jnp.where(m3, jnp.maximum(meas.bbox_max - z, 0.0), state.box_hi)
+        view = jnp.where(m3, meas.camera_points.astype(dtype) / n_m, state.view)
+        has_velocity = state.has_velocity | (measured & (state.hits >= 1))
+        hits = state.hits + measured.astype(jnp.int32)
+        missed = jnp.where(measured, 0, state.missed + alive.astype(jnp.int32))
         age = state.age + alive.astype(jnp.int32)
 
     with jax.named_scope("tracks_death"):
-        died = alive & (missed > params.max_missed)
+        limit = jnp.where(hits >= life.min_hits, life.max_coast, life.max_coast_tentative)
+        died = alive & (since_u > limit)
         alive_after = alive & ~died
 
     with jax.named_scope("tracks_birth"):
-        candidates = clusters.valid & ~cluster_used
+        candidates = clusters.valid & ~used
         born_cluster, birth_rank, n_born, n_dropped = _births(~alive_after, candidates)
         born = born_cluster >= 0
-        b = jnp.clip(born_cluster, 0)
-        zb = clusters.centroid[b].astype(dtype)
-        xb, Pb = kalman.init_state(zb, params)
         b3 = born[:, None]
+        bm = _direct(born_cluster, clusters, dtype)
+        xb, Pb = kalman.init_state(bm.centroid, fp)
+        nb = jnp.maximum(bm.n_points, 1).astype(dtype)[:, None]
         new_state = TrackerState(
             x=jnp.where(b3, xb, xu),
             P=jnp.where(born[:, None, None], Pb, Pu),
-            z_last=jnp.where(b3, zb, z_last),
-            last_match_stamp=jnp.where(born, stamp, last_match),
-            volume=jnp.where(born, clusters.volume[b].astype(dtype), volume),
-            n_points=jnp.where(born, clusters.n_points[b], n_points),
+            z_last=jnp.where(b3, bm.centroid, z_last),
+            since_update=jnp.where(born, 0.0, since_u),
+            volume=jnp.where(born, bm.volume, volume),
+            n_points=jnp.where(born, bm.n_points, n_points),
+            box_lo=jnp.where(b3, jnp.minimum(bm.bbox_min - bm.centroid, 0.0), box_lo),
+            box_hi=jnp.where(b3, jnp.maximum(bm.bbox_max - bm.centroid, 0.0), box_hi),
+            view=jnp.where(b3, bm.camera_points.astype(dtype) / nb, view),
             id=jnp.where(born, state.next_id + birth_rank, jnp.where(alive_after, state.id, -1)).astype(jnp.int32),
             age=jnp.where(born, 0, age).astype(jnp.int32),
             hits=jnp.where(born, 1, hits).astype(jnp.int32),
@@ -210,13 +344,19 @@ def step(params: Params, state: TrackerState, clusters: ClusterTable, stamp,
         )
 
     with jax.named_scope("tracks_output"):
-        cluster_out = jnp.where(born, born_cluster, jnp.where(alive_after, track_cluster, -1))
-        table = track_table(new_state, cluster_out, clusters, params)
+        measured_out = born | (measured & alive_after)
+        cluster_out = jnp.where(born, born_cluster, jnp.where(alive_after, meas.cluster, -1))
+        table = track_table(new_state, cluster_out, measured_out, clusters, params)
+        confirmed_out = new_state.alive & (new_state.hits >= life.min_hits)
         counts = TrackCounts(
             tracks_alive=jnp.sum(new_state.alive.astype(jnp.int32)),
             tracks_born=n_born.astype(jnp.int32),
             tracks_died=jnp.sum(died.astype(jnp.int32)),
             tracks_dropped=n_dropped.astype(jnp.int32),
-            matched=jnp.sum(matched.astype(jnp.int32)),
+            matched=jnp.sum(measured.astype(jnp.int32)),
+            coasting=jnp.sum((confirmed_out & ~measured_out).astype(jnp.int32)),
+            split=n_shared.astype(jnp.int32),
+            fragments=n_frag.astype(jnp.int32),
+            dt_invalid=bad.astype(jnp.int32),
         )
     return new_state, table, counts

@@ -18,7 +18,7 @@ then :func:`jaxtrack.metrics.clear_mot_jax` on the track tables, returning only 
 turns the counts into MOTA, IDF1, ID switches and velocity RMSE
 (:func:`jaxtrack.metrics.mot_summary`), pooled over the recordings.
 
-Perception reuse: when no swept key is one of :data:`jaxtrack.pipeline.PERCEPTION_FIELDS`
+Perception reuse: when no swept key is in the ``perception`` group of ``Params``
 (the params only perception reads), perception (deprojection, cuts, self-filter, clustering)
 runs once per frame — a jitted ``lax.map`` of :func:`jaxtrack.pipeline.perceive` in
 fixed-size frame chunks, giving stacked ``ClusterTable`` s — and the swept program
@@ -164,14 +164,14 @@ class SearchSpace:
 
 def _parse_key(key: str, base: Params, where: str):
     """``"q_diag[3:]"`` -> (field name, index or slice or None)."""
-    names = [f.name for f in dataclasses.fields(Params)]
+    names = list(Params.field_names())
     m = _KEY_RE.match(str(key))
     if not m or m.group(1) not in names:
         raise ConfigError(f"{where}params.{key}: unknown parameter; known Params fields: {names}")
     name, a, b = m.groups()
     if a is None:
         return name, None
-    shape = np.shape(getattr(base, name))
+    shape = np.shape(base.get(name))
     if len(shape) != 1:
         raise ConfigError(f"{where}params.{key}: {name} is a scalar; it cannot be indexed")
     if ":" in key:
@@ -344,10 +344,15 @@ def stack_params(plist: Sequence[Params]) -> Params:
     return jax.tree_util.tree_map(lambda *a: np.stack([np.asarray(x) for x in a]), *plist)
 
 
-def touches_perception(keys_or_fields) -> bool:
-    """True when any swept field is read by perception (``pipeline.PERCEPTION_FIELDS``)."""
+def perception_fields(keys_or_fields) -> list:
+    """The swept fields that perception reads (``Params.group_of(name) == "perception"``)."""
     f = {_KEY_RE.match(k).group(1) if _KEY_RE.match(k) else k for k in keys_or_fields}
-    return bool(f & set(pipeline.PERCEPTION_FIELDS))
+    return sorted(n for n in f if n in Params.field_names() and Params.group_of(n) == "perception")
+
+
+def touches_perception(keys_or_fields) -> bool:
+    """True when any swept field is read by perception (the ``perception`` group of Params)."""
+    return bool(perception_fields(keys_or_fields))
 
 
 # --------------------------------------------------------------------------------------
@@ -512,7 +517,7 @@ def toy_recording(frames: int = 90, seed: int = 0, fps: float = 45.0, points_per
 
 def _hypotheses(tracks, frame_ok):
     """The metrics module's counting rule (``hypothesis_mask`` defaults) in jnp, masked by frame."""
-    return (tracks.id >= 0) & (tracks.status != TRACK_EMPTY) & frame_ok[:, None]
+    return metrics.hypothesis_mask(tracks, xp=jnp) & frame_ok[:, None]
 
 
 def _score(tracks, mask, stamps, gt_pos, gt_valid, gt_vel, threshold, settle):
@@ -527,37 +532,35 @@ def _one_tracking(params, clusters, mask, stamps, gt_pos, gt_valid, gt_vel, *, c
     """One setting, one recording, perception given: scan of ``pipeline.track``."""
 
     def body(s, xs):
-        cl, st, m = xs
-        per = pipeline.Perception(cl, _zero_counts())
-        s2, out = pipeline.track(params, s, per, st, config=config)
+        (cl, vx), st, m = xs
+        s2, table, _ = pipeline.track(params, s, cl, st, config=config, voxels=vx)
         s2 = jax.tree_util.tree_map(lambda a, b: jnp.where(m, a, b), s2, s)
-        return s2, out.tracks
+        return s2, table
 
-    _, tracks = jax.lax.scan(body, TrackerState.init(config.max_tracks), (clusters, stamps, mask))
+    init = TrackerState.init(config.max_tracks, config.num_sources)
+    _, tracks = jax.lax.scan(body, init, (clusters, stamps, mask))
     return _score(tracks, mask, stamps, gt_pos, gt_valid, gt_vel, threshold, settle)
 
 
 def _one_full(params, frames, robot, mask, stamps, gt_pos, gt_valid, gt_vel, *, config, threshold, settle):
     """One setting, one recording: the fused step (``pipeline.run``)."""
-    _, out = pipeline.run(params, TrackerState.init(config.max_tracks), frames, config=config, robot=robot, mask=mask)
+    init = TrackerState.init(config.max_tracks, config.num_sources)
+    _, out = pipeline.run(params, init, frames, config=config, robot=robot, mask=mask)
     return _score(out.tracks, mask, stamps, gt_pos, gt_valid, gt_vel, threshold, settle)
 
 
-def _zero_counts():
-    z = jnp.zeros((), jnp.int32)
-    from .types import Counts
-
-    return Counts(*([z] * len(dataclasses.fields(Counts))))
-
-
 def _perceive_chunk(params, frames, robot, *, config):
-    return jax.lax.map(lambda fr: pipeline.perceive(params, fr, config=config, robot=robot).clusters, frames)
+    def one(fr):
+        per = pipeline.perceive(params, fr, config=config, robot=robot)
+        return per.clusters, per.voxels   # voxels: None unless config.split_merges
+
+    return jax.lax.map(one, frames)
 
 
 def perceive_recording(params: Params, rec: Recording, *, config: Config, robot=None, t: Optional[int] = None,
                        chunk: int = PERCEPTION_CHUNK, _cache: dict | None = None):
-    """Perception of every frame of ``rec`` (padded to ``t`` frames) -> stacked ClusterTable
-    (T, K, ...) as numpy. Jitted ``lax.map`` in chunks of ``chunk`` frames (one compilation)."""
+    """Perception of every frame of ``rec`` (padded to ``t`` frames) -> stacked
+    ``(ClusterTable (T, K, ...), VoxelTable (T, V) or None)`` as numpy. Jitted ``lax.map`` in chunks of ``chunk`` frames (one compilation)."""
     t = len(rec) if t is None else t
     cache = {} if _cache is None else _cache
     n = len(rec)
@@ -808,7 +811,7 @@ def sweep(recordings: Sequence[Recording], space: SearchSpace, *, config: Config
     use_track = (space.perception_reuse and can_reuse) if reuse is None else bool(reuse)
     if use_track and not can_reuse:
         raise ValueError(f"perception reuse requested but the space sweeps perception fields "
-                         f"{sorted(set(space.fields) & set(pipeline.PERCEPTION_FIELDS))}")
+                         f"{perception_fields(space.fields)}")
     timing: dict = {"perception_s": 0.0, "compile_s": 0.0, "sweep_s": 0.0, "chunks": []}
     mesh = _mesh(devices)
     S = len(space)
@@ -985,7 +988,7 @@ def single_run(rec: Recording, params: Params, *, config: Config, robot=None, re
     time and the run time (min over ``repeats``), for comparing a sweep's cost with."""
     config = _adapt_config(config, [rec])
     frames = jax.tree_util.tree_map(jnp.asarray, _frames(rec, len(rec), config.max_points))
-    st = TrackerState.init(config.max_tracks)
+    st = TrackerState.init(config.max_tracks, config.num_sources)
     f = jax.jit(lambda p, s, fr, rb: pipeline.run(p, s, fr, config=config, robot=rb))
     t = time.perf_counter()
     c = f.lower(params, st, frames, robot).compile()

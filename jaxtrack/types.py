@@ -33,6 +33,17 @@ __all__ = [
     "TRACK_EMPTY",
     "TRACK_TENTATIVE",
     "TRACK_CONFIRMED",
+    "TRACK_COASTING",
+    "STATUS_NAMES",
+    "GATING_MODES",
+    "pytree_dataclass",
+    "PerceptionParams",
+    "AssociationParams",
+    "FilterParams",
+    "LifeParams",
+    "VoxelTable",
+    "PerceptionCounts",
+    "TrackCounts",
     "Config",
     "Params",
     "Frame",
@@ -50,16 +61,27 @@ ASSIGNMENT_MODES = ("greedy", "paper")
 Q_MODELS = ("scaled", "cwna")
 VOLUME_MODES = ("voxels", "bbox", "moments")
 
+GATING_MODES = ("fixed", "mahalanobis")
+
 # Track status codes (Output.tracks.status)
 TRACK_EMPTY = 0
-TRACK_TENTATIVE = 1
-TRACK_CONFIRMED = 2
+TRACK_TENTATIVE = 1      # not yet min_hits matches
+TRACK_CONFIRMED = 2      # confirmed and updated by a measurement this frame
+TRACK_COASTING = 3       # confirmed, no measurement this frame: position predicted
+STATUS_NAMES = ("empty", "tentative", "confirmed", "coasting")
 
 
-def _pytree(cls=None, *, meta: tuple[str, ...] = ()):
-    """Register a dataclass as a pytree; fields named in ``meta`` are static aux data."""
+def pytree_dataclass(cls=None, *, meta: tuple[str, ...] = ()):
+    """Make ``cls`` a frozen dataclass registered as a JAX pytree.
+
+    Fields named in ``meta`` are static aux data (hashable, part of the compiled
+    signature); every other field is a pytree child (traced under ``jit``/``vmap``).
+    This is the one pytree idiom of the package: ``Params``, the frame, the state and
+    every table use it, and so should user extensions.
+    """
 
     def wrap(c):
+        c = dataclass(frozen=True)(c)
         names = [f.name for f in dataclasses.fields(c)]
         data = [n for n in names if n not in meta]
         return jax.tree_util.register_dataclass(c, data_fields=data, meta_fields=list(meta))
@@ -104,6 +126,14 @@ class Config:
       q_model: process noise model of the Kalman filter: ``"scaled"`` (the paper's
         diag(q_diag) per nominal period, scaled by dt/dt_nominal) or ``"cwna"`` (continuous
         white-noise acceleration, exactly composable over dropped frames); see kalman.py.
+      gating: ``"fixed"`` (the paper's gates: d_th1/d_th2 on the distance to
+        ``p(r) + v(r) T``, f_V, f_n) or ``"mahalanobis"`` (the Kalman prediction gated on
+        the innovation covariance, ``gate_chi2``, or on the overlap of the predicted and
+        the measured bounding boxes; no size gates); see associate.py.
+      split_merges: when one cluster is the best candidate of two or more confirmed tracks,
+        split its voxels between them by their predictions (every track keeps its
+        measurement through a merge), and fold unmatched clusters that only one track
+        admits into that track's measurement (fragments of one object); see tracks.py.
     """
 
     num_cameras: int = 4
@@ -120,8 +150,12 @@ class Config:
     volume_mode: str = "moments"
     point_labels: bool = False
     q_model: str = "scaled"
+    gating: str = "fixed"
+    split_merges: bool = False
 
     def __post_init__(self):
+        if self.gating not in GATING_MODES:
+            raise ValueError(f"config.gating must be one of {GATING_MODES}, got {self.gating!r}")
         if self.q_model not in Q_MODELS:
             raise ValueError(f"config.q_model must be one of {Q_MODELS}, got {self.q_model!r}")
         if self.assignment not in ASSIGNMENT_MODES:
@@ -155,6 +189,12 @@ class Config:
         return self.num_depth_points + self.max_points
 
     @property
+    def num_sources(self) -> int:
+        """Point sources the cluster table counts points of: each camera, plus the point
+        input when there is one (at least 1)."""
+        return max(1, self.num_cameras + (1 if self.max_points else 0))
+
+    @property
     def grid_max(self) -> tuple[float, float, float]:
         return tuple(o + s * self.voxel_size for o, s in zip(self.grid_origin, self.grid_shape))
 
@@ -175,22 +215,18 @@ def _i(v):
     return field(default_factory=lambda: jnp.asarray(v, jnp.int32))
 
 
-@_pytree
-@dataclass
-class Params:
-    """Every tunable threshold and coefficient, as traced arrays (vmap over any of them).
+class _ParamGroup:
+    """``replace`` for a parameter group, casting each value to its field's dtype."""
 
-    Defaults are the shipped defaults (``configs/default.yaml``); ``configs/paper.yaml``
-    holds exactly the paper's values.
+    def replace(self, **kw):
+        return dataclasses.replace(self, **{k: jnp.asarray(v, getattr(self, k).dtype) for k, v in kw.items()})
+
+
+@pytree_dataclass
+class PerceptionParams(_ParamGroup):
+    """What perception reads (deprojection cuts, self-filter, clustering).
 
     Attributes:
-      d_th1: gate (m) on the predicted distance when the track has a velocity (paper 0.075).
-      d_th2: gate (m) when the track has no velocity yet (paper 0.2).
-      f_V, f_n: relative gates on volume and point count: ``|V(c)-V(r)| < f_V*V(r)``.
-      dt_nominal: the camera period T_s (s); Q is given per T_s and scaled by dt/T_s.
-      q_diag: (6,) process noise per nominal period, [pos x3, vel x3] (paper 0.1 and 10).
-      r_diag: (3,) measurement noise of the centroid (paper 1, i.e. I_3 m^2).
-      p0_pos, p0_vel: initial state variances of a newborn track (m^2, (m/s)^2).
       range_min, range_max: valid depth range of the cameras (m), along the optical axis.
       crop_min, crop_max: (3,) workspace box in the base frame (the paper's ceiling cut is
         crop_max[2]; a floor or table is crop_min[2]).
@@ -198,20 +234,8 @@ class Params:
         ``sdf <= robot_margin`` are removed.
       robot_scale: scale of each link's geometry about its own frame, scalar or (L,).
       min_cluster_points: clusters with fewer points are noise (not tracked).
-      max_missed: a track survives this many consecutive frames without a match and dies at
-        the next miss.
-      min_hits: a track is confirmed after this many matched frames.
     """
 
-    d_th1: Array = _f(0.075)
-    d_th2: Array = _f(0.2)
-    f_V: Array = _f(0.2)
-    f_n: Array = _f(0.2)
-    dt_nominal: Array = _f(1.0 / 45.0)
-    q_diag: Array = _f([0.1, 0.1, 0.1, 10.0, 10.0, 10.0])
-    r_diag: Array = _f([1.0, 1.0, 1.0])
-    p0_pos: Array = _f(1.0)
-    p0_vel: Array = _f(100.0)
     range_min: Array = _f(0.1)
     range_max: Array = _f(4.0)
     crop_min: Array = _f([-2.0, -2.0, 0.02])
@@ -219,12 +243,143 @@ class Params:
     robot_margin: Array = _f(0.02)
     robot_scale: Array = _f(1.0)
     min_cluster_points: Array = _i(10)
-    max_missed: Array = _i(5)
+
+
+@pytree_dataclass
+class AssociationParams(_ParamGroup):
+    """Gates between a track's prediction and a cluster (see :mod:`jaxtrack.associate`).
+
+    Attributes:
+      d_th1: fixed gate (m) on the predicted distance when the track has a velocity (paper
+        0.075; ``gating: fixed``).
+      d_th2: fixed gate (m) when the track has no velocity yet (paper 0.2).
+      f_V, f_n: relative gates on volume and point count: ``|V(c)-V(r)| < f_V*V(r)``
+        (``gating: fixed`` only).
+      gate_chi2: ``gating: mahalanobis``: a cluster is admissible when the squared
+        Mahalanobis distance of its centroid under the innovation covariance
+        ``S = P_pos + R`` is below this (3 degrees of freedom: 11.34 is the 99 % and 16.27
+        the 99.9 % quantile), so the gate grows with a coasting or newborn track's
+        uncertainty and shrinks as it settles.
+      box_pad: ``gating: mahalanobis``: a cluster whose bounding box overlaps the track's
+        predicted box (its last box moved by the predicted displacement) grown by this
+        many metres is admissible too: the points of one object lie inside its extent
+        wherever the visible-surface centroid jumps (camera handovers, partial views).
+    """
+
+    d_th1: Array = _f(0.075)
+    d_th2: Array = _f(0.2)
+    f_V: Array = _f(0.2)
+    f_n: Array = _f(0.2)
+    gate_chi2: Array = _f(16.27)
+    box_pad: Array = _f(0.05)
+
+
+@pytree_dataclass
+class FilterParams(_ParamGroup):
+    """The constant-velocity Kalman filter (see :mod:`jaxtrack.kalman`).
+
+    Attributes:
+      dt_nominal: the camera period T_s (s); Q is given per T_s and scaled by dt/T_s.
+      q_diag: (6,) process noise per nominal period, [pos x3, vel x3] (paper 0.1 and 10).
+      r_diag: (3,) measurement noise of the centroid (paper 1, i.e. I_3 m^2).
+      p0_pos, p0_vel: initial state variances of a newborn track (m^2, (m/s)^2).
+      view_gain: how much of a measurement's jump is taken as a change of view rather
+        than motion when the cameras that see the object, or the number of its visible
+        points, change sharply (0 = never, the paper; see :func:`jaxtrack.tracks.view_change`).
+    """
+
+    dt_nominal: Array = _f(1.0 / 45.0)
+    q_diag: Array = _f([0.1, 0.1, 0.1, 10.0, 10.0, 10.0])
+    r_diag: Array = _f([1.0, 1.0, 1.0])
+    p0_pos: Array = _f(1.0)
+    p0_vel: Array = _f(100.0)
+    view_gain: Array = _f(0.0)
+
+
+@pytree_dataclass
+class LifeParams(_ParamGroup):
+    """Track management in time (see :mod:`jaxtrack.tracks`).
+
+    Attributes:
+      max_coast: a confirmed track without a measurement is predicted ("coasting") for at
+        most this many seconds, then deleted (the same behaviour at any frame rate).
+      max_coast_tentative: the same for a tentative track (not yet confirmed), usually
+        much shorter: a false cluster that is not seen again is dropped at once.
+      min_hits: a track is confirmed after this many matched frames.
+    """
+
+    max_coast: Array = _f(0.12)
+    max_coast_tentative: Array = _f(0.12)
     min_hits: Array = _i(3)
 
+
+PARAM_GROUPS: dict[str, type] = {
+    "perception": PerceptionParams,
+    "association": AssociationParams,
+    "filter": FilterParams,
+    "life": LifeParams,
+}
+_GROUP_OF: dict[str, str] = {f.name: g for g, c in PARAM_GROUPS.items() for f in dataclasses.fields(c)}
+
+
+@pytree_dataclass
+class Params:
+    """Every tunable threshold and coefficient, as traced arrays (vmap over any of them),
+    grouped by the stage that reads it.
+
+    Defaults are the paper's method with jaxtrack's capacities; ``configs/default.yaml``
+    holds the shipped defaults and ``configs/paper.yaml`` exactly the paper's values. The
+    YAML files and search spaces use the flat field names (``d_th1``, ``r_diag``, ...):
+    :meth:`field_names`, :meth:`group_of`, :meth:`get`, :meth:`flat`, :meth:`from_flat`
+    and :meth:`replace` work on those names.
+
+    Attributes:
+      perception: :class:`PerceptionParams` (only ``pipeline.perceive`` reads it, so a sweep
+        that leaves it alone runs perception once per frame).
+      association: :class:`AssociationParams`.
+      filter: :class:`FilterParams`.
+      life: :class:`LifeParams`.
+    """
+
+    perception: PerceptionParams = field(default_factory=PerceptionParams)
+    association: AssociationParams = field(default_factory=AssociationParams)
+    filter: FilterParams = field(default_factory=FilterParams)
+    life: LifeParams = field(default_factory=LifeParams)
+
+    @staticmethod
+    def field_names() -> tuple[str, ...]:
+        """The flat parameter names, group by group."""
+        return tuple(_GROUP_OF)
+
+    @staticmethod
+    def group_of(name: str) -> str:
+        """The group (``perception``, ``association``, ``filter``, ``life``) of a flat name."""
+        try:
+            return _GROUP_OF[name]
+        except KeyError:
+            raise KeyError(f"unknown parameter {name!r}; known: {sorted(_GROUP_OF)}") from None
+
+    def get(self, name: str) -> Array:
+        """The value of a flat parameter name."""
+        return getattr(getattr(self, self.group_of(name)), name)
+
+    def flat(self) -> dict[str, Array]:
+        """``{flat name: value}`` for every parameter."""
+        return {n: self.get(n) for n in _GROUP_OF}
+
+    @classmethod
+    def from_flat(cls, values: dict, base: "Params | None" = None) -> "Params":
+        """Params from ``{flat name: value}``; missing names keep ``base`` (default Params())."""
+        return (cls() if base is None else base).replace(**values)
+
     def replace(self, **kw) -> "Params":
-        kw = {k: jnp.asarray(v, getattr(self, k).dtype) for k, v in kw.items()}
-        return dataclasses.replace(self, **kw)
+        """A copy with flat-named parameters replaced (cast to each field's dtype)."""
+        groups: dict[str, dict] = {}
+        for k, v in kw.items():
+            g = self.group_of(k)
+            groups.setdefault(g, {})[k] = jnp.asarray(v, self.get(k).dtype)
+        return dataclasses.replace(self, **{g: dataclasses.replace(getattr(self, g), **vals)
+                                           for g, vals in groups.items()})
 
 
 # --------------------------------------------------------------------------------------
@@ -232,8 +387,7 @@ class Params:
 # --------------------------------------------------------------------------------------
 
 
-@_pytree
-@dataclass
+@pytree_dataclass
 class Frame:
     """One tick of input. Depth images, a point cloud, or both (concatenated in the step).
 
@@ -265,8 +419,7 @@ class Frame:
 # --------------------------------------------------------------------------------------
 
 
-@_pytree
-@dataclass
+@pytree_dataclass
 class Shapes:
     """World-frame analytic solids, padded per kind; the common currency of the robot
     model (``jaxtrack.robot.robot_shapes``), the signed-distance code and the simulator.
@@ -323,8 +476,7 @@ class Shapes:
 # --------------------------------------------------------------------------------------
 
 
-@_pytree
-@dataclass
+@pytree_dataclass
 class ClusterTable:
     """K cluster slots, largest (most points) first.
 
@@ -336,6 +488,8 @@ class ClusterTable:
       bbox_min, bbox_max (K,3): axis-aligned bounds of the points.
       robot_distance (K,): minimum signed distance of the cluster's points to the robot
         surface (inf where no robot).
+      camera_points (K,S) int32: the cluster's points per source (camera c is source c;
+        the point input is source ``num_cameras``), ``S = Config.num_sources``.
       valid (K,) bool.
     """
 
@@ -346,22 +500,45 @@ class ClusterTable:
     bbox_min: Float[Array, "K 3"]
     bbox_max: Float[Array, "K 3"]
     robot_distance: Float[Array, "K"]
+    camera_points: Int[Array, "K S"]
     valid: Bool[Array, "K"]
 
 
-@_pytree
-@dataclass
+@pytree_dataclass
+class VoxelTable:
+    """The occupied voxels of one frame (V = ``Config.max_voxels`` slots).
+
+    Attributes:
+      cell (V,) int32: linear grid cell ``i + gx*(j + gy*k)``.
+      count (V,) int32: points in the voxel (0 for unused slots and voxels in no cluster).
+      cluster (V,) int32: cluster slot of the voxel, -1 for none.
+    """
+
+    cell: Int[Array, "V"]
+    count: Int[Array, "V"]
+    cluster: Int[Array, "V"]
+
+
+@pytree_dataclass
 class TrackerState:
     """The filter's memory across frames: M track slots plus counters.
 
+    No absolute time is kept per track: only elapsed seconds, so float32 precision does
+    not degrade with the recording's length (``last_stamp`` is the one stamp; the host may
+    re-anchor it).
+
     Attributes:
       x (M,6): state [p; v]; P (M,6,6): covariance.
-      z_last (M,3): centroid of the last matched cluster (the paper's p(r));
-      last_match_stamp (M,): stamp (s) of that match. Gating predicts
-        p(r) + v(r) * (stamp - last_match_stamp), the corrected Algorithm 1 distance.
-      volume (M,), n_points (M,) int32: the last matched cluster's V and n.
+      z_last (M,3): centroid of the last measurement (the paper's p(r)).
+      since_update (M,): seconds since that measurement. The fixed gates predict
+        ``p(r) + v(r) * since_update`` (the corrected Algorithm 1 distance).
+      volume (M,), n_points (M,) int32: the last measurement's V and n.
+      box_lo, box_hi (M,3): the last measurement's bounding box relative to its centroid
+        (``bbox_min - centroid <= 0 <= bbox_max - centroid``): the track's extent.
+      view (M,S): the fraction of the last measurement's points per source camera.
       id (M,) int32: unique id, -1 for an empty slot; never reused within a run.
-      age (M,) int32: frames since birth; hits: matched frames; missed: consecutive misses.
+      age (M,) int32: frames since birth; hits: frames with a measurement; missed:
+        consecutive frames without one.
       alive (M,) bool; has_velocity (M,) bool (true after the second observation).
       next_id () int32; frame_index () int32; last_stamp () float32 (seconds).
     """
@@ -369,9 +546,12 @@ class TrackerState:
     x: Float[Array, "M 6"]
     P: Float[Array, "M 6 6"]
     z_last: Float[Array, "M 3"]
-    last_match_stamp: Float[Array, "M"]
+    since_update: Float[Array, "M"]
     volume: Float[Array, "M"]
     n_points: Int[Array, "M"]
+    box_lo: Float[Array, "M 3"]
+    box_hi: Float[Array, "M 3"]
+    view: Float[Array, "M S"]
     id: Int[Array, "M"]
     age: Int[Array, "M"]
     hits: Int[Array, "M"]
@@ -383,15 +563,19 @@ class TrackerState:
     last_stamp: Float[Array, ""]
 
     @staticmethod
-    def init(max_tracks: int) -> "TrackerState":
-        m = int(max_tracks)
+    def init(max_tracks: int, num_sources: int = 1) -> "TrackerState":
+        m, s = int(max_tracks), int(num_sources)
+        z3 = jnp.zeros((m, 3), jnp.float32)
         return TrackerState(
             x=jnp.zeros((m, 6), jnp.float32),
             P=jnp.tile(jnp.eye(6, dtype=jnp.float32), (m, 1, 1)),
-            z_last=jnp.zeros((m, 3), jnp.float32),
-            last_match_stamp=jnp.zeros((m,), jnp.float32),
+            z_last=z3,
+            since_update=jnp.zeros((m,), jnp.float32),
             volume=jnp.zeros((m,), jnp.float32),
             n_points=jnp.zeros((m,), jnp.int32),
+            box_lo=z3,
+            box_hi=z3,
+            view=jnp.zeros((m, s), jnp.float32),
             id=jnp.full((m,), -1, jnp.int32),
             age=jnp.zeros((m,), jnp.int32),
             hits=jnp.zeros((m,), jnp.int32),
@@ -404,17 +588,20 @@ class TrackerState:
         )
 
 
-@_pytree
-@dataclass
+@pytree_dataclass
 class TrackTable:
     """Per-track output after the frame's update (M slots).
 
     Attributes:
-      id (M,) int32 (-1 empty), status (M,) int32 (TRACK_EMPTY/TENTATIVE/CONFIRMED),
+      id (M,) int32 (-1 empty), status (M,) int32 (``TRACK_EMPTY``, ``TRACK_TENTATIVE``,
+      ``TRACK_CONFIRMED`` = confirmed and measured this frame, ``TRACK_COASTING`` =
+      confirmed, predicted without a measurement this frame; names in ``STATUS_NAMES``),
       position (M,3), velocity (M,3), velocity_valid (M,) bool,
       position_std (M,3), velocity_std (M,3): sqrt of the covariance diagonal,
       n_points (M,) int32, volume (M,), age, hits, missed (M,) int32,
-      cluster (M,) int32: index of the matched cluster slot this frame, -1 if none,
+      time_since_update (M,) float32 seconds since the last measurement (0 when measured),
+      cluster (M,) int32: index of the cluster slot that measured the track this frame
+        (the largest one when fragments were merged or a cluster was split), -1 if none,
       robot_distance (M,): min distance of the matched cluster to the robot (inf if none).
     """
 
@@ -430,22 +617,20 @@ class TrackTable:
     age: Int[Array, "M"]
     hits: Int[Array, "M"]
     missed: Int[Array, "M"]
+    time_since_update: Float[Array, "M"]
     cluster: Int[Array, "M"]
     robot_distance: Float[Array, "M"]
 
 
-@_pytree
-@dataclass
-class Counts:
-    """How many points / clusters / tracks each stage took and dropped, this frame.
+@pytree_dataclass
+class PerceptionCounts:
+    """What perception took and dropped this frame (int32 scalars).
 
-    Points: points_in (all pixel + point slots offered), invalid (0/NaN/inf or masked
-    camera/point), out_of_range (outside [range_min, range_max]), outside_crop,
-    on_robot, outside_grid, clustered (points in a valid cluster), noise (points in
-    clusters below min_cluster_points), voxels_dropped (points whose voxel did not fit
-    max_voxels). Clusters: clusters (valid clusters found), clusters_dropped (valid
-    clusters beyond K). Tracks: tracks_alive, tracks_born, tracks_died, tracks_dropped
-    (unmatched clusters that found no free slot), matched.
+    points_in (all pixel + point slots offered), invalid (0/NaN/inf or masked camera/point),
+    out_of_range (outside [range_min, range_max]), outside_crop, on_robot, outside_grid,
+    clustered (points in a valid cluster), noise (points in clusters below
+    min_cluster_points), voxels_dropped (points whose voxel did not fit max_voxels),
+    clusters (valid clusters found), clusters_dropped (valid clusters beyond K).
     """
 
     points_in: Int[Array, ""]
@@ -459,18 +644,58 @@ class Counts:
     voxels_dropped: Int[Array, ""]
     clusters: Int[Array, ""]
     clusters_dropped: Int[Array, ""]
+
+
+@pytree_dataclass
+class TrackCounts:
+    """What tracking did this frame (int32 scalars).
+
+    tracks_alive (after the frame), tracks_born, tracks_died, tracks_dropped (unmatched
+    clusters that found no free slot), matched (tracks updated by a measurement),
+    coasting (confirmed tracks predicted without one), split (clusters shared by two or
+    more confirmed tracks and split between them), fragments (clusters folded into the
+    one track that admitted them), dt_invalid (1 when the frame's stamp was not finite
+    or went backwards: the step then predicts over dt = 0).
+    """
+
     tracks_alive: Int[Array, ""]
     tracks_born: Int[Array, ""]
     tracks_died: Int[Array, ""]
     tracks_dropped: Int[Array, ""]
     matched: Int[Array, ""]
+    coasting: Int[Array, ""]
+    split: Int[Array, ""]
+    fragments: Int[Array, ""]
+    dt_invalid: Int[Array, ""]
+
+
+@pytree_dataclass
+class Counts:
+    """Per-frame counts of every stage: ``perception`` (:class:`PerceptionCounts`) and
+    ``tracks`` (:class:`TrackCounts`). Their fields read directly too
+    (``counts.on_robot``, ``counts.tracks_born``); :meth:`as_dict` is the flat form."""
+
+    perception: PerceptionCounts
+    tracks: TrackCounts
+
+    def __getattr__(self, name):
+        # Only called when normal lookup fails: forward flat names to the groups.
+        if name in ("perception", "tracks") or name.startswith("__"):
+            raise AttributeError(name)
+        for part in (object.__getattribute__(self, "perception"), object.__getattribute__(self, "tracks")):
+            if name in {f.name for f in dataclasses.fields(part)}:
+                return getattr(part, name)
+        raise AttributeError(f"Counts has no field {name!r}")
+
+    @staticmethod
+    def field_names() -> tuple[str, ...]:
+        return tuple(f.name for c in (PerceptionCounts, TrackCounts) for f in dataclasses.fields(c))
 
     def as_dict(self) -> dict[str, int]:
-        return {f.name: int(np.asarray(getattr(self, f.name))) for f in dataclasses.fields(self)}
+        return {n: int(np.asarray(getattr(self, n))) for n in self.field_names()}
 
 
-@_pytree
-@dataclass
+@pytree_dataclass
 class Output:
     """What one step returns besides the new state.
 

@@ -31,6 +31,7 @@ def clusters_of(centroid, n_points, volume, valid, robot_distance=None):
         bbox_min=jnp.asarray(centroid - 0.05),
         bbox_max=jnp.asarray(centroid + 0.05),
         robot_distance=jnp.full((k,), jnp.inf) if robot_distance is None else jnp.asarray(robot_distance, jnp.float32),
+        camera_points=jnp.asarray(n_points, jnp.int32)[:, None],
         valid=jnp.asarray(valid, bool),
     )
 
@@ -121,7 +122,7 @@ def _arrays(tracks, clusters):
 def jit_associate():
     def f(tr, table, params, mode):
         pred = associate.gating_position(tr["p"], tr["v"], tr["has_v"], tr["T"])
-        dist, gate = associate.gate_matrices(pred, tr["has_v"], tr["V"], tr["n"], tr["alive"], table, params)
+        dist, gate = associate.gate_matrices(pred, tr["has_v"], tr["V"], tr["n"], tr["alive"], table, params.association)
         tc, used = associate.assign(dist, gate, mode)
         return dist, gate, tc, used
 
@@ -306,6 +307,6 @@ def test_gate_matrices_shape_errors_name_the_argument():
     table = clusters_of(np.zeros((K, 3)), np.full(K, 30), np.full(K, 1e-3), np.ones(K, bool))
     args = [tr["p"], tr["has_v"], tr["V"], tr["n"], tr["alive"]]
     with pytest.raises(ValueError, match=r"track_volume must have shape \(6,\)"):
-        associate.gate_matrices(*args[:2], tr["V"][:3], *args[3:], table, Params())
+        associate.gate_matrices(*args[:2], tr["V"][:3], *args[3:], table, Params().association)
     with pytest.raises(ValueError, match=r"pred_pos must have shape \(6, 3\)"):
-        associate.gate_matrices(tr["p"][:, :2], *args[1:], table, Params())
+        associate.gate_matrices(tr["p"][:, :2], *args[1:], table, Params().association)

@@ -1,5 +1,3 @@
-import dataclasses
-
 import jax
 import numpy as np
 import pytest
@@ -12,20 +10,20 @@ def test_paper_yaml_holds_the_papers_values():
     s = load_config("paper")
     p = s.params
     assert s.config.assignment == "paper"
-    assert float(p.d_th1) == pytest.approx(0.075)
-    assert float(p.d_th2) == pytest.approx(0.2)
-    assert float(p.f_V) == pytest.approx(0.2) and float(p.f_n) == pytest.approx(0.2)
-    np.testing.assert_allclose(p.q_diag, [0.1, 0.1, 0.1, 10, 10, 10])
-    np.testing.assert_allclose(p.r_diag, [1, 1, 1])
-    assert float(p.dt_nominal) == pytest.approx(1 / 45, rel=1e-6)
+    assert float(p.get("d_th1")) == pytest.approx(0.075)
+    assert float(p.get("d_th2")) == pytest.approx(0.2)
+    assert float(p.get("f_V")) == pytest.approx(0.2) and float(p.get("f_n")) == pytest.approx(0.2)
+    np.testing.assert_allclose(p.get("q_diag"), [0.1, 0.1, 0.1, 10, 10, 10])
+    np.testing.assert_allclose(p.get("r_diag"), [1, 1, 1])
+    assert float(p.get("dt_nominal")) == pytest.approx(1 / 45, rel=1e-6)
     assert s.robot == "robolink_rl_dp5"
 
 
 def test_default_yaml_matches_code_defaults():
     s = load_config("default")
     assert s.config == Config()
-    for f in dataclasses.fields(Params):
-        np.testing.assert_allclose(np.asarray(getattr(s.params, f.name)), np.asarray(getattr(Params(), f.name)), err_msg=f.name)
+    for name in Params.field_names():
+        np.testing.assert_allclose(np.asarray(s.params.get(name)), np.asarray(Params().get(name)), err_msg=name)
 
 
 @pytest.mark.parametrize(
@@ -58,7 +56,7 @@ def test_roundtrip_and_params_are_a_vmappable_pytree(tmp_path):
     for a, b in zip(leaves1, leaves2):
         np.testing.assert_allclose(a, b)
     batched = jax.tree_util.tree_map(lambda x: np.stack([x] * 3), s.params)
-    out = jax.vmap(lambda p: p.d_th1 * 2)(batched)
+    out = jax.vmap(lambda p: p.get("d_th1") * 2)(batched)
     assert out.shape == (3,)
 
 
@@ -67,5 +65,5 @@ def test_base_inheritance(tmp_path):
     path.write_text("base: paper\nparams:\n  d_th1: 0.1\n")
     s = load_config(path)
     assert s.config.assignment == "paper"
-    assert float(s.params.d_th1) == pytest.approx(0.1)
-    assert float(s.params.d_th2) == pytest.approx(0.2)
+    assert float(s.params.get("d_th1")) == pytest.approx(0.1)
+    assert float(s.params.get("d_th2")) == pytest.approx(0.2)

@@ -19,7 +19,7 @@ from jaxtrack import io as jio
 from jaxtrack.cameras import deproject_numpy, look_at
 from jaxtrack.io import ros2
 from jaxtrack.io.writer import McapOut
-from jaxtrack.types import (TRACK_CONFIRMED, TRACK_TENTATIVE, ClusterTable, Counts, GroundTruth, Output,
+from jaxtrack.types import (TRACK_CONFIRMED, TRACK_TENTATIVE, ClusterTable, Counts, GroundTruth, Output, PerceptionCounts, TrackCounts,
                             Recording, TrackTable)
 
 from conftest import REPO, shared_path
@@ -449,13 +449,15 @@ def _output(m=4, k=3, stamp=0.5, seed=0):
         position_std=np.ones((m, 3), np.float32), velocity_std=np.ones((m, 3), np.float32),
         n_points=np.array([100, 0, 20, 5], np.int32), volume=np.array([0.002, 0, 0.0005, 0.0001], np.float32),
         age=np.array([10, 0, 1, 4], np.int32), hits=np.array([9, 0, 1, 4], np.int32), missed=np.zeros(m, np.int32),
-        cluster=np.array([0, -1, -1, 2], np.int32), robot_distance=np.array([0.3, np.inf, np.inf, 0.1], np.float32))
+        time_since_update=np.zeros(m, np.float32), cluster=np.array([0, -1, -1, 2], np.int32), robot_distance=np.array([0.3, np.inf, np.inf, 0.1], np.float32))
     lo = rng.normal(size=(k, 3)).astype(np.float32)
     clusters = ClusterTable(centroid=lo + 0.05, n_points=np.array([100, 50, 5], np.int32),
                             n_voxels=np.array([9, 4, 1], np.int32), volume=np.full(k, 0.001, np.float32),
                             bbox_min=lo, bbox_max=lo + 0.1, robot_distance=np.full(k, 0.2, np.float32),
-                            valid=np.array([True, True, True]))
-    counts = Counts(**{f: np.int32(i) for i, f in enumerate(Counts.__dataclass_fields__)})
+                            camera_points=np.array([[100], [50], [5]], np.int32), valid=np.array([True, True, True]))
+    vals = {f: np.int32(i) for i, f in enumerate(Counts.field_names())}
+    counts = Counts(PerceptionCounts(**{f: vals[f] for f in PerceptionCounts.__dataclass_fields__}),
+                    TrackCounts(**{f: vals[f] for f in TrackCounts.__dataclass_fields__}))
     return Output(stamp=np.float32(stamp), tracks=tracks, clusters=clusters, counts=counts)
 
 
@@ -477,7 +479,7 @@ def test_track_writer_json_schema_and_scene(tmp_path):
         assert obj["stamp_ns"] == START_NS + round(float(np.float32(i / 45)) * 1e9) == m.log_time
         assert [t["id"] for t in obj["tracks"]] == [3, 7, 8]  # only alive tracks
         assert obj["tracks"][0]["status"] == "confirmed" and obj["tracks"][1]["min_robot_distance"] is None
-        assert obj["counts"]["points_in"] == 0 and obj["counts"]["matched"] == len(Counts.__dataclass_fields__) - 1
+        assert obj["counts"]["points_in"] == 0 and obj["counts"]["matched"] == Counts.field_names().index("matched")
     scenes = _messages(p, jio.writer.SCENE_TOPIC)
     assert scenes[0][0].name == "foxglove.SceneUpdate" and scenes[0][0].encoding == "jsonschema"
     sch = json.loads(scenes[0][0].data)

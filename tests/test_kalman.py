@@ -21,7 +21,7 @@ ROBOT_TOL_X64 = 1e-5
 ROBOT_REL_TOL_F32 = 2e-5
 
 M = 16
-PARAMS = Params()
+PARAMS = Params().filter   # the filter reads only its parameter group
 
 
 def _random_batch(seed, m=M):

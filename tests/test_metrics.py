@@ -224,14 +224,14 @@ def _scripted_recording(T=90, dt=1 / 45):
     z = lambda shape, dtype=np.float32: np.zeros(shape, dtype)  # noqa: E731
     tracks = TrackTable(**tt, position_std=z((T, M, 3)), velocity_std=z((T, M, 3)), n_points=z((T, M), np.int32),
                         volume=z((T, M)), age=z((T, M), np.int32), hits=z((T, M), np.int32),
-                        cluster=np.full((T, M), -1, np.int32), robot_distance=np.full((T, M), np.inf, np.float32))
+                        time_since_update=z((T, M)), cluster=np.full((T, M), -1, np.int32), robot_distance=np.full((T, M), np.inf, np.float32))
     return truth, tracks, stamps
 
 
 def test_evaluate_scripted_recording_and_agrees_with_jax_path():
     truth, tracks, stamps = _scripted_recording()
     T = len(stamps)
-    r = evaluate(truth, tracks, stamps, settle=1.0)
+    r = evaluate(truth, tracks, stamps, settle=1.0, include_tentative=True)
     assert r["num_objects"] == 2 * T
     assert r["num_misses"] == 30          # object 1 before its track exists
     assert r["num_false_positives"] == 5  # the tentative ghost
@@ -249,7 +249,8 @@ def test_evaluate_scripted_recording_and_agrees_with_jax_path():
     rc = evaluate(truth, tracks, stamps, include_tentative=False)
     assert rc["num_false_positives"] == 0 and rc["num_misses"] == 30 + 2 + 2
     # the jittable path on the same inputs
-    j = mot_summary(CLEAR(**clear_mot_inputs(truth, tracks), stamps=stamps, settle=1.0, id_capacity=8))
+    j = mot_summary(CLEAR(**clear_mot_inputs(truth, tracks, include_tentative=True), stamps=stamps, settle=1.0,
+                          id_capacity=8))
     for k in COUNT_KEYS + ("mota", "idf1"):
         assert abs(float(j[k]) - r[k]) < SCORE_TOL, k
     assert abs(float(j["velocity_rmse"]) - r["velocity_rmse"]) < 1e-5

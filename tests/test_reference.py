@@ -287,14 +287,14 @@ def test_reference_filter_equals_filterpy(blob_run):
     p = Params()
     kf = KalmanFilter(dim_x=6, dim_z=3)
     kf.H = np.hstack([np.eye(3), np.zeros((3, 3))])
-    kf.R = np.diag(np.asarray(p.r_diag, np.float64))
+    kf.R = np.diag(np.asarray(p.get("r_diag"), np.float64))
     kf.x = np.concatenate([res[0]["clusters"]["centroids"][0], np.zeros(3)])
-    kf.P = np.diag([float(p.p0_pos)] * 3 + [float(p.p0_vel)] * 3)
+    kf.P = np.diag([float(p.get("p0_pos"))] * 3 + [float(p.get("p0_vel"))] * 3)
     for r0, r in zip(res[:-1], res[1:]):
         dt = r["stamp"] - r0["stamp"]
         kf.F = np.eye(6)
         kf.F[:3, 3:] = dt * np.eye(3)
-        kf.Q = np.diag(np.asarray(p.q_diag, np.float64)) * dt / float(p.dt_nominal)
+        kf.Q = np.diag(np.asarray(p.get("q_diag"), np.float64)) * dt / float(p.get("dt_nominal"))
         kf.predict()
         kf.update(r["clusters"]["centroids"][0])
         np.testing.assert_allclose(r["tracks"]["positions"][0], kf.x[:3], atol=KF_TOL)
@@ -311,15 +311,16 @@ def test_reference_scores_perfectly_against_ground_truth(blob_run):
                         n_visible=np.full((T, 2), 300), present=np.ones((T, 2), bool))
     table = stack_track_tables(res, cfg.max_tracks)
     assert table.id.shape == (T, cfg.max_tracks)
-    r = evaluate(truth, table, stamps, settle=0.5)
+    # the paper's convention: every registered cluster counts from its first frame
+    r = evaluate(truth, table, stamps, settle=0.5, include_tentative=True)
     assert (r["mota"], r["idf1"], r["num_switches"], r["num_false_positives"]) == (1.0, 1.0, 0, 0)
     assert r["velocity_rmse"] < VEL_TOL
 
 
 def test_reference_life_cycle_death_and_new_ids():
-    """A blob hidden for max_missed frames keeps its track; hidden one frame longer, the
-    track dies and the blob comes back under a new id."""
-    p = Params().replace(max_missed=3)
+    """A blob hidden for 3 frames (max_coast = 3.5 periods) keeps its track; hidden one frame
+    longer, the track dies and the blob comes back under a new id."""
+    p = Params().replace(max_coast=3.5 * DT, max_coast_tentative=3.5 * DT)
     blob = [BLOBS[0]]
     for hidden, same_id in ((3, True), (4, False)):
         ref = ReferenceTracker(_config(), p)
@@ -425,6 +426,7 @@ def _cluster_table(cl, K):
         n_voxels=jnp.asarray(pad(cl["n_voxels"], 0, np.int32)), volume=jnp.asarray(pad(cl["V"])),
         bbox_min=jnp.asarray(pad(cl["bbox_min"])), bbox_max=jnp.asarray(pad(cl["bbox_max"])),
         robot_distance=jnp.asarray(pad(cl["robot_distance"], np.inf)),
+        camera_points=jnp.asarray(pad(cl["n"], 0, np.int32))[:, None],
         valid=jnp.asarray(np.arange(K) < n))
 
 
@@ -444,7 +446,7 @@ def test_fused_track_stage_reproduces_reference(mode):
     res = ref.run([_frame(i * DT) for i in range(30)])
     table = stack_track_tables(res, cfg.max_tracks)
     assert table.id.max() >= 3   # the scene does exercise deaths and births
-    step = jax.jit(lambda s, c, t: tracks.step(p, s, c, t, mode=mode))
+    step = jax.jit(lambda s, c, t: tracks.step(p, s, c, t, cfg))
     state = TrackerState.init(cfg.max_tracks)
     for t, r in enumerate(res):
         state, out, _ = step(state, _cluster_table(r["clusters"], cfg.max_clusters), np.float32(r["stamp"]))

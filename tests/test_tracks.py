@@ -5,9 +5,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxtrack import ClusterTable, Params, TrackerState
+from jaxtrack import ClusterTable, Config, Params, TrackerState
 from jaxtrack import kalman, tracks
-from jaxtrack.types import TRACK_CONFIRMED, TRACK_EMPTY, TRACK_TENTATIVE
+from jaxtrack.types import TRACK_COASTING, TRACK_CONFIRMED, TRACK_EMPTY, TRACK_TENTATIVE
 
 M, K = 4, 8
 T_S = 1.0 / 45.0
@@ -18,6 +18,16 @@ KF_TOL = 1e-5  # the step's filter vs the kalman module called by hand
 # A filter that believes its centroids (small R, small position noise): velocities are
 # accurate after two frames, so prediction-dependent gating can be tested sharply.
 SHARP = Params().replace(r_diag=[1e-4] * 3, p0_pos=1e-4, q_diag=[1e-6] * 3 + [1e-2] * 3)
+
+
+def cfg(mode="greedy", **kw):
+    """The static config of these tests: M tracks, K clusters, one point source."""
+    return Config(num_cameras=0, max_points=1, max_tracks=M, max_clusters=K, assignment=mode, **kw)
+
+
+def coast(frames):
+    """max_coast / max_coast_tentative that let a track survive ``frames`` missed frames."""
+    return dict(max_coast=(frames + 0.5) * T_S, max_coast_tentative=(frames + 0.5) * T_S)
 
 
 def table(objects, k=K):
@@ -35,12 +45,13 @@ def table(objects, k=K):
     return ClusterTable(
         centroid=jnp.asarray(cent), n_points=jnp.asarray(n), n_voxels=jnp.asarray(n),
         volume=jnp.asarray(n * 1e-4, jnp.float32), bbox_min=jnp.asarray(cent - 0.05),
-        bbox_max=jnp.asarray(cent + 0.05), robot_distance=jnp.asarray(rd), valid=jnp.asarray(valid))
+        bbox_max=jnp.asarray(cent + 0.05), robot_distance=jnp.asarray(rd), camera_points=jnp.asarray(n[:, None]),
+        valid=jnp.asarray(valid))
 
 
 @pytest.fixture(scope="module")
 def jstep():
-    return jax.jit(tracks.step, static_argnames=("mode", "q_model"))
+    return jax.jit(tracks.step, static_argnames=("config",))
 
 
 def run(jstep, frames, params=Params(), mode="greedy", m=M):
@@ -48,13 +59,14 @@ def run(jstep, frames, params=Params(), mode="greedy", m=M):
     s = TrackerState.init(m)
     out = []
     for stamp, objs in frames:
-        s, tab, cnt = jstep(params, s, table(objs), np.float32(stamp), mode)
+        s, tab, cnt = jstep(params, s, table(objs), np.float32(stamp), cfg(mode))
         out.append((s, tab, cnt))
     return out
 
 
 def counts(c):
-    return {k: int(v) for k, v in vars(c).items()}
+    keys = ("tracks_alive", "tracks_born", "tracks_died", "tracks_dropped", "matched")
+    return {k: int(getattr(c, k)) for k in keys}
 
 
 def test_birth_on_first_frame(jstep):
@@ -68,8 +80,8 @@ def test_birth_on_first_frame(jstep):
     np.testing.assert_allclose(tab.position[:3], [[1, 0, 1], [0, 0, 1], [0, 1, 1]])
     np.testing.assert_array_equal(tab.velocity, np.zeros((M, 3)))
     np.testing.assert_array_equal(tab.velocity_valid, [False] * 4)
-    np.testing.assert_allclose(tab.position_std[:3], np.sqrt(p.p0_pos) * np.ones((3, 3)), rtol=KF_TOL)
-    np.testing.assert_allclose(tab.velocity_std[:3], np.sqrt(p.p0_vel) * np.ones((3, 3)), rtol=KF_TOL)
+    np.testing.assert_allclose(tab.position_std[:3], np.sqrt(p.get("p0_pos")) * np.ones((3, 3)), rtol=KF_TOL)
+    np.testing.assert_allclose(tab.velocity_std[:3], np.sqrt(p.get("p0_vel")) * np.ones((3, 3)), rtol=KF_TOL)
     np.testing.assert_array_equal(tab.n_points, [80, 50, 30, 0])
     np.testing.assert_allclose(tab.robot_distance, [0.1, 0.3, np.inf, np.inf], rtol=KF_TOL)
     np.testing.assert_array_equal(tab.hits, [1, 1, 1, 0])
@@ -88,25 +100,25 @@ def test_velocity_after_second_observation_confirmation_and_filter(jstep):
     assert [int(t.age[0]) for t in tabs] == [0, 1, 2, 3, 4]
     assert all(int(t.id[0]) == 0 and int(t.cluster[0]) == 0 for t in tabs)
     # The step's filter is the kalman module's: init, then predict/update each frame.
-    x, P = kalman.init_state(jnp.asarray(frames[0][1][0][0], jnp.float32)[None], SHARP)
+    x, P = kalman.init_state(jnp.asarray(frames[0][1][0][0], jnp.float32)[None], SHARP.filter)
     for stamp, objs in frames[1:]:
-        x, P = kalman.predict(x, P, T_S, SHARP)
-        x, P = kalman.update(x, P, jnp.asarray(objs[0][0], jnp.float32)[None], jnp.ones(1, bool), SHARP)
+        x, P = kalman.predict(x, P, T_S, SHARP.filter)
+        x, P = kalman.update(x, P, jnp.asarray(objs[0][0], jnp.float32)[None], jnp.ones(1, bool), SHARP.filter)
     np.testing.assert_allclose(out[-1][0].x[0], x[0], rtol=KF_TOL, atol=KF_TOL)
     np.testing.assert_allclose(out[-1][0].P[0], P[0], rtol=KF_TOL, atol=KF_TOL)
     np.testing.assert_allclose(tabs[-1].velocity[0], v, atol=0.02)
     np.testing.assert_allclose(tabs[-1].velocity_std[0], np.sqrt(np.diag(P[0]))[3:], rtol=KF_TOL)
 
 
-def test_death_after_max_missed_and_ids_never_reused(jstep):
-    p = Params().replace(max_missed=2)
+def test_death_after_max_coast_and_ids_never_reused(jstep):
+    p = Params().replace(**coast(2))
     obj = [([0.0, 0.0, 1.0], 40)]
     frames = [(0.0, obj), (T_S, []), (2 * T_S, []), (3 * T_S, []), (4 * T_S, obj), (5 * T_S, obj)]
     out = run(jstep, frames, p)
     ids = [int(o[1].id[0]) for o in out]
     missed = [int(o[1].missed[0]) for o in out]
     died = [int(o[2].tracks_died) for o in out]
-    assert ids == [0, 0, 0, -1, 1, 1]           # dies when missed > max_missed; the new object gets id 1
+    assert ids == [0, 0, 0, -1, 1, 1]           # dies when unseen > max_coast s; the new object gets id 1
     assert missed == [0, 1, 2, 0, 0, 0]
     assert died == [0, 0, 0, 1, 0, 0]
     assert [int(o[2].tracks_alive) for o in out] == [1, 1, 1, 0, 1, 1]
@@ -126,7 +138,7 @@ def test_ids_unique_over_a_long_run_with_churn(jstep):
     for i in range(60):
         objs = [([float(x), 0.0, 1.0], 40) for x in np.arange(5) * 0.5 if rng.random() < 0.5]
         frames.append((i * T_S, objs))
-    out = run(jstep, frames, Params().replace(max_missed=1))
+    out = run(jstep, frames, Params().replace(**coast(1)))
     seen, born_total = set(), 0
     for s, tab, cnt in out:
         ids = [int(i) for i in tab.id if i >= 0]
@@ -159,8 +171,8 @@ def test_dropped_frames_predict_over_the_real_dt(jstep):
     assert [int(o[1].id[0]) for o in out] == [0, 0, 0, 0]
     assert int(out[-1][2].matched) == 1 and int(out[-1][2].tracks_born) == 0
     s2 = out[2][0]
-    x, P = kalman.predict(s2.x[:1], s2.P[:1], 4 * T_S, SHARP)
-    x, P = kalman.update(x, P, jnp.asarray(frames[-1][1][0][0], jnp.float32)[None], jnp.ones(1, bool), SHARP)
+    x, P = kalman.predict(s2.x[:1], s2.P[:1], 4 * T_S, SHARP.filter)
+    x, P = kalman.update(x, P, jnp.asarray(frames[-1][1][0][0], jnp.float32)[None], jnp.ones(1, bool), SHARP.filter)
     np.testing.assert_allclose(out[-1][0].x[0], x[0], rtol=KF_TOL, atol=KF_TOL)
     np.testing.assert_allclose(out[-1][0].P[0], P[0], rtol=KF_TOL, atol=KF_TOL)
 
@@ -180,9 +192,9 @@ def test_missed_frames_gate_forward_from_last_match(jstep):
     assert int(last[2].tracks_born) == 0 and int(last[2].matched) == 1
     # the alternatives are really excluded by d_th1 (this test discriminates)
     s = out[-2][0]
-    z_last, vel, T = np.asarray(s.z_last[0]), np.asarray(s.x[0, 3:]), 6 * T_S - float(s.last_match_stamp[0])
+    z_last, vel, T = np.asarray(s.z_last[0]), np.asarray(s.x[0, 3:]), T_S + float(s.since_update[0])
     target = p0 + v * 6 * T_S
-    d_th1 = float(SHARP.d_th1)
+    d_th1 = float(SHARP.get("d_th1"))
     assert np.linalg.norm(z_last + vel * T - target) < d_th1
     for wrong in (z_last - vel * T, z_last + vel * T_S, z_last):
         assert np.linalg.norm(wrong - target) > d_th1
@@ -203,10 +215,12 @@ def test_paper_mode_double_counts_greedy_does_not(jstep):
 
 
 def test_bad_mode_is_rejected():
-    with pytest.raises(ValueError, match="assignment mode"):
-        tracks.step(Params(), TrackerState.init(M), table([]), 0.0, "hungarian")
+    with pytest.raises(ValueError, match="assignment"):
+        cfg("hungarian")
     with pytest.raises(ValueError, match="q_model"):
-        tracks.step(Params(), TrackerState.init(M), table([]), 0.0, "greedy", q_model="singer")
+        cfg(q_model="singer")
+    with pytest.raises(ValueError, match="gating"):
+        cfg(gating="chi")
 
 
 # --------------------------------------------------------------------------------------
@@ -235,7 +249,7 @@ def random_scenario(seed, n_frames=16):
 def scan_run(params, clusters, stamps, mode):
     def body(s, inp):
         c, t = inp
-        s, tab, cnt = tracks.step(params, s, c, t, mode)
+        s, tab, cnt = tracks.step(params, s, c, t, cfg(mode))
         return s, (tab, cnt)
 
     return jax.lax.scan(body, TrackerState.init(M), (clusters, stamps))
@@ -256,8 +270,8 @@ def test_jit_equals_eager(jstep, mode):
     se = sj = TrackerState.init(M)
     for i in range(len(stamps)):
         c = jax.tree.map(lambda a: a[i], clusters)
-        se, te, ce = tracks.step(Params(), se, c, stamps[i], mode)
-        sj, tj, cj = jstep(Params(), sj, c, stamps[i], mode)
+        se, te, ce = tracks.step(Params(), se, c, stamps[i], cfg(mode))
+        sj, tj, cj = jstep(Params(), sj, c, stamps[i], cfg(mode))
         assert_trees_close((se, te, ce), (sj, tj, cj))
     assert int(sj.next_id) >= 3
 
@@ -266,7 +280,7 @@ def test_vmap_over_params_equals_separate_runs_and_compiles_once():
     clusters, stamps = random_scenario(2)
     grid = list(zip(np.linspace(0.03, 0.12, 8), np.linspace(0.1, 0.3, 8), [0, 1, 2, 3, 4, 5, 1, 2],
                     [1, 2, 3, 2, 3, 4, 5, 2], np.geomspace(1e-4, 1.0, 8)))
-    plist = [Params().replace(d_th1=a, d_th2=b, max_missed=mm, min_hits=mh, r_diag=[r] * 3, p0_pos=r)
+    plist = [Params().replace(d_th1=a, d_th2=b, **coast(mm), min_hits=mh, r_diag=[r] * 3, p0_pos=r)
              for a, b, mm, mh, r in grid]
     stacked = jax.tree.map(lambda *a: jnp.stack(a), *plist)
     one = jax.jit(lambda p, c, t, mode: scan_run(p, c, t, mode), static_argnames="mode")
@@ -281,7 +295,7 @@ def test_vmap_over_params_equals_separate_runs_and_compiles_once():
     assert len({r.tobytes() for r in results}) > 1  # the sweep changes the tracks
     # one frame-step compilation over many frames of changing content and parameters
     # (a wrapper of its own: jit objects of one function share the compilation cache)
-    f = jax.jit(lambda p, s, c, t: tracks.step(p, s, c, t, "greedy"))
+    f = jax.jit(lambda p, s, c, t: tracks.step(p, s, c, t, cfg()))
     s = TrackerState.init(M)
     for i in range(len(stamps)):
         s, _, _ = f(plist[i % 8], s, jax.tree.map(lambda a: a[i], clusters), stamps[i])

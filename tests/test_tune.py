@@ -46,25 +46,25 @@ def test_grid_random_list_spaces():
     g = tune.parse_space({"params": {"d_th1": [0.05, 0.1], "q_diag[3:]": {"low": 1, "high": 100, "num": 3, "log": True}}},
                          base)
     assert len(g) == 6 and g.keys == ("d_th1", "q_diag[3:]")
-    np.testing.assert_allclose(g.params.q_diag[:, 3:].min(axis=1), g.params.q_diag[:, 3:].max(axis=1))  # slice filled
-    np.testing.assert_allclose(sorted(set(g.params.q_diag[:, 4].round(6))), [1.0, 10.0, 100.0], rtol=1e-6)
-    np.testing.assert_array_equal(g.params.q_diag[:, :3], np.broadcast_to(np.asarray(base.q_diag[:3]), (6, 3)))
-    np.testing.assert_array_equal(g.params.d_th2, np.full(6, float(base.d_th2), np.float32))
+    np.testing.assert_allclose(g.params.get("q_diag")[:, 3:].min(axis=1), g.params.get("q_diag")[:, 3:].max(axis=1))  # slice filled
+    np.testing.assert_allclose(sorted(set(g.params.get("q_diag")[:, 4].round(6))), [1.0, 10.0, 100.0], rtol=1e-6)
+    np.testing.assert_array_equal(g.params.get("q_diag")[:, :3], np.broadcast_to(np.asarray(base.get("q_diag")[:3]), (6, 3)))
+    np.testing.assert_array_equal(g.params.get("d_th2"), np.full(6, float(base.get("d_th2")), np.float32))
 
     spec = {"mode": "random", "seed": 3, "count": 20,
-            "params": {"r_diag": {"low": 1e-4, "high": 1.0, "log": True}, "max_missed": {"low": 1, "high": 9, "int": True},
+            "params": {"r_diag": {"low": 1e-4, "high": 1.0, "log": True}, "min_hits": {"low": 1, "high": 9, "int": True},
                        "f_n": {"choices": [0.2, 0.5]}}}
     r1, r2 = tune.parse_space(spec, base), tune.parse_space(spec, base)
     assert len(r1) == 20
-    np.testing.assert_array_equal(r1.params.r_diag, r2.params.r_diag)  # seeded
-    assert r1.params.max_missed.dtype == np.int32 and set(r1.params.max_missed) <= set(range(1, 10))
-    assert r1.params.r_diag.min() >= 1e-4 and r1.params.r_diag.max() <= 1.0
-    assert set(np.round(r1.params.f_n.astype(np.float64), 6)) <= {0.2, 0.5}
+    np.testing.assert_array_equal(r1.params.get("r_diag"), r2.params.get("r_diag"))  # seeded
+    assert r1.params.get("min_hits").dtype == np.int32 and set(r1.params.get("min_hits")) <= set(range(1, 10))
+    assert r1.params.get("r_diag").min() >= 1e-4 and r1.params.get("r_diag").max() <= 1.0
+    assert set(np.round(r1.params.get("f_n").astype(np.float64), 6)) <= {0.2, 0.5}
 
     lst = tune.parse_space({"mode": "list", "settings": [{"d_th1": 0.1}, {"r_diag": [1.0, 2.0, 3.0]}]}, base)
     assert len(lst) == 2
-    np.testing.assert_allclose(lst.params.r_diag[1], [1, 2, 3])
-    np.testing.assert_allclose(lst.params.d_th1, [0.1, float(base.d_th1)], rtol=1e-6)
+    np.testing.assert_allclose(lst.params.get("r_diag")[1], [1, 2, 3])
+    np.testing.assert_allclose(lst.params.get("d_th1"), [0.1, float(base.get("d_th1"))], rtol=1e-6)
 
 
 @pytest.mark.parametrize("spec, needle", [
@@ -73,7 +73,7 @@ def test_grid_random_list_spaces():
     ({"params": {"q_diag[7]": [1.0]}}, "index out of range"),
     ({"params": {"r_diag": [[1.0, 2.0]]}}, "params.r_diag"),
     ({"params": {"d_th1": [-0.1]}}, "params.d_th1: must be >= 0"),
-    ({"params": {"max_missed": [1.5]}}, "params.max_missed: expected an integer"),
+    ({"params": {"min_hits": [1.5]}}, "params.min_hits: expected an integer"),
     ({"mode": "sobol", "params": {"d_th1": [0.1]}}, "mode: must be one of"),
     ({"mode": "random", "params": {"d_th1": {"low": 0.1, "high": 0.2}}}, "count"),
     ({"params": {"d_th1": {"low": 0.1, "high": 0.2}}}, "params.d_th1.num"),
@@ -137,7 +137,7 @@ def test_ranking_pooling_and_holdout(result, space):
            zip(t["idf1"], t["mota"], t["velocity_rmse"])]
     assert key == sorted(key)
     assert result.best == int(t["setting"].iloc[0])
-    np.testing.assert_array_equal(np.asarray(result.best_params.d_th1), result.space.params.d_th1[result.best])
+    np.testing.assert_array_equal(np.asarray(result.best_params.get("d_th1")), result.space.params.get("d_th1")[result.best])
     assert "idf1@b(held out)" in t.columns
     # the swept values appear as columns
     assert set(space.keys) <= set(t.columns)
@@ -240,7 +240,7 @@ def test_main_writes_table_config_plots_and_json(tmp_path, recs, capsys):
     assert len(table) == 7 and table["rank"].tolist() == list(range(1, 8))
     best = load_config(out / "best.yaml")
     row = table.iloc[0]
-    assert float(best.params.f_V) == pytest.approx(row["f_V"], rel=1e-6)
+    assert float(best.params.get("f_V")) == pytest.approx(row["f_V"], rel=1e-6)
     assert best.config.max_points == c.max_points and best.config.num_cameras == 0
     assert report["best"]["train"]["idf1"] >= report["base"]["train"]["idf1"] - tune.RANK_TOL
     for png in ("mota_heatmap.png", "velocity_rmse.png"):

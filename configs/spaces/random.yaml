@@ -11,4 +11,4 @@ params:
   d_th2: {low: 0.1, high: 0.4}
   f_V: {low: 0.1, high: 1.0}
   f_n: {low: 0.1, high: 1.0}
-  max_missed: {low: 2, high: 10, int: true}
+  max_coast: {low: 0.05, high: 0.25}

@@ -37,7 +37,7 @@ from mcap.writer import CompressionType, Writer
 from . import ros2
 from .assemble import RECORDING_METADATA, TRUTH_SCHEMA_NAME, TRUTH_TOPIC
 from .errors import JaxtrackIOError
-from ..types import TRACK_CONFIRMED, TRACK_TENTATIVE, Counts
+from ..types import STATUS_NAMES, Counts
 
 __all__ = ["McapOut", "RecordingWriter", "write_recording", "TrackWriter", "tracks_message",
            "scene_update", "TRACKS_SCHEMA", "SCENE_UPDATE_SCHEMA", "TRUTH_SCHEMA",
@@ -332,8 +332,8 @@ def write_recording(path, recording, *, depth_encoding: str = "16UC1", compressi
 # Tracker output
 # --------------------------------------------------------------------------------------
 
-_COUNT_FIELDS = [f for f in Counts.__dataclass_fields__]
-_STATUS = {TRACK_TENTATIVE: "tentative", TRACK_CONFIRMED: "confirmed"}
+_COUNT_FIELDS = list(Counts.field_names())
+_STATUS = dict(enumerate(STATUS_NAMES))
 
 TRACKS_SCHEMA = {
     "$schema": "https://json-schema.org/draft/2020-12/schema",
@@ -357,7 +357,7 @@ TRACKS_SCHEMA = {
                 "n_points": {"type": "integer", "minimum": 0},
                 "volume": {"type": "number", "minimum": 0},
                 "age": {"type": "integer", "minimum": 0},
-                "status": {"enum": ["tentative", "confirmed"]},
+                "status": {"enum": list(STATUS_NAMES[1:])},
                 "min_robot_distance": {"type": ["number", "null"], "description": "m; null = no robot / unknown"},
             }}},
         "counts": {"type": "object", "required": _COUNT_FIELDS, "additionalProperties": {"type": "integer"}},

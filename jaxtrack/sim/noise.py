@@ -17,14 +17,14 @@ The parameters are a traced pytree, so changing them never recompiles.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields
+from dataclasses import field, fields
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
-from ..types import _pytree
+from ..types import pytree_dataclass
 
 __all__ = ["NoiseParams", "apply_noise", "noise_from_dict"]
 
@@ -37,8 +37,7 @@ def _d(x):
     return field(default_factory=lambda: _f(x))
 
 
-@_pytree
-@dataclass
+@pytree_dataclass
 class NoiseParams:
     """Sensor model parameters (all traced scalars; see the module docstring)."""
 

@@ -21,7 +21,7 @@ nothing. Conventions used by the simulator: robot links ``0 .. 999``, objects
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+
 
 import jax
 import jax.numpy as jnp
@@ -29,7 +29,7 @@ import numpy as np
 from jaxtyping import Array, Float, Int
 
 from ..cameras import pixel_rays
-from ..types import Shapes, _pytree
+from ..types import Shapes, pytree_dataclass
 
 __all__ = [
     "NO_HIT",
@@ -61,8 +61,7 @@ FAR = 1.0e30  # "no intersection" ray parameter (finite, so that FAR * 0 is neve
 _EPS = 1.0e-12
 
 
-@_pytree
-@dataclass
+@pytree_dataclass
 class Scene:
     """What the renderer draws (world = robot base frame).
 
