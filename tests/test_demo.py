@@ -13,8 +13,10 @@ from jaxtrack.cli import main as cli_main
 
 FPS = 45.0
 DURATION = 1.2
-#: the pendulum in the tiny scene is tracked this well at least (a sanity bound, not a target)
-MIN_COVERAGE = 0.9
+#: the pendulum in the tiny scene is tracked this well at least (a sanity bound, not a target;
+#: only confirmed tracks updated in a frame count, so the first min_hits - 1 frames and any
+#: coasting frames of the paper's configuration are misses)
+MIN_COVERAGE = 0.8
 #: ... and its track lies within this distance (m) of the visible centroid on average
 MAX_MOTP = 0.02
 REPORT_KEYS = {"scenario", "config", "seed", "frames", "duration_s", "metrics", "objects", "pendulum", "phantoms",
@@ -87,7 +89,7 @@ def test_tracks_csv_parses(demo_run):
         rows = list(csv.DictReader(fh))
     assert rows, "no track rows"
     for r in rows[:50]:
-        assert int(r["id"]) >= 0 and int(r["status"]) in (1, 2)
+        assert int(r["id"]) >= 0 and int(r["status"]) in (1, 2, 3)
         xyz = np.array([float(r[c]) for c in "xyz"])
         assert np.all(np.isfinite(xyz)) and np.all(np.abs(xyz) < 5)
     frames = {int(r["frame"]) for r in rows}

@@ -1,0 +1,309 @@
+"""Uncertainty-aware gating, merges, fragments, view changes and time guards.
+
+Each association rule is checked against a plain-Python transcription of the same rule on
+hypothesis-generated tables (as test_associate.py does for Algorithm 1), then the rules are
+exercised end to end through the clustering stage and the track life cycle.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from jaxtrack import ClusterTable, Config, Params, TrackerState
+from jaxtrack import associate, cluster, kalman, tracks
+from jaxtrack.types import TRACK_COASTING, TRACK_CONFIRMED, VoxelTable
+
+SETTINGS = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+TOL = 1e-4           # float32 sums of squares of O(1) numbers vs float64 loops
+T_S = 1.0 / 45.0
+
+
+def _spd(rng, m):
+    a = rng.normal(0, 0.05, (m, 3, 3))
+    return np.einsum("mij,mkj->mik", a, a) + 1e-3 * np.eye(3)
+
+
+def _clusters(rng, k, n_valid):
+    c = rng.uniform(-0.5, 0.5, (k, 3)).astype(np.float32)
+    half = rng.uniform(0.01, 0.1, (k, 3)).astype(np.float32)
+    n = rng.integers(10, 300, k).astype(np.int32)
+    valid = np.arange(k) < n_valid
+    return ClusterTable(centroid=jnp.asarray(c), n_points=jnp.asarray(n), n_voxels=jnp.asarray(n),
+                        volume=jnp.asarray(np.prod(2 * half, axis=1)), bbox_min=jnp.asarray(c - half),
+                        bbox_max=jnp.asarray(c + half), robot_distance=jnp.full((k,), jnp.inf),
+                        camera_points=jnp.asarray(n[:, None]), valid=jnp.asarray(valid))
+
+
+# ------------------------------------------------------------------ gates vs plain Python
+
+
+@SETTINGS
+@given(seed=st.integers(0, 10_000), chi2=st.floats(1.0, 30.0), pad=st.floats(0.0, 0.1))
+def test_mahalanobis_gates_match_loops(seed, chi2, pad):
+    rng = np.random.default_rng(seed)
+    m, k = 6, 8                     # fixed shapes (one compilation); masks vary the content
+    pred = rng.uniform(-0.5, 0.5, (m, 3)).astype(np.float32)
+    S = _spd(rng, m)
+    lo = -rng.uniform(0.0, 0.1, (m, 3)).astype(np.float32)
+    hi = rng.uniform(0.0, 0.1, (m, 3)).astype(np.float32)
+    alive = rng.random(m) < 0.8
+    cl = _clusters(rng, k, int(rng.integers(0, k + 1)))
+    ap = Params().replace(gate_chi2=chi2, box_pad=pad).association
+    Sinv = np.linalg.inv(S).astype(np.float32)
+    logdet = np.log(np.linalg.det(S)).astype(np.float32)
+    cost, gate = jax.jit(associate.mahalanobis_gates)(pred, Sinv, logdet, lo, hi, alive, cl, ap)
+    cen, bmin, bmax, valid = (np.asarray(a, np.float64) for a in (cl.centroid, cl.bbox_min, cl.bbox_max, cl.valid))
+    for r in range(m):
+        for c in range(k):
+            y = cen[c] - pred[r]
+            d2 = float(y @ np.linalg.solve(S[r], y))
+            overlap = all(pred[r, i] + lo[r, i] - pad <= bmax[c, i] and bmin[c, i] <= pred[r, i] + hi[r, i] + pad
+                          for i in range(3))
+            assert abs(float(cost[r, c]) - (d2 + logdet[r])) < TOL * max(1.0, d2)
+            if abs(d2 - chi2) > 1e-3 * chi2:   # not at the float32 edge of the gate
+                assert bool(gate[r, c]) == ((d2 < chi2 or overlap) and alive[r] and valid[c])
+
+
+def _shared_oracle(cost, gate, tc, confirmed):
+    m, k = gate.shape
+    owner = {int(c): r for r, c in enumerate(tc) if c >= 0}
+    share = [-1] * m
+    shared = [False] * k
+    for r in range(m):
+        if not (confirmed[r] and tc[r] < 0 and gate[r].any()):
+            continue
+        best = min((c for c in range(k) if gate[r, c]), key=lambda c: (cost[r, c], c))
+        o = owner.get(best)
+        if o is not None and confirmed[o]:
+            share[r] = best
+            shared[best] = True
+    for r in range(m):
+        if tc[r] >= 0 and shared[tc[r]]:
+            share[r] = int(tc[r])
+    return share, shared
+
+
+@SETTINGS
+@given(seed=st.integers(0, 10_000), density=st.floats(0.1, 0.9))
+def test_shared_clusters_match_rule(seed, density):
+    rng = np.random.default_rng(seed)
+    m, k = 6, 6
+    cost = rng.uniform(0, 10, (m, k)).astype(np.float32)
+    gate = rng.random((m, k)) < density
+    tc, _ = associate.assign(jnp.asarray(cost), jnp.asarray(gate), "greedy")
+    tc = np.asarray(tc)
+    confirmed = rng.random(m) < 0.7
+    share, shared = jax.jit(associate.shared_clusters)(cost, gate, tc, confirmed)
+    want_share, want_shared = _shared_oracle(cost, gate, tc, confirmed)
+    assert list(np.asarray(share)) == want_share
+    assert list(np.asarray(shared)) == want_shared
+
+
+@SETTINGS
+@given(seed=st.integers(0, 10_000), density=st.floats(0.05, 0.6))
+def test_fragment_owners_match_rule(seed, density):
+    rng = np.random.default_rng(seed)
+    m, k = 6, 8
+    gate = rng.random((m, k)) < density
+    used = rng.random(k) < 0.4
+    measured = rng.random(m) < 0.7
+    got = np.asarray(jax.jit(associate.fragment_owners)(gate, used, measured))
+    for c in range(k):
+        adm = [r for r in range(m) if gate[r, c]]
+        want = adm[0] if (not used[c] and len(adm) == 1 and measured[adm[0]]) else -1
+        assert got[c] == want
+
+
+@SETTINGS
+@given(seed=st.integers(0, 10_000), n_share=st.integers(0, 3))
+def test_split_voxels_match_rule(seed, n_share):
+    rng = np.random.default_rng(seed)
+    m, v = 5, 64
+    grid_origin, grid_shape, vs = (-1.0, -1.0, 0.0), (40, 40, 40), 0.05
+    cells = rng.choice(40 * 40 * 40, v, replace=False).astype(np.int32)
+    count = rng.integers(0, 20, v).astype(np.int32)
+    clus = rng.integers(-1, 3, v).astype(np.int32)
+    vox = VoxelTable(cell=jnp.asarray(cells), count=jnp.asarray(count), cluster=jnp.asarray(clus))
+    share = np.full(m, -1, np.int32)
+    slots = rng.choice(m, n_share, replace=False)
+    share[slots] = rng.integers(0, 3, n_share)
+    pred = rng.uniform(-1, 1, (m, 3)).astype(np.float32) + [0, 0, 1]
+    lo = -rng.uniform(0, 0.3, (m, 3)).astype(np.float32)
+    hi = rng.uniform(0, 0.3, (m, 3)).astype(np.float32)
+    f = jax.jit(lambda *a: associate.split_voxels(*a, grid_origin=grid_origin, grid_shape=grid_shape, voxel_size=vs))
+    got = f(vox, share, pred, lo, hi)
+    centres = np.asarray(associate.voxel_centres(jnp.asarray(cells), grid_origin, grid_shape, vs), np.float64)
+    acc = {r: [] for r in range(m)}
+    for i in range(v):
+        cand = [r for r in range(m) if share[r] >= 0 and share[r] == clus[i] and count[i] > 0]
+        if not cand:
+            continue
+
+        def score(r):
+            out = np.maximum(np.maximum(pred[r] + lo[r] - centres[i], centres[i] - pred[r] - hi[r]), 0.0)
+            return (float(out @ out) + 1e-3 * float(np.sum((centres[i] - pred[r]) ** 2)), r)
+
+        acc[min(cand, key=score)].append(i)
+    for r in range(m):
+        n = sum(int(count[i]) for i in acc[r])
+        assert int(got.n_points[r]) == n
+        if n:
+            w = np.array([count[i] for i in acc[r]], np.float64)
+            np.testing.assert_allclose(got.centroid[r], (w[:, None] * centres[acc[r]]).sum(0) / w.sum(), atol=TOL)
+            np.testing.assert_allclose(got.bbox_min[r], centres[acc[r]].min(0) - vs / 2, atol=TOL)
+
+
+# ------------------------------------------------------------------ filter pieces
+
+
+def test_view_change_and_anchored_update():
+    view = jnp.asarray([[1.0, 0.0], [1.0, 0.0], [0.5, 0.5]])
+    cam = jnp.asarray([[0, 17], [180, 0], [50, 50]], jnp.int32)
+    vc = tracks.view_change(view, jnp.asarray([214, 200, 100]), cam, jnp.asarray([17, 180, 100]))
+    # full handover (TV distance 1), 10 % fewer points, no change
+    np.testing.assert_allclose(vc, [1.0, 0.1, 0.0], atol=1e-6)
+    fp = Params().replace(r_diag=[1e-4] * 3, q_diag=[1e-6] * 3 + [0.1] * 3).filter
+    x = jnp.asarray([[0.0, 0.0, 1.0, 0.5, 0.0, 0.0]])
+    P = jnp.diag(jnp.asarray([1e-4] * 3 + [0.1] * 3))[None]
+    x, P = kalman.predict(x, P, 2 * T_S, fp)                          # position-velocity correlation
+    z = jnp.asarray([[0.15, 0.0, 1.0]])
+    xa, Pa = kalman.update(x, P, z, jnp.ones(1, bool), fp, anchor=jnp.ones(1))
+    np.testing.assert_allclose(xa[0, :3], z[0], atol=1e-5)          # re-anchored onto the new view
+    np.testing.assert_allclose(xa[0, 3:], x[0, 3:], atol=1e-6)      # the jump never reached the velocity
+    xp, _ = kalman.update(x, P, z, jnp.ones(1, bool), fp, anchor=jnp.zeros(1))
+    x0, _ = kalman.update(x, P, z, jnp.ones(1, bool), fp)
+    np.testing.assert_allclose(xp, x0, atol=1e-7)
+    assert float(xp[0, 3]) > 1.0                                     # plain update: a velocity spike
+
+
+def test_non_finite_and_backward_stamps_never_reach_the_state():
+    cfg = Config(num_cameras=0, max_points=1, max_tracks=4, max_clusters=4)
+    cl = _clusters(np.random.default_rng(0), 4, 2)
+    step = jax.jit(tracks.step, static_argnames="config")
+    s = TrackerState.init(4)
+    s, _, c0 = step(Params(), s, cl, 0.0, cfg)
+    for bad in (np.nan, np.inf, -1.0):
+        s, tab, c = step(Params(), s, cl, np.float32(bad), cfg)
+        assert int(c.dt_invalid) == 1
+        for leaf in jax.tree_util.tree_leaves(s):
+            assert np.all(np.isfinite(np.asarray(leaf, np.float64)))
+        assert list(np.asarray(tab.id[:2])) == [0, 1]       # same ids: nothing re-born
+    s, _, c = step(Params(), s, cl, np.float32(T_S), cfg)
+    assert int(c.dt_invalid) == 0
+
+
+# ------------------------------------------------------------------ end to end
+
+
+ROBUST = dict(gating="mahalanobis", split_merges=True)
+
+
+def _scene_config(**kw):
+    return Config(num_cameras=0, max_points=4096, voxel_size=0.05, grid_origin=(-1.0, -1.0, 0.0),
+                  grid_shape=(40, 40, 40), max_voxels=1024, max_clusters=8, max_tracks=8, **kw)
+
+
+def _box_points(center, size, rng, n=300):
+    return (np.asarray(center) + (rng.random((n, 3)) - 0.5) * np.asarray(size)).astype(np.float32)
+
+
+def _frame_points(parts, cap=4096):
+    pts = np.concatenate(parts) if parts else np.zeros((0, 3), np.float32)
+    out = np.zeros((cap, 3), np.float32)
+    out[: len(pts)] = pts
+    valid = np.arange(cap) < len(pts)
+    return jnp.asarray(out), jnp.asarray(valid)
+
+
+def _run(cfg, params, frames):
+    @jax.jit
+    def one(s, pts, valid, t):
+        res = cluster.cluster_points(pts, valid, params.perception.min_cluster_points, cfg)
+        return tracks.step(params, s, res.table, t, cfg, voxels=res.voxels), res.clusters
+
+    s = TrackerState.init(cfg.max_tracks, cfg.num_sources)
+    out = []
+    for t, parts in frames:
+        (s, tab, c), n_clusters = one(s, *_frame_points(parts), jnp.float32(t))
+        out.append((tab, c, int(n_clusters)))
+    return out
+
+
+ROBUST_PARAMS = Params().replace(r_diag=[1e-4] * 3, p0_pos=1e-4, p0_vel=4.0, q_diag=[1e-6] * 3 + [0.1] * 3,
+                                 max_coast=0.5, max_coast_tentative=0.05)
+
+
+@pytest.mark.parametrize("robust", [True, False])
+def test_merge_and_split_keep_both_ids(robust):
+    """Two 12 cm boxes approach along x, touch (one voxel component for several frames) and
+    part. With split_merges both tracks keep their ids and are measured on their own halves
+    in every merged frame; without, the merged cluster updates one track (pulled to the
+    middle) and the other only coasts."""
+    rng = np.random.default_rng(3)
+    frames = []
+    for i in range(40):
+        gap = abs(20 - i) * 0.012                                      # 0.24 m apart -> touching -> apart
+        x = 0.06 + gap / 2
+        frames.append((i * T_S, [_box_points([-x, 0.0, 0.5], [0.12] * 3, rng),
+                                 _box_points([x, 0.0, 0.5], [0.12] * 3, rng)]))
+    cfg = _scene_config(**ROBUST) if robust else _scene_config(gating="mahalanobis")
+    out = _run(cfg, ROBUST_PARAMS, frames)
+    merged = [i for i, (_, _, n) in enumerate(out) if n == 1]
+    assert len(merged) >= 5                                             # the scene really merges
+    ids = [sorted(int(j) for j in tab.id if j >= 0) for tab, _, _ in out]
+    if robust:
+        assert all(x == [0, 1] for x in ids[2:]), ids
+        assert sum(int(c.split) for _, c, _ in out) >= len(merged)
+        # each track is measured on its own half during the merge
+        tab, _, _ = out[merged[len(merged) // 2]]
+        xs = sorted(float(p[0]) for p, j in zip(tab.position, tab.id) if j >= 0)
+        assert xs[0] < -0.03 and xs[1] > 0.03
+        assert all(int(st_) == TRACK_CONFIRMED for k in merged for st_ in out[k][0].status[:2])
+    else:
+        assert all(TRACK_COASTING in [int(x) for x in out[k][0].status[:2]] for k in merged)
+
+
+def test_fragments_fold_into_one_track():
+    """A 30 cm bar whose middle vanishes (cut by the robot filter) for 10 frames: the two
+    pieces keep updating the one track; no new id is born."""
+    rng = np.random.default_rng(4)
+    frames = []
+    for i in range(30):
+        x = 0.2 * i * T_S
+        if 10 <= i < 20:
+            parts = [_box_points([x - 0.11, 0, 0.5], [0.08, 0.1, 0.1], rng, 150),
+                     _box_points([x + 0.11, 0, 0.5], [0.08, 0.1, 0.1], rng, 150)]
+        else:
+            parts = [_box_points([x, 0, 0.5], [0.3, 0.1, 0.1], rng, 400)]
+        frames.append((i * T_S, parts))
+    out = _run(_scene_config(**ROBUST), ROBUST_PARAMS, frames)
+    assert out[12][2] == 2                                              # really two pieces
+    ids = {int(j) for tab, _, _ in out for j in tab.id if j >= 0}
+    assert ids == {0}
+    assert sum(int(c.fragments) for _, c, _ in out) >= 9
+    st_ = [int(tab.status[0]) for tab, _, _ in out]
+    assert all(s == TRACK_CONFIRMED for s in st_[3:])
+
+
+def test_coasting_status_and_life_in_seconds():
+    """An object hidden for 0.3 s coasts (status COASTING, time_since_update grows) and is
+    re-acquired with its id; the same scene at 30 fps gives the same life cycle."""
+    rng = np.random.default_rng(5)
+    for fps in (45.0, 30.0):
+        dt = 1.0 / fps
+        frames = []
+        for i in range(int(1.2 * fps)):
+            t = i * dt
+            hidden = 0.4 <= t < 0.7
+            frames.append((t, [] if hidden else [_box_points([0.5 * t - 0.3, 0, 0.5], [0.1] * 3, rng)]))
+        out = _run(_scene_config(**ROBUST), ROBUST_PARAMS, frames)
+        ids = {int(j) for tab, _, _ in out for j in tab.id if j >= 0}
+        assert ids == {0}, fps
+        hid = [k for k, (t, p) in enumerate(frames) if not p]
+        assert all(int(out[k][0].status[0]) == TRACK_COASTING for k in hid)
+        tsu = [float(out[k][0].time_since_update[0]) for k in hid]
+        assert tsu == sorted(tsu) and abs(tsu[-1] - len(hid) * dt) < 1e-4
+        assert int(out[hid[-1] + 1][0].status[0]) == TRACK_CONFIRMED
