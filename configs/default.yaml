@@ -1,13 +1,17 @@
-# jaxtrack's shipped defaults: the paper's gates with one-to-one greedy assignment.
-# Every key is optional; see jaxtrack.types.Config / Params for what each means.
+# jaxtrack's shipped defaults: the paper's pipeline with the field's tools for rigs it was
+# never tuned on (README "Robust tracking"). Every key is optional; see jaxtrack.types.Config
+# and Params for what each means. Only the camera rate differs between recordings, and the
+# tracker reads it from the stamps (dt_nominal is the unit of q_diag, not the frame rate).
 name: default
-description: jaxtrack defaults (greedy one-to-one assignment, the paper's gates).
+description: innovation-covariance and box gating, merge splitting, fragment folding, view-change re-anchoring, coasting in seconds.
 robot: robolink_rl_dp5
 config:
   num_cameras: 4
   image_height: 171
   image_width: 224
-  assignment: greedy
+  assignment: greedy            # one-to-one, lowest negative log-likelihood first
+  gating: mahalanobis           # chi-square gate on the innovation covariance, or predicted-box overlap
+  split_merges: true            # a cluster two confirmed tracks claim is split voxel by voxel; fragments fold in
   volume_mode: moments
   voxel_size: 0.05
   grid_origin: [-2.0, -2.0, -0.5]
@@ -16,15 +20,18 @@ config:
   max_clusters: 64
   max_tracks: 32
 params:
-  d_th1: 0.075
+  d_th1: 0.075                  # fixed gates: used only with gating: fixed
   d_th2: 0.2
   f_V: 0.2
   f_n: 0.2
-  dt_nominal: 0.022222222
-  q_diag: [0.1, 0.1, 0.1, 10.0, 10.0, 10.0]
-  r_diag: [1.0, 1.0, 1.0]
-  p0_pos: 1.0
-  p0_vel: 100.0
+  gate_chi2: 16.27              # 99.9 % quantile of chi-square with 3 degrees of freedom
+  box_pad: 0.05                 # m: one voxel of slack around the predicted box
+  dt_nominal: 0.022222222       # s: the period q_diag is given per (scaled by the real dt)
+  q_diag: [1.0e-6, 1.0e-6, 1.0e-6, 0.1, 0.1, 0.1]   # velocity random walk 0.32 m/s per 1/45 s
+  r_diag: [1.0e-4, 1.0e-4, 1.0e-4]                  # 1 cm on the visible-surface centroid
+  p0_pos: 1.0e-4                # newborn position variance = R
+  p0_vel: 9.0                   # newborn velocity std 3 m/s: the first gate admits ~12 m/s entries
+  view_gain: 1.0                # a full camera handover re-anchors the position without touching velocity
   range_min: 0.1
   range_max: 4.0
   crop_min: [-2.0, -2.0, 0.02]
@@ -32,6 +39,6 @@ params:
   robot_margin: 0.02
   robot_scale: 1.0
   min_cluster_points: 10
-  max_coast: 0.12                # s: a track without a measurement is predicted this long, then deleted (5 frames at 45 fps)
-  max_coast_tentative: 0.12
+  max_coast: 0.6                # s: a confirmed track is predicted this long without a measurement
+  max_coast_tentative: 0.05     # s: an unconfirmed one is dropped at its first or second miss
   min_hits: 3

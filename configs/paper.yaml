@@ -9,6 +9,8 @@ config:
   image_height: 171             # paper: 224 x 171 px
   image_width: 224
   assignment: paper             # paper Alg. 1: "the first element is chosen"; one cluster may match several tracks
+  gating: fixed                 # paper: fixed gates d_th1 / d_th2, f_V, f_n
+  split_merges: false           # paper: no merge or fragment handling
   volume_mode: moments          # paper: V = cluster volume, not defined; jaxtrack: box with the points' second moments (voxel counts jump >20 % per frame and break f_V)
   voxel_size: 0.05              # not in the paper (no cluster distance threshold given); jaxtrack default 5 cm
   max_clusters: 64              # jaxtrack capacity
@@ -23,6 +25,7 @@ params:
   r_diag: [1.0, 1.0, 1.0]       # paper: R = I_3
   p0_pos: 1.0                   # not in the paper; jaxtrack: P0 position block = R
   p0_vel: 100.0                 # not in the paper; jaxtrack: velocity unknown at birth
+  view_gain: 0.0                # paper: every centroid change is motion
   range_min: 0.1                # paper: camera range 0.1-4 m
   range_max: 4.0
   crop_min: [-2.0, -2.0, 0.02]  # not in the paper; jaxtrack: floor cut 2 cm above the base plane
@@ -31,5 +34,5 @@ params:
   robot_scale: 1.0
   min_cluster_points: 10        # not in the paper; jaxtrack noise floor
   max_coast: 0.12               # the paper never deletes tracks; jaxtrack deletes after 0.12 s (5 frames at 45 fps) without a measurement
-  max_coast_tentative: 0.12
+  max_coast_tentative: 0.12    # the same for tentative tracks
   min_hits: 3                   # not in the paper; jaxtrack confirms after 3 hits

@@ -71,7 +71,7 @@ from jaxtyping import Array, Bool, Float, Int
 
 from .types import ASSIGNMENT_MODES, AssociationParams, ClusterTable, VoxelTable, pytree_dataclass
 
-__all__ = ["gating_position", "gate_matrices", "mahalanobis_gates", "assign", "shared_clusters",
+__all__ = ["gating_position", "gate_matrices", "mahalanobis_gates", "assign", "shared_clusters", "duplicate_tracks",
            "fragment_owners", "split_voxels", "SplitMeasurement"]
 
 
@@ -258,6 +258,41 @@ def shared_clusters(cost: Float[Array, "M K"], gate: Bool[Array, "M K"], track_c
     share = jnp.where(joins, best, jnp.where((track_cluster >= 0) & shared[jnp.clip(track_cluster, 0)],
                                              track_cluster, -1))
     return share.astype(jnp.int32), shared
+
+
+def duplicate_tracks(cost: Float[Array, "M K"], gate: Bool[Array, "M K"], track_cluster: Int[Array, "M"],
+                     confirmed: Bool[Array, "M"], hits: Int[Array, "M"], pred_pos: Float[Array, "M 3"],
+                     half: Float[Array, "M 3"]) -> tuple[Int[Array, "M"], Bool[Array, "M"]]:
+    """Two confirmed tracks of one object: keep the one with the longer history.
+
+    A confirmed track left without a cluster whose best admissible cluster went to another
+    confirmed track, and whose predicted position lies within that track's extent (per axis
+    ``|p_r - p_o| < max(half_r, half_o)``), is a duplicate of it (one object tracked twice,
+    e.g. after a view change birthed a second track), not a second object merged with it.
+    The track with fewer hits is the duplicate; when that is the cluster's owner, the other
+    track takes its cluster (the lowest slot, when several could).
+
+    Returns:
+      track_cluster: (M,) the assignment with duplicates' clusters handed over;
+      duplicate: (M,) bool tracks to delete.
+    """
+    m, k = gate.shape
+    slots = jnp.arange(m, dtype=jnp.int32)
+    best = jnp.argmin(jnp.where(gate, cost, jnp.inf), axis=1).astype(jnp.int32)
+    owner = jnp.full((k,), -1, jnp.int32).at[jnp.where(track_cluster >= 0, track_cluster, k)].set(slots, mode="drop")
+    o = owner[best]
+    oc = jnp.clip(o, 0)
+    joins = confirmed & (track_cluster < 0) & jnp.any(gate, axis=1) & (o >= 0) & confirmed[oc]
+    close = jnp.all(jnp.abs(pred_pos - pred_pos[oc]) < jnp.maximum(half, half[oc]), axis=-1)
+    dup = joins & close
+    owner_loses = dup & (hits[oc] < hits)
+    # one take-over per cluster: the lowest joining slot
+    first = jnp.full((k,), m, jnp.int32).at[jnp.where(owner_loses, best, k)].min(slots, mode="drop")
+    takes = owner_loses & (first[best] == slots)
+    duplicate = (dup & ~owner_loses) | jnp.zeros((m,), bool).at[jnp.where(takes, oc, m)].set(True, mode="drop")
+    tc = jnp.where(takes, best, track_cluster)
+    tc = jnp.where(duplicate, -1, tc)
+    return tc.astype(jnp.int32), duplicate
 
 
 def fragment_owners(gate: Bool[Array, "M K"], cluster_used: Bool[Array, "K"], measured: Bool[Array, "M"]

@@ -11,8 +11,10 @@ shape fixed (M track slots, K cluster slots). Per frame, in order:
    ``z_last + v * since_update`` (corrected Algorithm 1); ``gating: mahalanobis`` — the
    innovation-covariance gate or box overlap on the Kalman prediction. Then the assignment
    (``assignment``: ``greedy`` one-to-one lowest cost first, or ``paper``).
-3. With ``split_merges``: clusters shared by two or more confirmed tracks are split by
-   voxel between them; left-over clusters that only one measured track admits are folded
+3. With ``split_merges``: a confirmed track that lost its best cluster to another confirmed
+   track whose extent it lies in is a duplicate of it, and the one with fewer hits is deleted
+   (:func:`jaxtrack.associate.duplicate_tracks`); clusters shared by two or more confirmed
+   tracks are split by voxel between them; left-over clusters that only one measured track admits are folded
    into its measurement (fragments), so neither starts a new track.
 4. Each measured track: Kalman update with its centroid. When the view of the object
    changes sharply — other cameras see it, or its visible point count jumps —
@@ -158,6 +160,19 @@ def _with_fragments(meas: Measurement, owner, clusters: ClusterTable) -> Measure
     )
 
 
+def _half_size(meas: Measurement):
+    """(M,3) per-axis half-size of each measurement's box about its centroid."""
+    return jnp.maximum(jnp.maximum(meas.centroid - meas.bbox_min, meas.bbox_max - meas.centroid), 0.0)
+
+
+def _remembered_half(state: TrackerState, meas: Measurement, dt, memory):
+    """The track's half-extent: the measured one or the remembered one decayed over the
+    time since the last measurement, whichever is larger (per axis)."""
+    since = (state.since_update + dt)[:, None]
+    decay = jnp.exp(-since / jnp.maximum(jnp.asarray(memory, state.x.dtype), 1e-6))
+    return jnp.maximum(_half_size(meas), decay * state.box_hi)
+
+
 def view_change(view: Float[Array, "M S"], n_track: Int[Array, "M"], camera_points: Int[Array, "M S"],
                 n_meas: Int[Array, "M"]) -> Float[Array, "M"]:
     """How sharply the view of each track's object changed, in [0, 1].
@@ -230,15 +245,18 @@ def _associate(params: Params, state: TrackerState, xp, Pp, since, clusters: Clu
 
 def _measure(params: Params, state: TrackerState, pred, cost, gate, track_cluster, cluster_used,
              clusters: ClusterTable, voxels: VoxelTable | None, config: Config):
-    """Per-track measurements after merges and fragments. Returns (Measurement, used (K,),
-    n_shared, n_fragments)."""
+    """Per-track measurements after duplicates, merges and fragments. Returns
+    (Measurement, used (K,), duplicate (M,), n_shared, n_fragments)."""
     dtype = state.x.dtype
-    meas = _direct(track_cluster, clusters, dtype)
     zero = jnp.asarray(0, jnp.int32)
     if not config.split_merges:
-        return meas, cluster_used, zero, zero
+        return _direct(track_cluster, clusters, dtype), cluster_used, jnp.zeros_like(state.alive), zero, zero
     confirmed = state.alive & (state.hits >= params.life.min_hits)
-    share, shared = associate.shared_clusters(cost, gate, track_cluster, confirmed)
+    track_cluster, duplicate = associate.duplicate_tracks(cost, gate, track_cluster, confirmed, state.hits,
+                                                          pred, state.box_hi)
+    gate = gate & ~duplicate[:, None]
+    meas = _direct(track_cluster, clusters, dtype)
+    share, shared = associate.shared_clusters(cost, gate, track_cluster, confirmed & ~duplicate)
     if voxels is not None:
         def do_split(_):
             sp = associate.split_voxels(voxels, share, pred, state.box_lo, state.box_hi,
@@ -251,7 +269,7 @@ def _measure(params: Params, state: TrackerState, pred, cost, gate, track_cluste
     owner = associate.fragment_owners(gate & clusters.valid[None, :], used, meas.has)
     meas = _with_fragments(meas, owner, clusters)
     used = used | (owner >= 0)
-    return (meas, used, jnp.sum(shared.astype(jnp.int32)), jnp.sum((owner >= 0).astype(jnp.int32)))
+    return (meas, used, duplicate, jnp.sum(shared.astype(jnp.int32)), jnp.sum((owner >= 0).astype(jnp.int32)))
 
 
 def step(params: Params, state: TrackerState, clusters: ClusterTable, stamp, config: Config,
@@ -286,7 +304,7 @@ def step(params: Params, state: TrackerState, clusters: ClusterTable, stamp, con
 
     with jax.named_scope("tracks_associate"):
         pred, cost, gate, track_cluster, cluster_used = _associate(params, state, xp, Pp, since, clusters, config)
-        meas, used, n_shared, n_frag = _measure(params, state, pred, cost, gate, track_cluster, cluster_used,
+        meas, used, duplicate, n_shared, n_frag = _measure(params, state, pred, cost, gate, track_cluster, cluster_used,
                                                 clusters, voxels, config)
         measured = meas.has & alive
 
@@ -301,8 +319,9 @@ def step(params: Params, state: TrackerState, clusters: ClusterTable, stamp, con
         since_u = jnp.where(measured, 0.0, since)
         volume = jnp.where(measured, meas.volume, state.volume)
         n_points = jnp.where(measured, meas.n_points, state.n_points)
-        box_lo = jnp.where(m3, jnp.minimum(meas.bbox_min - z, 0.0), state.box_lo)
-        box_hi = jnp.where(m3, jnp.maximum(meas.bbox_max - z, 0.0), state.box_hi)
+        half = _remembered_half(state, meas, dt, params.association.extent_memory)
+        box_lo = jnp.where(m3, -half, state.box_lo)
+        box_hi = jnp.where(m3, half, state.box_hi)
         view = jnp.where(m3, meas.camera_points.astype(dtype) / n_m, state.view)
         has_velocity = state.has_velocity | (measured & (state.hits >= 1))
         hits = state.hits + measured.astype(jnp.int32)
@@ -311,7 +330,7 @@ def step(params: Params, state: TrackerState, clusters: ClusterTable, stamp, con
 
     with jax.named_scope("tracks_death"):
         limit = jnp.where(hits >= life.min_hits, life.max_coast, life.max_coast_tentative)
-        died = alive & (since_u > limit)
+        died = alive & ((since_u > limit) | duplicate)
         alive_after = alive & ~died
 
     with jax.named_scope("tracks_birth"):
@@ -329,8 +348,8 @@ def step(params: Params, state: TrackerState, clusters: ClusterTable, stamp, con
             since_update=jnp.where(born, 0.0, since_u),
             volume=jnp.where(born, bm.volume, volume),
             n_points=jnp.where(born, bm.n_points, n_points),
-            box_lo=jnp.where(b3, jnp.minimum(bm.bbox_min - bm.centroid, 0.0), box_lo),
-            box_hi=jnp.where(b3, jnp.maximum(bm.bbox_max - bm.centroid, 0.0), box_hi),
+            box_lo=jnp.where(b3, -_half_size(bm), box_lo),
+            box_hi=jnp.where(b3, _half_size(bm), box_hi),
             view=jnp.where(b3, bm.camera_points.astype(dtype) / nb, view),
             id=jnp.where(born, state.next_id + birth_rank, jnp.where(alive_after, state.id, -1)).astype(jnp.int32),
             age=jnp.where(born, 0, age).astype(jnp.int32),
@@ -358,5 +377,6 @@ def step(params: Params, state: TrackerState, clusters: ClusterTable, stamp, con
             split=n_shared.astype(jnp.int32),
             fragments=n_frag.astype(jnp.int32),
             dt_invalid=bad.astype(jnp.int32),
+            duplicates=jnp.sum(duplicate.astype(jnp.int32)),
         )
     return new_state, table, counts

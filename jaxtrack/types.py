@@ -150,8 +150,8 @@ class Config:
     volume_mode: str = "moments"
     point_labels: bool = False
     q_model: str = "scaled"
-    gating: str = "fixed"
-    split_merges: bool = False
+    gating: str = "mahalanobis"
+    split_merges: bool = True
 
     def __post_init__(self):
         if self.gating not in GATING_MODES:
@@ -264,6 +264,10 @@ class AssociationParams(_ParamGroup):
         predicted box (its last box moved by the predicted displacement) grown by this
         many metres is admissible too: the points of one object lie inside its extent
         wherever the visible-surface centroid jumps (camera handovers, partial views).
+      extent_memory: seconds over which a track remembers its object's largest extent: the
+        track's box is the per-axis maximum of the measured half-size and the remembered one
+        decayed by ``exp(-dt / extent_memory)``, so a partial view (an object leaving a
+        camera's view, half hidden) does not shrink the box the next view is gated against.
     """
 
     d_th1: Array = _f(0.075)
@@ -272,6 +276,7 @@ class AssociationParams(_ParamGroup):
     f_n: Array = _f(0.2)
     gate_chi2: Array = _f(16.27)
     box_pad: Array = _f(0.05)
+    extent_memory: Array = _f(1.0)
 
 
 @pytree_dataclass
@@ -289,11 +294,11 @@ class FilterParams(_ParamGroup):
     """
 
     dt_nominal: Array = _f(1.0 / 45.0)
-    q_diag: Array = _f([0.1, 0.1, 0.1, 10.0, 10.0, 10.0])
-    r_diag: Array = _f([1.0, 1.0, 1.0])
-    p0_pos: Array = _f(1.0)
-    p0_vel: Array = _f(100.0)
-    view_gain: Array = _f(0.0)
+    q_diag: Array = _f([1e-6, 1e-6, 1e-6, 0.1, 0.1, 0.1])
+    r_diag: Array = _f([1e-4, 1e-4, 1e-4])
+    p0_pos: Array = _f(1e-4)
+    p0_vel: Array = _f(9.0)
+    view_gain: Array = _f(1.0)
 
 
 @pytree_dataclass
@@ -308,8 +313,8 @@ class LifeParams(_ParamGroup):
       min_hits: a track is confirmed after this many matched frames.
     """
 
-    max_coast: Array = _f(0.12)
-    max_coast_tentative: Array = _f(0.12)
+    max_coast: Array = _f(0.6)
+    max_coast_tentative: Array = _f(0.05)
     min_hits: Array = _i(3)
 
 
@@ -327,8 +332,8 @@ class Params:
     """Every tunable threshold and coefficient, as traced arrays (vmap over any of them),
     grouped by the stage that reads it.
 
-    Defaults are the paper's method with jaxtrack's capacities; ``configs/default.yaml``
-    holds the shipped defaults and ``configs/paper.yaml`` exactly the paper's values. The
+    Defaults are the shipped defaults (``configs/default.yaml``); ``configs/paper.yaml``
+    holds exactly the paper's values. The
     YAML files and search spaces use the flat field names (``d_th1``, ``r_diag``, ...):
     :meth:`field_names`, :meth:`group_of`, :meth:`get`, :meth:`flat`, :meth:`from_flat`
     and :meth:`replace` work on those names.
@@ -533,8 +538,8 @@ class TrackerState:
       since_update (M,): seconds since that measurement. The fixed gates predict
         ``p(r) + v(r) * since_update`` (the corrected Algorithm 1 distance).
       volume (M,), n_points (M,) int32: the last measurement's V and n.
-      box_lo, box_hi (M,3): the last measurement's bounding box relative to its centroid
-        (``bbox_min - centroid <= 0 <= bbox_max - centroid``): the track's extent.
+      box_lo, box_hi (M,3): the track's box relative to its position (``box_lo <= 0 <=
+        box_hi``): the object's remembered extent (``AssociationParams.extent_memory``).
       view (M,S): the fraction of the last measurement's points per source camera.
       id (M,) int32: unique id, -1 for an empty slot; never reused within a run.
       age (M,) int32: frames since birth; hits: frames with a measurement; missed:
@@ -655,7 +660,8 @@ class TrackCounts:
     coasting (confirmed tracks predicted without one), split (clusters shared by two or
     more confirmed tracks and split between them), fragments (clusters folded into the
     one track that admitted them), dt_invalid (1 when the frame's stamp was not finite
-    or went backwards: the step then predicts over dt = 0).
+    or went backwards: the step then predicts over dt = 0), duplicates (tracks deleted as
+    a second track of an object another track already follows).
     """
 
     tracks_alive: Int[Array, ""]
@@ -667,6 +673,7 @@ class TrackCounts:
     split: Int[Array, ""]
     fragments: Int[Array, ""]
     dt_invalid: Int[Array, ""]
+    duplicates: Int[Array, ""]
 
 
 @pytree_dataclass

@@ -29,3 +29,16 @@ def shared_path(*parts) -> Path:
     if not p.exists():
         pytest.skip(f"{p} is absent: this test needs the project's shared data")
     return p
+
+
+def paper_method():
+    """``(config overrides, Params)`` of the paper's method (``configs/paper.yaml``'s gating,
+    merge handling and parameters): what the fixed-gate tests and the numpy reference
+    pipeline (which implements the paper's gates only) are written against."""
+    from jaxtrack.config import load_config
+
+    s = load_config("paper")
+    return dict(gating="fixed", split_merges=False), s.params
+
+
+PAPER_CONFIG, PAPER_PARAMS = paper_method()

@@ -9,6 +9,7 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
+from conftest import PAPER_PARAMS
 from jaxtrack import ClusterTable, Params
 from jaxtrack import associate
 
@@ -150,7 +151,7 @@ def _run_case(jit_associate, tracks, clusters, p, mode):
     assoc, used, margin = algorithm1(tracks, clusters, p)
     assume(margin > BOUNDARY_MARGIN)
     tr, table = _arrays(tracks, clusters)
-    out = jit_associate(tr, table, Params().replace(**p), mode)
+    out = jit_associate(tr, table, PAPER_PARAMS.replace(**p), mode)
     dist, gate, tc, cu = (np.asarray(a) for a in out)
     return assoc, used, dist, gate, list(tc), list(cu)
 
@@ -220,7 +221,7 @@ def test_gate_uses_forward_prediction(jit_associate):
     prediction p(r) - v(r)T = -0.133, or at the unpredicted p(r), does not."""
     T = 3.0 / 45.0
     tr = _one_track([0.0, 0.0, 1.0], [2.0, 0.0, 0.0], T)
-    params = Params()
+    params = PAPER_PARAMS
     for x_c, expect in ((2.0 * T, 0), (-2.0 * T, -1), (0.0, -1)):
         cent = np.tile(np.float32([x_c, 0.0, 1.0]), (K, 1))
         valid = np.zeros(K, bool)
@@ -232,7 +233,7 @@ def test_gate_uses_forward_prediction(jit_associate):
 
 def test_gate_thresholds_and_relative_gates(jit_associate):
     """d_th2 without a velocity; strict volume and count gates relative to the track."""
-    params = Params()  # d_th1 0.075, d_th2 0.2, f_V = f_n = 0.2
+    params = PAPER_PARAMS  # d_th1 0.075, d_th2 0.2, f_V = f_n = 0.2
     tr = _one_track([0.0, 0.0, 1.0], [0.0, 0.0, 0.0], 0.0, has_v=False)
     cent = np.zeros((K, 3), np.float32)
     cent[:, 2] = 1.0
@@ -260,8 +261,8 @@ def test_paper_mode_shares_a_cluster_greedy_does_not(jit_associate):
     cent[0, 0], cent[1, 0] = 0.12, 0.06   # slot 0 (bigger) is farther from both tracks
     valid = np.arange(K) < 2
     table = clusters_of(cent, np.full(K, 30), np.full(K, 1e-3), valid)
-    _, _, tp, up = jit_associate(tr, table, Params(), "paper")
-    _, _, tg, ug = jit_associate(tr, table, Params(), "greedy")
+    _, _, tp, up = jit_associate(tr, table, PAPER_PARAMS, "paper")
+    _, _, tg, ug = jit_associate(tr, table, PAPER_PARAMS, "greedy")
     # paper: track 0 takes slot 0 although slot 1 is closer, and slot 0 also feeds track 1
     assert list(np.asarray(tp)[:2]) == [0, 0]
     # greedy: track 1 (x=0.05) takes the nearest cluster (0.06) first, track 0 gets the other
@@ -280,7 +281,7 @@ def test_vmap_over_params_equals_separate_runs(jit_associate):
               has_v=rng.random(M) < 0.5, T=np.full(M, 1 / 45, np.float32), V=np.full(M, 1e-3, np.float32),
               n=np.full(M, 30, np.int32), alive=np.ones(M, bool))
     table = clusters_of(rng.uniform(-0.2, 0.2, (K, 3)), np.full(K, 31), np.full(K, 1.05e-3), np.ones(K, bool))
-    plist = [Params().replace(d_th1=t, d_th2=2 * t) for t in np.linspace(0.02, 0.3, 8)]
+    plist = [PAPER_PARAMS.replace(d_th1=t, d_th2=2 * t) for t in np.linspace(0.02, 0.3, 8)]
     stacked = jax.tree.map(lambda *a: jnp.stack(a), *plist)
     for mode in ("paper", "greedy"):
         out = jax.vmap(lambda p: jit_associate(tr, table, p, mode))(stacked)
@@ -307,6 +308,6 @@ def test_gate_matrices_shape_errors_name_the_argument():
     table = clusters_of(np.zeros((K, 3)), np.full(K, 30), np.full(K, 1e-3), np.ones(K, bool))
     args = [tr["p"], tr["has_v"], tr["V"], tr["n"], tr["alive"]]
     with pytest.raises(ValueError, match=r"track_volume must have shape \(6,\)"):
-        associate.gate_matrices(*args[:2], tr["V"][:3], *args[3:], table, Params().association)
+        associate.gate_matrices(*args[:2], tr["V"][:3], *args[3:], table, PAPER_PARAMS.association)
     with pytest.raises(ValueError, match=r"pred_pos must have shape \(6, 3\)"):
-        associate.gate_matrices(tr["p"][:, :2], *args[1:], table, Params().association)
+        associate.gate_matrices(tr["p"][:, :2], *args[1:], table, PAPER_PARAMS.association)

@@ -8,6 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from conftest import PAPER_CONFIG
 from jaxtrack import Config, Frame, Params, TrackerState, pipeline
 from jaxtrack.types import TRACK_CONFIRMED
 
@@ -165,9 +166,10 @@ def test_fused_step_reproduces_the_reference_pipeline(mode):
     """Blobs further apart than 2*sqrt(3) voxels: grid components == single linkage."""
     from jaxtrack.reference import ReferenceTracker, stack_track_tables
 
-    cfg = dataclasses.replace(CFG, assignment=mode, volume_mode="bbox")
-    # f_V/f_n away from ties between float32 and float64 at the gate boundary
-    params = PARAMS.replace(f_V=0.3, f_n=0.3)
+    cfg = dataclasses.replace(CFG, assignment=mode, volume_mode="bbox", **PAPER_CONFIG)
+    # f_V/f_n away from ties between float32 and float64 at the gate boundary; the reference
+    # implements the paper's method (fixed gates, no view re-anchoring)
+    params = PARAMS.replace(f_V=0.3, f_n=0.3, view_gain=0.0)
     centers = [(-0.5, 0.0, 1.0), (0.5, 0.2, 0.8), (0.0, -0.5, 1.2)]
     vels = [(0.6, 0.0, 0.0), (0.0, -0.4, 0.2), (-0.3, 0.3, 0.0)]
     frames = [blob_scene(i / 45, centers, vels, n_per=200, seed=100 + i) for i in range(25)]

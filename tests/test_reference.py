@@ -8,6 +8,7 @@ import pytest
 import scipy.ndimage
 import trimesh
 
+from conftest import PAPER_CONFIG, PAPER_PARAMS
 from jaxtrack import Config, Frame, GroundTruth, Params, Shapes
 from jaxtrack.cameras import deproject_numpy
 from jaxtrack.metrics import evaluate
@@ -255,13 +256,13 @@ def _frame(t, blobs=BLOBS, extra=None, n_cap=1500):
 def _config(**kw):
     base = dict(num_cameras=0, max_points=1500, volume_mode="bbox", max_tracks=8, max_clusters=8)
     base.update(kw)
-    return Config(**base)
+    return Config(**{**PAPER_CONFIG, **base})
 
 
 @pytest.fixture(scope="module")
 def blob_run():
     cfg = _config(assignment="greedy")
-    ref = ReferenceTracker(cfg, Params())
+    ref = ReferenceTracker(cfg, PAPER_PARAMS)
     res = ref.run([_frame(i * DT) for i in range(50)])
     return cfg, res
 
@@ -284,7 +285,7 @@ def test_reference_filter_equals_filterpy(blob_run):
     from filterpy.kalman import KalmanFilter
 
     cfg, res = blob_run
-    p = Params()
+    p = PAPER_PARAMS
     kf = KalmanFilter(dim_x=6, dim_z=3)
     kf.H = np.hstack([np.eye(3), np.zeros((3, 3))])
     kf.R = np.diag(np.asarray(p.get("r_diag"), np.float64))
@@ -320,7 +321,7 @@ def test_reference_scores_perfectly_against_ground_truth(blob_run):
 def test_reference_life_cycle_death_and_new_ids():
     """A blob hidden for 3 frames (max_coast = 3.5 periods) keeps its track; hidden one frame
     longer, the track dies and the blob comes back under a new id."""
-    p = Params().replace(max_coast=3.5 * DT, max_coast_tentative=3.5 * DT)
+    p = PAPER_PARAMS.replace(max_coast=3.5 * DT, max_coast_tentative=3.5 * DT)
     blob = [BLOBS[0]]
     for hidden, same_id in ((3, True), (4, False)):
         ref = ReferenceTracker(_config(), p)
@@ -339,7 +340,7 @@ def test_reference_cuts_noise_and_capacities():
     robot_blob = _lattice([0.0, 0.8, 0.6], size=(0.1, 0.1, 0.1))
     f = _frame(0.0, extra=np.concatenate([noise, above, robot_blob]))
     shapes = _shapes(sphere=[((0.0, 0.8, 0.6), 0.1)])           # covers robot_blob
-    ref = ReferenceTracker(_config(max_tracks=1, max_clusters=8), Params(), shapes_fn=lambda q: shapes)
+    ref = ReferenceTracker(_config(max_tracks=1, max_clusters=8), PAPER_PARAMS, shapes_fn=lambda q: shapes)
     r = ref.step(f)
     c = r["counts"]
     n_blobs = sum(len(_lattice(b[0], b[2])) for b in BLOBS)
@@ -350,16 +351,16 @@ def test_reference_cuts_noise_and_capacities():
     assert np.isfinite(r["clusters"]["robot_distance"]).all()
     d_small = np.linalg.norm(_lattice(BLOBS[1][0], BLOBS[1][2]) - [0.0, 0.8, 0.6], axis=1).min() - 0.1
     assert abs(r["clusters"]["robot_distance"][1] - d_small) < 1e-6
-    r2 = ReferenceTracker(_config(max_clusters=1), Params()).step(f)
+    r2 = ReferenceTracker(_config(max_clusters=1), PAPER_PARAMS).step(f)
     assert r2["counts"]["clusters_dropped"] == 1 + 1   # the small blob, and the robot blob (no robot here)
     assert r2["clusters"]["n"][0] == len(_lattice(BLOBS[0][0], BLOBS[0][2]))
 
 
 def test_reference_volume_modes():
     f = _frame(0.0)
-    rb = ReferenceTracker(_config(volume_mode="bbox"), Params()).step(f)
+    rb = ReferenceTracker(_config(volume_mode="bbox"), PAPER_PARAMS).step(f)
     np.testing.assert_allclose(rb["clusters"]["V"][0], 0.16 ** 3, rtol=1e-6)  # float32 points
-    rv = ReferenceTracker(_config(volume_mode="voxels"), Params()).step(f)
+    rv = ReferenceTracker(_config(volume_mode="voxels"), PAPER_PARAMS).step(f)
     assert rv["clusters"]["V"][0] == pytest.approx(rv["clusters"]["n_voxels"][0] * 0.05 ** 3)
 
 
@@ -374,8 +375,8 @@ def test_reference_depth_input_cuts():
     E[0, 2, 3] = 0.2             # camera 0.2 m above the base, looking up (+z)
     frame = Frame(stamp=np.float32(0), joints=np.zeros(0), depth=depth, intrinsics=K, extrinsics=E,
                   camera_valid=np.ones(1, bool))
-    cfg = Config(num_cameras=1, image_height=H, image_width=W, max_points=0)
-    ref = ReferenceTracker(cfg, Params().replace(min_cluster_points=1, crop_max=[2.0, 2.0, 3.0]))
+    cfg = Config(num_cameras=1, image_height=H, image_width=W, max_points=0, **PAPER_CONFIG)
+    ref = ReferenceTracker(cfg, PAPER_PARAMS.replace(min_cluster_points=1, crop_max=[2.0, 2.0, 3.0]))
     pts, sdf, c = ref.filter_points(frame)
     assert (c["points_in"], c["invalid"], c["out_of_range"]) == (H * W, 7, 2)
     exp = deproject_numpy(depth[0], K[0], E[0]).reshape(H, W, 3)[np.isfinite(depth[0]) & (depth[0] > 0) & (depth[0] <= 4)]
@@ -441,7 +442,7 @@ def test_fused_track_stage_reproduces_reference(mode):
     from jaxtrack.types import TrackerState
 
     cfg = _config(assignment=mode, volume_mode="voxels")
-    p = Params().replace(f_V=0.3, f_n=0.3)
+    p = PAPER_PARAMS.replace(f_V=0.3, f_n=0.3)
     ref = ReferenceTracker(cfg, p)
     res = ref.run([_frame(i * DT) for i in range(30)])
     table = stack_track_tables(res, cfg.max_tracks)

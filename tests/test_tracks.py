@@ -5,6 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from conftest import PAPER_CONFIG, PAPER_PARAMS
 from jaxtrack import ClusterTable, Config, Params, TrackerState
 from jaxtrack import kalman, tracks
 from jaxtrack.types import TRACK_COASTING, TRACK_CONFIRMED, TRACK_EMPTY, TRACK_TENTATIVE
@@ -17,12 +18,12 @@ TOL = 1e-5
 KF_TOL = 1e-5  # the step's filter vs the kalman module called by hand
 # A filter that believes its centroids (small R, small position noise): velocities are
 # accurate after two frames, so prediction-dependent gating can be tested sharply.
-SHARP = Params().replace(r_diag=[1e-4] * 3, p0_pos=1e-4, q_diag=[1e-6] * 3 + [1e-2] * 3)
+SHARP = PAPER_PARAMS.replace(r_diag=[1e-4] * 3, p0_pos=1e-4, q_diag=[1e-6] * 3 + [1e-2] * 3)
 
 
 def cfg(mode="greedy", **kw):
     """The static config of these tests: M tracks, K clusters, one point source."""
-    return Config(num_cameras=0, max_points=1, max_tracks=M, max_clusters=K, assignment=mode, **kw)
+    return Config(num_cameras=0, max_points=1, max_tracks=M, max_clusters=K, assignment=mode, **{**PAPER_CONFIG, **kw})
 
 
 def coast(frames):
@@ -54,7 +55,7 @@ def jstep():
     return jax.jit(tracks.step, static_argnames=("config",))
 
 
-def run(jstep, frames, params=Params(), mode="greedy", m=M):
+def run(jstep, frames, params=PAPER_PARAMS, mode="greedy", m=M):
     """frames: list of (stamp, objects). Returns the list of (state, table, counts)."""
     s = TrackerState.init(m)
     out = []
@@ -72,7 +73,7 @@ def counts(c):
 def test_birth_on_first_frame(jstep):
     objs = [([0.0, 0.0, 1.0], 50, 0.3), ([1.0, 0.0, 1.0], 80, 0.1), ([0.0, 1.0, 1.0], 30)]
     (s, tab, cnt), = run(jstep, [(0.0, objs)])
-    p = Params()
+    p = PAPER_PARAMS
     assert counts(cnt) == dict(tracks_alive=3, tracks_born=3, tracks_died=0, tracks_dropped=0, matched=0)
     np.testing.assert_array_equal(tab.id, [0, 1, 2, -1])  # cluster-slot order: largest first
     np.testing.assert_array_equal(tab.cluster, [0, 1, 2, -1])
@@ -111,7 +112,7 @@ def test_velocity_after_second_observation_confirmation_and_filter(jstep):
 
 
 def test_death_after_max_coast_and_ids_never_reused(jstep):
-    p = Params().replace(**coast(2))
+    p = PAPER_PARAMS.replace(**coast(2))
     obj = [([0.0, 0.0, 1.0], 40)]
     frames = [(0.0, obj), (T_S, []), (2 * T_S, []), (3 * T_S, []), (4 * T_S, obj), (5 * T_S, obj)]
     out = run(jstep, frames, p)
@@ -138,7 +139,7 @@ def test_ids_unique_over_a_long_run_with_churn(jstep):
     for i in range(60):
         objs = [([float(x), 0.0, 1.0], 40) for x in np.arange(5) * 0.5 if rng.random() < 0.5]
         frames.append((i * T_S, objs))
-    out = run(jstep, frames, Params().replace(**coast(1)))
+    out = run(jstep, frames, PAPER_PARAMS.replace(**coast(1)))
     seen, born_total = set(), 0
     for s, tab, cnt in out:
         ids = [int(i) for i in tab.id if i >= 0]
@@ -270,8 +271,8 @@ def test_jit_equals_eager(jstep, mode):
     se = sj = TrackerState.init(M)
     for i in range(len(stamps)):
         c = jax.tree.map(lambda a: a[i], clusters)
-        se, te, ce = tracks.step(Params(), se, c, stamps[i], cfg(mode))
-        sj, tj, cj = jstep(Params(), sj, c, stamps[i], cfg(mode))
+        se, te, ce = tracks.step(PAPER_PARAMS, se, c, stamps[i], cfg(mode))
+        sj, tj, cj = jstep(PAPER_PARAMS, sj, c, stamps[i], cfg(mode))
         assert_trees_close((se, te, ce), (sj, tj, cj))
     assert int(sj.next_id) >= 3
 
@@ -280,7 +281,7 @@ def test_vmap_over_params_equals_separate_runs_and_compiles_once():
     clusters, stamps = random_scenario(2)
     grid = list(zip(np.linspace(0.03, 0.12, 8), np.linspace(0.1, 0.3, 8), [0, 1, 2, 3, 4, 5, 1, 2],
                     [1, 2, 3, 2, 3, 4, 5, 2], np.geomspace(1e-4, 1.0, 8)))
-    plist = [Params().replace(d_th1=a, d_th2=b, **coast(mm), min_hits=mh, r_diag=[r] * 3, p0_pos=r)
+    plist = [PAPER_PARAMS.replace(d_th1=a, d_th2=b, **coast(mm), min_hits=mh, r_diag=[r] * 3, p0_pos=r)
              for a, b, mm, mh, r in grid]
     stacked = jax.tree.map(lambda *a: jnp.stack(a), *plist)
     one = jax.jit(lambda p, c, t, mode: scan_run(p, c, t, mode), static_argnames="mode")
