@@ -169,13 +169,16 @@ def innovation_inverse(P: Float[Array, "M 6 6"], fp: FilterParams
 
 def update(x: Float[Array, "M 6"], P: Float[Array, "M 6 6"], z: Float[Array, "M 3"],
            mask: Bool[Array, "M"], fp: FilterParams,
-           anchor: Float[Array, "M"] | None = None) -> tuple[Float[Array, "M 6"], Float[Array, "M 6 6"]]:
+           anchor: Float[Array, "M"] | None = None,
+           r_extra: Float[Array, "M 3"] | None = None) -> tuple[Float[Array, "M 6"], Float[Array, "M 6 6"]]:
     """Update the slots where ``mask`` is true with their centroid measurement ``z`` (M, 3).
 
     ``anchor`` (M,) in [0, 1], optional: that fraction of the innovation ``z - p`` moves the
     position before the update without entering the gain (re-anchoring: a jump of the
     visible-surface centroid that comes from a change of view, not from motion, must not
-    reach the velocity). ``anchor = 0`` is the plain Kalman update.
+    reach the velocity). ``anchor = 0`` is the plain Kalman update. ``r_extra`` (M, 3),
+    optional: measurement variance added to ``r_diag`` per slot and axis (a measurement
+    known to be biased, e.g. the centroid of a partial view, is trusted less).
 
     Slots where ``mask`` is false keep ``x``/``P`` bit for bit (their ``z`` is ignored, even
     if NaN). Shapes never change.
@@ -190,7 +193,10 @@ def update(x: Float[Array, "M 6"], P: Float[Array, "M 6 6"], z: Float[Array, "M 
         # Joseph form for the optimal gain. Every entry is an (M,) array, so XLA:CPU runs
         # plain vector loops instead of tiny (6,6) contractions: 5.9 -> 1.1 ms for 256 vmapped
         # settings x 32 tracks on the 2-core CPU (the same maths as batched 6x6 products).
-        r = jnp.asarray(fp.r_diag, x.dtype)
+        r = jnp.broadcast_to(jnp.asarray(fp.r_diag, x.dtype), (m, 3))
+        if r_extra is not None:
+            r = r + jnp.maximum(jnp.asarray(r_extra, x.dtype), 0.0)
+        r = [r[:, i] for i in range(3)]
         z_safe = jnp.where(mask[:, None], z, x[:, :3])  # keep NaNs of unused rows out of the maths
         x_in = x
         if anchor is not None:

@@ -309,9 +309,14 @@ def step(params: Params, state: TrackerState, clusters: ClusterTable, stamp, con
         measured = meas.has & alive
 
     with jax.named_scope("tracks_update"):
-        anchor = jnp.asarray(fp.view_gain, dtype) * view_change(state.view, state.n_points,
-                                                                meas.camera_points, meas.n_points)
-        xu, Pu = kalman.update(xp, Pp, meas.centroid, measured, fp, anchor=anchor)
+        gain = jnp.asarray(fp.view_gain, dtype)
+        anchor = gain * view_change(state.view, state.n_points, meas.camera_points, meas.n_points)
+        half = _remembered_half(state, meas, dt, params.association.extent_memory)
+        decay = jnp.exp(-(state.since_update + dt) / jnp.maximum(params.association.extent_memory, 1e-6))
+        n_ref = jnp.maximum(meas.n_points.astype(dtype), decay * state.n_ref)
+        partial = jnp.clip(1.0 - meas.n_points.astype(dtype) / jnp.maximum(n_ref, 1.0), 0.0, 1.0)
+        r_extra = (gain * partial[:, None] * half) ** 2
+        xu, Pu = kalman.update(xp, Pp, meas.centroid, measured, fp, anchor=anchor, r_extra=r_extra)
         m3 = measured[:, None]
         z = meas.centroid
         n_m = jnp.maximum(meas.n_points, 1).astype(dtype)[:, None]
@@ -319,7 +324,7 @@ def step(params: Params, state: TrackerState, clusters: ClusterTable, stamp, con
         since_u = jnp.where(measured, 0.0, since)
         volume = jnp.where(measured, meas.volume, state.volume)
         n_points = jnp.where(measured, meas.n_points, state.n_points)
-        half = _remembered_half(state, meas, dt, params.association.extent_memory)
+        n_ref = jnp.where(measured, n_ref, state.n_ref)
         box_lo = jnp.where(m3, -half, state.box_lo)
         box_hi = jnp.where(m3, half, state.box_hi)
         view = jnp.where(m3, meas.camera_points.astype(dtype) / n_m, state.view)
@@ -348,6 +353,7 @@ def step(params: Params, state: TrackerState, clusters: ClusterTable, stamp, con
             since_update=jnp.where(born, 0.0, since_u),
             volume=jnp.where(born, bm.volume, volume),
             n_points=jnp.where(born, bm.n_points, n_points),
+            n_ref=jnp.where(born, bm.n_points.astype(dtype), n_ref),
             box_lo=jnp.where(b3, -_half_size(bm), box_lo),
             box_hi=jnp.where(b3, _half_size(bm), box_hi),
             view=jnp.where(b3, bm.camera_points.astype(dtype) / nb, view),

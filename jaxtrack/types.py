@@ -288,9 +288,12 @@ class FilterParams(_ParamGroup):
       q_diag: (6,) process noise per nominal period, [pos x3, vel x3] (paper 0.1 and 10).
       r_diag: (3,) measurement noise of the centroid (paper 1, i.e. I_3 m^2).
       p0_pos, p0_vel: initial state variances of a newborn track (m^2, (m/s)^2).
-      view_gain: how much of a measurement's jump is taken as a change of view rather
-        than motion when the cameras that see the object, or the number of its visible
-        points, change sharply (0 = never, the paper; see :func:`jaxtrack.tracks.view_change`).
+      view_gain: how much a change of view is allowed for (0 = never, the paper): the share
+        of a measurement's jump taken as a change of view rather than motion when the cameras
+        that see the object, or the number of its visible points, change sharply
+        (:func:`jaxtrack.tracks.view_change`), and the scale of the extra measurement noise
+        ``(view_gain * partial * half-size)^2`` of a partial view (``partial = 1 - n /
+        n_ref``), whose visible-surface centroid is biased towards the visible side.
     """
 
     dt_nominal: Array = _f(1.0 / 45.0)
@@ -538,6 +541,8 @@ class TrackerState:
       since_update (M,): seconds since that measurement. The fixed gates predict
         ``p(r) + v(r) * since_update`` (the corrected Algorithm 1 distance).
       volume (M,), n_points (M,) int32: the last measurement's V and n.
+      n_ref (M,): the object's remembered largest visible point count (decayed like the
+        extent): a measurement with far fewer points is a partial view.
       box_lo, box_hi (M,3): the track's box relative to its position (``box_lo <= 0 <=
         box_hi``): the object's remembered extent (``AssociationParams.extent_memory``).
       view (M,S): the fraction of the last measurement's points per source camera.
@@ -554,6 +559,7 @@ class TrackerState:
     since_update: Float[Array, "M"]
     volume: Float[Array, "M"]
     n_points: Int[Array, "M"]
+    n_ref: Float[Array, "M"]
     box_lo: Float[Array, "M 3"]
     box_hi: Float[Array, "M 3"]
     view: Float[Array, "M S"]
@@ -578,6 +584,7 @@ class TrackerState:
             since_update=jnp.zeros((m,), jnp.float32),
             volume=jnp.zeros((m,), jnp.float32),
             n_points=jnp.zeros((m,), jnp.int32),
+            n_ref=jnp.zeros((m,), jnp.float32),
             box_lo=z3,
             box_hi=z3,
             view=jnp.zeros((m, s), jnp.float32),
