@@ -732,6 +732,7 @@ class GroundTruth:
       velocity (T,O,3): true velocity of the centre.
       n_visible (T,O) int: number of pixels that see the object.
       present (T,O) bool: the object is in the scene (inside the workspace).
+      n_visible_camera (T,O,C) int or None: n_visible split by camera (simulator only).
     """
 
     ids: np.ndarray
@@ -741,6 +742,7 @@ class GroundTruth:
     velocity: np.ndarray
     n_visible: np.ndarray
     present: np.ndarray
+    n_visible_camera: Optional[np.ndarray] = None
 
 
 @dataclass
@@ -756,6 +758,9 @@ class Recording:
       base_frame: name of the robot base frame.
       truth: GroundTruth or None.
       meta: free-form dict (scenario name, seed, source file, ...).
+      camera_stamps (T,C) float64 seconds since ``start_ns`` or None: each camera's capture
+        time of the image it delivered in tick ``i`` (NaN: no new image in that tick; its
+        ``camera_valid`` is False). None for a synchronised rig (every camera at ``stamps``).
     """
 
     stamps: np.ndarray
@@ -772,6 +777,7 @@ class Recording:
     start_ns: int = 0
     truth: Optional[GroundTruth] = None
     meta: dict = field(default_factory=dict)
+    camera_stamps: Optional[np.ndarray] = None
 
     def __len__(self) -> int:
         return int(len(self.stamps))

@@ -306,7 +306,10 @@ def write_recording(path, recording, *, depth_encoding: str = "16UC1", compressi
                     progress: bool = False) -> dict:
     """Write a host-side ``Recording`` (e.g. from ``jaxtrack.sim``) as a ROS 2 MCAP that
     ``read_recording`` reads back (ground truth included). Returns a summary dict
-    (path, frames, messages, bytes, depth_clipped). See ``RecordingWriter`` for topics."""
+    (path, frames, messages, bytes, depth_clipped). See ``RecordingWriter`` for topics.
+    With ``recording.camera_stamps`` (an unsynchronised rig) each camera's image and camera
+    info are written at that camera's capture stamp and only in the ticks where it delivered
+    one; joint states and ground truth stay at the tick stamps."""
     rec = recording
     it = range(len(rec))
     if progress:
@@ -317,14 +320,21 @@ def write_recording(path, recording, *, depth_encoding: str = "16UC1", compressi
                          extrinsics=rec.extrinsics, camera_frames=rec.camera_frames,
                          joint_names=rec.joint_names, base_frame=rec.base_frame, start_ns=rec.start_ns,
                          depth_encoding=depth_encoding, compression=compression, meta=rec.meta) as w:
+        cam_stamps = getattr(rec, "camera_stamps", None)
         for i in it:
+            cam_ok = None if rec.camera_valid is None else rec.camera_valid[i]
+            if cam_stamps is not None:  # unsynchronised rig: each image at its own capture stamp, none when NaN
+                delivered = np.isfinite(cam_stamps[i])
+                cam_ok = delivered if cam_ok is None else (cam_ok & delivered)
             w.write_frame(
                 rec.stamps[i], rec.joints[i],
                 depth=None if rec.depth is None else rec.depth[i],
-                camera_valid=None if rec.camera_valid is None else rec.camera_valid[i],
+                camera_valid=cam_ok,
                 points=None if rec.points is None else rec.points[i],
                 valid=None if rec.valid is None else rec.valid[i],
-                truth=None if rec.truth is None else _truth_frame(rec.truth, i))
+                truth=None if rec.truth is None else _truth_frame(rec.truth, i),
+                camera_stamps=None if cam_stamps is None else np.where(np.isfinite(cam_stamps[i]), cam_stamps[i],
+                                                                       rec.stamps[i]))
     return w.close()
 
 

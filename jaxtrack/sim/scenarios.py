@@ -1,12 +1,16 @@
 """Scenario YAML files (``configs/scenarios/*.yaml``) -> validated :class:`Scenario`.
 
-Schema (every key optional unless marked; errors name the file and the key path)::
+Schema (every key optional unless marked; errors name the file and the key path; a file may
+start with ``base: NAME`` to inherit another scenario, see :func:`load_scenario`)::
 
     name: paper
     description: ...
     duration: 20.0            # s
     fps: 45.0
-    robot: robolink_rl_dp5    # built-in name, URDF path, or null (no robot)
+    robot: robolink_rl_dp5    # built-in name, URDF path, or null (no robot): the tracker's model
+    render_robot:             # optional: draw the robot from another model (jaxtrack.sim.visual)
+      urdf: [shared:robots/.../x.urdf, builtin:robolink_rl_dp5_visual]   # first that exists
+      geometry: visual        # or collision
     cameras:
       width: 224              # pico flexx: 224 x 171 px, 62 x 45 deg, 45 fps, 0.1-4 m
       height: 171
@@ -19,6 +23,9 @@ Schema (every key optional unless marked; errors name the file and the key path)
           tilt_deg: 20                 # ... by this angle from straight up
           roll_deg: 0                  # image x axis: 0 = tangential, 90 = radial
         # or: {name, position, look_at: [x, y, z]}
+        # per-camera timing (optional; jaxtrack.sim.timing): rate (Hz, <= fps; default fps),
+        # phase (s, time of the first capture; default 0), dropouts: [[t0, t1], ...] (silent)
+      synchronised: false     # true: ignore every rig entry's rate/phase/dropouts
     noise: {sigma_rel: 0.01, sigma_abs: 0.0, dropout: 0.005, flying_prob: 0.0, flying_edge: 0.05,
             range_min: 0.1, range_max: 4.0}
     room:
@@ -39,6 +46,9 @@ Schema (every key optional unless marked; errors name the file and the key path)
           # {type: static, position, start, stop}
           # {type: approach, link: link_6, point: [0, 0, 0], direction: [0, 1, 0], gap: 0.02,
           #  t_closest: 5.0, travel: 0.6, tau: 1.0, start, stop}     (needs the robot)
+          # {type: ballistic, position, velocity, start, stop, gravity: 9.81}   (thrown)
+          # {type: link_path, link: link_5, times, points, ypr_deg}   (a spline in the link's
+          #  frame, carried by the moving link; needs the robot)
     sweep:                    # generated objects (speed_sweep), see ``_expand_sweep``
       entry: {speeds: [...], repeats: 3, ...}
       jump: {jumps: [...], repeats: 3, ...}
@@ -49,14 +59,16 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Union
+from typing import Union
 
 import numpy as np
 import yaml
 
 from .noise import NoiseParams, noise_from_dict
 from .render import PLANE_ID_BASE, intrinsics_from_fov
-from .scene import KINDS, Approach, Linear, ObjectShape, Pendulum, SimObject, SplinePath, Static
+from .scene import GRAVITY, KINDS, Ballistic, Linear, ObjectShape, Pendulum, SimObject, SplinePath, Static
+from .schema import Node, ScenarioError
+from .timing import CameraTiming, capture_stamps, is_synchronised
 
 __all__ = [
     "ScenarioError",
@@ -83,10 +95,6 @@ def _find_dir() -> Path:
 SCENARIO_DIR = _find_dir()
 
 
-class ScenarioError(ValueError):
-    """A scenario file or mapping is malformed; the message names the file and key path."""
-
-
 # --------------------------------------------------------------------------------------
 # Data
 # --------------------------------------------------------------------------------------
@@ -100,6 +108,15 @@ class CameraRig:
     fps: float
     intrinsics: np.ndarray  # (C,4)
     extrinsics: np.ndarray  # (C,4,4) camera-to-base
+    timing: tuple = ()  # one CameraTiming per camera (empty: all synchronised with the master clock)
+
+    @property
+    def synchronised(self) -> bool:
+        return is_synchronised(self.timing, self.fps)
+
+    def capture_stamps(self, num_ticks: int):
+        """(T,C) capture stamps (s, NaN: no new image in that tick), None when synchronised."""
+        return None if self.synchronised else capture_stamps(self.timing, self.fps, num_ticks)
 
 
 @dataclass
@@ -140,6 +157,7 @@ class Scenario:
     objects: list
     source: str | None = None
     meta: dict = field(default_factory=dict)
+    render_robot: dict | None = None  # draw the robot from another model (see _render_robot)
 
     @property
     def num_frames(self) -> int:
@@ -152,99 +170,6 @@ class Scenario:
     @property
     def plane_ids(self) -> np.ndarray:
         return PLANE_ID_BASE + np.arange(len(self.plane_offset), dtype=np.int32)
-
-
-# --------------------------------------------------------------------------------------
-# Validation helpers: every error names the key path
-# --------------------------------------------------------------------------------------
-
-
-class _Node:
-    def __init__(self, data: Any, path: str, where: str):
-        self.data, self.path, self.where = data, path, where
-
-    def err(self, msg: str, key: str | None = None):
-        p = self.path if key is None else (f"{self.path}.{key}" if self.path else key)
-        return ScenarioError(f"{self.where}{p}: {msg}")
-
-    def mapping(self, allowed: tuple) -> dict:
-        if self.data is None:
-            return {}
-        if not isinstance(self.data, dict):
-            raise self.err(f"expected a mapping, got {self.data!r}")
-        bad = sorted(set(self.data) - set(allowed))
-        if bad:
-            raise self.err(f"unknown key(s) {bad}; expected some of {list(allowed)}")
-        return self.data
-
-    def child(self, key, default=None) -> "_Node":
-        d = self.data if isinstance(self.data, dict) else {}
-        p = f"{self.path}.{key}" if self.path else str(key)
-        return _Node(d.get(key, default), p, self.where)
-
-    def item(self, i) -> "_Node":
-        return _Node(self.data[i], f"{self.path}[{i}]", self.where)
-
-    def number(self, key, default=None, lo=None, hi=None, positive=False, required=False):
-        d = self.data if isinstance(self.data, dict) else {}
-        if key not in d or d[key] is None:
-            if required:
-                raise self.err("required", key)
-            return default
-        v = d[key]
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
-            raise self.err(f"expected a number, got {v!r}", key)
-        if positive and v <= 0:
-            raise self.err(f"must be > 0, got {v!r}", key)
-        if lo is not None and v < lo:
-            raise self.err(f"must be >= {lo}, got {v!r}", key)
-        if hi is not None and v > hi:
-            raise self.err(f"must be <= {hi}, got {v!r}", key)
-        return float(v)
-
-    def vector(self, key, n=3, default=None, required=False):
-        d = self.data if isinstance(self.data, dict) else {}
-        if key not in d or d[key] is None:
-            if required:
-                raise self.err("required", key)
-            return None if default is None else np.asarray(default, np.float64)
-        v = d[key]
-        try:
-            a = np.asarray(v, np.float64)
-        except (TypeError, ValueError):
-            raise self.err(f"expected a list of {n} numbers, got {v!r}", key) from None
-        if a.shape != (n,) or not np.all(np.isfinite(a)) or isinstance(v, (str, bool)):
-            raise self.err(f"expected a list of {n} numbers, got {v!r}", key)
-        return a
-
-    def matrix(self, key, cols, required=True):
-        d = self.data if isinstance(self.data, dict) else {}
-        if key not in d:
-            if required:
-                raise self.err("required", key)
-            return None
-        try:
-            a = np.asarray(d[key], np.float64)
-        except (TypeError, ValueError):
-            a = None
-        want = "a list of numbers" if cols is None else f"a list of [{', '.join(['.'] * cols)}] rows"
-        if a is None or a.dtype == object or (a.ndim != (1 if cols is None else 2)) or (cols and a.shape[1] != cols) \
-                or not np.all(np.isfinite(a)):
-            raise self.err(f"expected {want}, got {d[key]!r}", key)
-        return a
-
-    def string(self, key, default=None, required=False, choices=None):
-        d = self.data if isinstance(self.data, dict) else {}
-        if key not in d or d[key] is None:
-            if required:
-                raise self.err("required", key)
-            return default
-        v = d[key]
-        if not isinstance(v, str):
-            raise self.err(f"expected a string, got {v!r}", key)
-        if choices is not None and v not in choices:
-            raise self.err(f"expected one of {list(choices)}, got {v!r}", key)
-        return v
 
 
 # --------------------------------------------------------------------------------------
@@ -269,22 +194,41 @@ def camera_pose(position, azimuth_deg: float, tilt_deg: float, roll_deg: float =
     return t
 
 
-def _cameras(node: _Node, fps: float) -> CameraRig:
-    node.mapping(("width", "height", "hfov_deg", "vfov_deg", "rig"))
+def _timing(cam: Node, fps: float) -> CameraTiming:
+    """A rig entry's ``rate`` (Hz, <= fps), ``phase`` (s, >= 0) and ``dropouts`` ([[t0, t1], ...])."""
+    rate = cam.number("rate", None, positive=True)
+    if rate is not None and rate > fps * (1 + 1e-9):
+        raise cam.err(f"must be <= the scenario's fps ({fps:g} Hz, the master clock), got {rate:g}", "rate")
+    phase = cam.number("phase", 0.0, lo=0)
+    drops = []
+    if cam.data.get("dropouts") is not None:
+        a = cam.matrix("dropouts", 2)
+        if np.any(a[:, 1] <= a[:, 0]):
+            raise cam.err(f"each interval [t0, t1] needs t1 > t0, got {cam.data['dropouts']!r}", "dropouts")
+        drops = [tuple(float(v) for v in row) for row in a]
+    return CameraTiming(rate, phase, tuple(drops))
+
+
+def _cameras(node: Node, fps: float) -> CameraRig:
+    node.mapping(("width", "height", "hfov_deg", "vfov_deg", "rig", "synchronised"))
     w = node.number("width", 224, positive=True)
     h = node.number("height", 171, positive=True)
     if w != int(w) or h != int(h):
         raise node.err("width and height must be integers")
     hf = node.number("hfov_deg", 62.0, positive=True, hi=179)
     vf = node.number("vfov_deg", 45.0, positive=True, hi=179)
+    sync = node.data.get("synchronised", False) if isinstance(node.data, dict) else False
+    if not isinstance(sync, bool):
+        raise node.err(f"expected true or false, got {sync!r}", "synchronised")
     rig = node.child("rig")
     if not isinstance(rig.data, list) or not rig.data:
         raise rig.err("required: a non-empty list of cameras")
-    names, ext = [], []
+    names, ext, timing = [], [], []
     for i in range(len(rig.data)):
         cam = rig.item(i)
-        cam.mapping(("name", "position", "azimuth_deg", "tilt_deg", "roll_deg", "look_at"))
+        cam.mapping(("name", "position", "azimuth_deg", "tilt_deg", "roll_deg", "look_at", "rate", "phase", "dropouts"))
         names.append(cam.string("name", f"camera_{i}"))
+        timing.append(CameraTiming() if sync else _timing(cam, fps))
         pos = cam.vector("position", required=True)
         if "look_at" in cam.data:
             target = cam.vector("look_at")
@@ -299,10 +243,11 @@ def _cameras(node: _Node, fps: float) -> CameraRig:
     if len(set(names)) != len(names):
         raise rig.err(f"camera names must be unique, got {names}")
     k = intrinsics_from_fov(int(w), int(h), hf, vf)
-    return CameraRig(tuple(names), int(w), int(h), fps, np.tile(k, (len(names), 1)), np.stack(ext).astype(np.float32))
+    return CameraRig(tuple(names), int(w), int(h), fps, np.tile(k, (len(names), 1)), np.stack(ext).astype(np.float32),
+                     tuple(timing))
 
 
-def _room(node: _Node):
+def _room(node: Node):
     node.mapping(("ceiling", "floor", "walls"))
     normals, offsets, names = [], [], []
     c = node.number("ceiling", 2.4)
@@ -325,7 +270,7 @@ def _room(node: _Node):
     return np.asarray(normals, np.float32).reshape(-1, 3), np.asarray(offsets, np.float32), tuple(names)
 
 
-def _trajectory(node: _Node) -> JointTrajectory:
+def _trajectory(node: Node) -> JointTrajectory:
     node.mapping(("joints",))
     joints = node.child("joints", {})
     jd = joints.mapping(tuple(joints.data or {}))
@@ -340,7 +285,7 @@ def _trajectory(node: _Node) -> JointTrajectory:
     return JointTrajectory(tuple(names), a[:, 0], a[:, 1], a[:, 2], a[:, 3])
 
 
-def _shape(node: _Node) -> ObjectShape:
+def _shape(node: Node) -> ObjectShape:
     d = node.mapping(("type", "radius", "size", "length"))
     kind = node.string("type", required=True, choices=KINDS)
     if kind == "sphere":
@@ -360,10 +305,25 @@ _MOTION_KEYS = {
     "linear": ("type", "position", "velocity", "start", "stop", "jump_time", "jump"),
     "static": ("type", "position", "start", "stop"),
     "approach": ("type", "link", "point", "direction", "gap", "t_closest", "travel", "tau", "start", "stop"),
+    "ballistic": ("type", "position", "velocity", "start", "stop", "gravity"),
+    "link_path": ("type", "link", "times", "points", "ypr_deg"),
 }
 
 
-def _motion(node: _Node, duration: float):
+def _spline(node: Node) -> SplinePath:
+    times = node.matrix("times", None)
+    pts = node.matrix("points", 3)
+    ypr = node.matrix("ypr_deg", 3, required=False)
+    if len(times) < 2 or np.any(np.diff(times) <= 0):
+        raise node.err("needs >= 2 strictly increasing times", "times")
+    if len(pts) != len(times):
+        raise node.err(f"needs one point per time ({len(times)}), got {len(pts)}", "points")
+    if ypr is not None and len(ypr) != len(times):
+        raise node.err(f"needs one row per time ({len(times)}), got {len(ypr)}", "ypr_deg")
+    return SplinePath(times, pts, ypr)
+
+
+def _motion(node: Node, duration: float):
     kind = node.string("type", required=True, choices=tuple(_MOTION_KEYS))
     node.mapping(_MOTION_KEYS[kind])
     start, stop = node.number("start", 0.0), node.number("stop", np.inf)
@@ -376,16 +336,7 @@ def _motion(node: _Node, duration: float):
             raise node.err(f"angles must be within +-90 deg, got {m.angle0}", "angle0")
         return m
     if kind == "spline":
-        times = node.matrix("times", None)
-        pts = node.matrix("points", 3)
-        ypr = node.matrix("ypr_deg", 3, required=False)
-        if len(times) < 2 or np.any(np.diff(times) <= 0):
-            raise node.err("needs >= 2 strictly increasing times", "times")
-        if len(pts) != len(times):
-            raise node.err(f"needs one point per time ({len(times)}), got {len(pts)}", "points")
-        if ypr is not None and len(ypr) != len(times):
-            raise node.err(f"needs one row per time ({len(times)}), got {len(ypr)}", "ypr_deg")
-        return SplinePath(times, pts, ypr)
+        return _spline(node)
     if kind == "linear":
         jt = node.number("jump_time", None)
         jump = node.vector("jump", default=None)
@@ -395,6 +346,12 @@ def _motion(node: _Node, duration: float):
                       node.number("start", 0.0), node.number("stop", duration), jt, jump)
     if kind == "static":
         return Static(node.vector("position", required=True), start, stop)
+    if kind == "ballistic":
+        return Ballistic(node.vector("position", required=True), node.vector("velocity", required=True),
+                         node.number("start", 0.0), node.number("stop", duration), node.number("gravity", GRAVITY, lo=0))
+    if kind == "link_path":
+        path = _spline(node)
+        return {"type": "link_path", "link": node.string("link", required=True), "path": path, "where": node.err("")}
     d = node.vector("direction", default=(0, 1, 0))
     if np.linalg.norm(d) < 1e-9:
         raise node.err("must be non-zero", "direction")
@@ -404,7 +361,7 @@ def _motion(node: _Node, duration: float):
             "tau": node.number("tau", 1.0, positive=True), "start": start, "stop": stop, "where": node.err("")}
 
 
-def _objects(node: _Node, duration: float) -> list:
+def _objects(node: Node, duration: float) -> list:
     if node.data is None:
         return []
     if not isinstance(node.data, list):
@@ -424,7 +381,7 @@ def _objects(node: _Node, duration: float) -> list:
     return out
 
 
-def _expand_sweep(node: _Node) -> list:
+def _expand_sweep(node: Node) -> list:
     """Generated objects for the speed sweep.
 
     ``entry``: for every speed v (m/s) and repeat, a sphere of ``radius`` appears (its entry
@@ -499,8 +456,23 @@ def _expand_sweep(node: _Node) -> list:
 # Entry points
 # --------------------------------------------------------------------------------------
 
-_TOP = ("name", "description", "duration", "fps", "robot", "cameras", "noise", "room", "workspace", "capacity",
-        "trajectory", "objects", "sweep")
+_TOP = ("name", "description", "duration", "fps", "robot", "render_robot", "cameras", "noise", "room", "workspace",
+        "capacity", "trajectory", "objects", "sweep")
+RENDER_GEOMETRY = ("visual", "collision")
+
+
+def _render_robot(node: Node) -> dict | None:
+    """``render_robot: {urdf: PATH or [PATH, ...], geometry: visual}`` -> a spec resolved by
+    :func:`jaxtrack.sim.visual.load_render_robot` (the first existing URDF is drawn)."""
+    if node.data is None:
+        return None
+    node.mapping(("urdf", "geometry"))
+    urdf = node.data.get("urdf")
+    cands = [urdf] if isinstance(urdf, str) else urdf
+    if not isinstance(cands, list) or not cands or not all(isinstance(c, str) for c in cands):
+        raise node.err(f"expected a URDF path or a list of them, got {urdf!r}", "urdf")
+    return {"urdf": tuple(cands), "geometry": node.string("geometry", "visual", choices=RENDER_GEOMETRY),
+            "where": node.err("").args[0]}
 DEFAULT_CAPACITY = {"sphere": 4, "box": 4, "capsule": 2, "cylinder": 2}
 
 
@@ -508,7 +480,7 @@ def parse_scenario(data: dict, where: str = "", name: str | None = None) -> Scen
     """Validate a scenario mapping (the parsed YAML); errors start with ``where`` and name
     the key path. ``approach`` motions stay unresolved until :func:`jaxtrack.sim.simulate`
     (they need the robot)."""
-    root = _Node(data, "", where)
+    root = Node(data, "", where)
     root.mapping(_TOP)
     duration = root.number("duration", 20.0, positive=True)
     fps = root.number("fps", 45.0, positive=True)
@@ -516,6 +488,9 @@ def parse_scenario(data: dict, where: str = "", name: str | None = None) -> Scen
     if robot is not None and not isinstance(robot, str):
         raise root.err(f"expected a robot name, a URDF path or null, got {robot!r}", "robot")
     cams = _cameras(root.child("cameras"), fps)
+    render_robot = _render_robot(root.child("render_robot"))
+    if render_robot is not None and robot is None:
+        raise root.err("needs a robot (the tracker's model) to pose the drawn one", "render_robot")
     try:
         noise = noise_from_dict(data.get("noise"), "noise")
     except ValueError as e:
@@ -536,6 +511,7 @@ def parse_scenario(data: dict, where: str = "", name: str | None = None) -> Scen
         name=root.string("name", name or "scenario"), description=root.string("description", ""), duration=duration,
         fps=fps, robot=robot, cameras=cams, noise=noise, plane_normal=pn, plane_offset=po, plane_names=pnames,
         workspace_min=wmin, workspace_max=wmax, capacity=capacity, trajectory=traj, objects=objects,
+        render_robot=render_robot,
     )
 
 
@@ -554,12 +530,19 @@ def list_scenarios() -> list:
     return sorted(p.stem for p in SCENARIO_DIR.glob("*.yaml"))
 
 
-def load_scenario(name_or_path: Union[str, os.PathLike, Scenario]) -> Scenario:
-    """Load and validate a scenario by name (``paper``, ``crossing``, ``near_robot``,
-    ``speed_sweep``) or YAML path."""
-    if isinstance(name_or_path, Scenario):
-        return name_or_path
-    path = scenario_path(name_or_path)
+def _merge(base: dict, over: dict) -> dict:
+    """``over`` on top of ``base``: mappings merge key by key, everything else is replaced."""
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def _read_yaml(path: Path, chain: tuple = ()) -> dict:
+    """The file's mapping with its ``base:`` chain applied (``base: NAME`` is a scenario name
+    or a path relative to the file); the base's ``name`` is not inherited."""
+    if path.resolve() in chain:
+        raise ScenarioError(f"{path}: base: cycle {' -> '.join(str(p) for p in chain + (path.resolve(),))}")
     try:
         with open(path) as fh:
             data = yaml.safe_load(fh)
@@ -567,6 +550,31 @@ def load_scenario(name_or_path: Union[str, os.PathLike, Scenario]) -> Scenario:
         raise ScenarioError(f"{path}: not valid YAML: {e}") from None
     if not isinstance(data, dict):
         raise ScenarioError(f"{path}: the top level must be a mapping")
+    if "base" not in data:
+        return data
+    base = data.pop("base")
+    if not isinstance(base, str):
+        raise ScenarioError(f"{path}: base: expected a scenario name or a YAML path, got {base!r}")
+    rel = path.parent / base
+    try:
+        bpath = rel if rel.is_file() else scenario_path(base)
+    except ScenarioError as e:
+        raise ScenarioError(f"{path}: base: {e}") from None
+    parent = _read_yaml(bpath, chain + (path.resolve(),))
+    parent.pop("name", None)
+    return _merge(parent, data)
+
+
+def load_scenario(name_or_path: Union[str, os.PathLike, Scenario]) -> Scenario:
+    """Load and validate a scenario by name (see :func:`list_scenarios`) or YAML path.
+
+    A file may start from another with ``base: NAME`` (a scenario name or a path relative to
+    the file): its keys go on top of the base's, mappings merging key by key (lists replace).
+    """
+    if isinstance(name_or_path, Scenario):
+        return name_or_path
+    path = scenario_path(name_or_path)
+    data = _read_yaml(path)
     sc = parse_scenario(data, where=f"{path}: ", name=path.stem)
     sc.source = str(path)
     return sc

@@ -15,6 +15,9 @@ Motions:
   instantaneous velocity jump at ``jump_time``.
 * :class:`Approach` - comes in along a direction to a target point and leaves again,
   ``c(t) = target + n * (s + travel * (1 - exp(-((t - t_closest) / tau)^2)))``.
+* :class:`Ballistic` - free flight under gravity (thrown objects).
+* :class:`LinkPath` - a spline in a robot link's frame, carried by the moving link (an object
+  touching or sliding along the arm).
 """
 
 from __future__ import annotations
@@ -35,6 +38,8 @@ __all__ = [
     "SplinePath",
     "Linear",
     "Approach",
+    "Ballistic",
+    "LinkPath",
     "Static",
     "ObjectShape",
     "SimObject",
@@ -124,18 +129,46 @@ class Pendulum:
         return out
 
     def sample(self, t):
+        """States at ``t``. Uniformly spaced times starting on a multiple of the spacing are
+        RK4 grid points; any other times are interpolated between the fine RK4 grid (step
+        ``dt``) with quintic Hermite polynomials (position, velocity and acceleration at both
+        ends; error ~ dt^6, far below a nanometre at the default 0.5 ms)."""
         t = np.asarray(t, np.float64)
         n = len(t)
         if n == 0:
             return MotionSample(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros(0, bool))
         stride = float(np.median(np.diff(t))) if n > 1 else self.dt
-        if n > 1 and not np.allclose(np.diff(t), stride, rtol=1e-6, atol=1e-9):
-            raise ValueError("Pendulum.sample needs uniformly spaced times")
         t0 = float(t[0])
-        states = self.integrate(t0 + stride * (n - 1) + 1e-12, stride)
-        k0 = int(round(t0 / stride))
-        s = states[k0:k0 + n]
+        k0 = int(round(t0 / stride)) if stride > 0 else 0
+        uniform = (stride > 0 and (n == 1 or np.allclose(np.diff(t), stride, rtol=1e-6, atol=1e-9))
+                   and abs(k0 * stride - t0) <= 1e-9 and t0 >= 0)
+        if uniform:
+            states = self.integrate(t0 + stride * (n - 1) + 1e-12, stride)
+            s = states[k0:k0 + n]
+        else:
+            s = self._interpolate(t)
         return MotionSample(self.pivot[None] + s[:, :3], s[:, 3:], _identity_rot(n), _window(t, self.start, self.stop))
+
+    def _interpolate(self, t):
+        if np.any(t < 0):
+            raise ValueError("Pendulum.sample: times must be >= 0")
+        h = self.dt
+        grid = self.integrate(float(np.max(t)) + 2 * h, h)  # (K,6) at k * h
+        acc = np.array([self._rhs(tuple(g))[3:] for g in grid])  # (K,3)
+        k = np.minimum(np.floor(t / h).astype(np.int64), len(grid) - 2)
+        u = (t - k * h) / h
+        p0, p1, v0, v1, a0, a1 = grid[k, :3], grid[k + 1, :3], grid[k, 3:] * h, grid[k + 1, 3:] * h, acc[k] * h * h, \
+            acc[k + 1] * h * h
+        u = u[:, None]
+        u2, u3, u4, u5 = u * u, u ** 3, u ** 4, u ** 5
+        # quintic Hermite basis on [0, 1] and its derivative
+        h0, h1, h2 = 1 - 10 * u3 + 15 * u4 - 6 * u5, u - 6 * u3 + 8 * u4 - 3 * u5, 0.5 * (u2 - 3 * u3 + 3 * u4 - u5)
+        h3, h4, h5 = 0.5 * (u3 - 2 * u4 + u5), -4 * u3 + 7 * u4 - 3 * u5, 10 * u3 - 15 * u4 + 6 * u5
+        d0, d1, d2 = -30 * u2 + 60 * u3 - 30 * u4, 1 - 18 * u2 + 32 * u3 - 15 * u4, 0.5 * (2 * u - 9 * u2 + 12 * u3 - 5 * u4)
+        d3, d4, d5 = 0.5 * (3 * u2 - 8 * u3 + 5 * u4), -12 * u2 + 28 * u3 - 15 * u4, 30 * u2 - 60 * u3 + 30 * u4
+        pos = h0 * p0 + h1 * v0 + h2 * a0 + h3 * a1 + h4 * v1 + h5 * p1
+        vel = (d0 * p0 + d1 * v0 + d2 * a0 + d3 * a1 + d4 * v1 + d5 * p1) / h
+        return np.concatenate([pos, vel], axis=1)
 
     @property
     def small_angle_frequency(self) -> float:
@@ -191,6 +224,48 @@ class Linear:
             c = c + np.where(after, (t - self.jump_time)[:, None] * self.jump[None], 0.0)
             v = v + np.where(after, self.jump[None], 0.0)
         return MotionSample(c, v, _identity_rot(len(t)), _window(t, self.start, self.stop))
+
+
+@dataclass
+class Ballistic:
+    """Free flight under gravity (-z, ``gravity`` m/s^2) from ``position`` with ``velocity``
+    at ``start`` until ``stop`` (a thrown ball)."""
+
+    position: np.ndarray
+    velocity: np.ndarray
+    start: float
+    stop: float
+    gravity: float = GRAVITY
+
+    def sample(self, t):
+        t = np.asarray(t, np.float64)
+        dt = (t - self.start)[:, None]
+        g = np.array([0.0, 0.0, -self.gravity])
+        c = self.position[None] + dt * self.velocity[None] + 0.5 * dt * dt * g[None]
+        v = self.velocity[None] + dt * g[None]
+        return MotionSample(c, v, _identity_rot(len(t)), _window(t, self.start, self.stop))
+
+
+@dataclass
+class LinkPath:
+    """A path given in a robot link's frame (a :class:`SplinePath` of the object's centre and
+    orientation relative to the link), carried along as the link moves: the object rides,
+    touches or slides along the arm. ``pose(t) -> (T (n,4,4), dT/dt (n,4,4))`` is the link's
+    base-frame pose and its time derivative (forward kinematics of the scenario's joint
+    trajectory and its jvp)."""
+
+    local: SplinePath
+    pose: object
+    link: str = ""
+
+    def sample(self, t):
+        t = np.asarray(t, np.float64)
+        loc = self.local.sample(t)
+        T, dT = self.pose(t)
+        R, o, dR, do = T[:, :3, :3], T[:, :3, 3], dT[:, :3, :3], dT[:, :3, 3]
+        c = np.einsum("tij,tj->ti", R, loc.center) + o
+        v = np.einsum("tij,tj->ti", dR, loc.center) + np.einsum("tij,tj->ti", R, loc.velocity) + do
+        return MotionSample(c, v, R @ loc.rotation, loc.active)
 
 
 @dataclass

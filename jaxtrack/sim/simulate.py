@@ -16,84 +16,74 @@ Ground-truth definitions (``Recording.truth``):
     :func:`jaxtrack.cameras.deproject`), NaN where n_visible == 0.
   present: the object is active (rendered) and its centre is inside the scenario's
     workspace box.
+  n_visible_camera (T,O,C): n_visible split by camera.
+All of them refer to the master tick's stamp except the pixel statistics, which count the
+images delivered in that tick, each rendered at its camera's own capture time
+(``Recording.camera_stamps``, see :mod:`jaxtrack.sim.timing`; for a synchronised rig every
+capture time is the tick's stamp).
 """
 
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 from functools import partial
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from ..cameras import deproject
-from ..types import GroundTruth, Recording
+from ..types import GroundTruth, Recording, Shapes
 from .noise import NoiseParams, apply_noise
 from .render import OBJECT_ID_BASE, PLANE_ID_BASE, Scene, concat_shapes, hull_bounding_sphere, render
+from .robot_motion import _joint_matrix, _robot_api, object_clearance, resolve_objects, resolve_robot, robot_clearance  # noqa: F401
 from .scenarios import Scenario, ScenarioError, load_scenario
-from .scene import Approach, SimObject, object_shapes, surface_points
+from .scene import SimObject, object_shapes
 
-__all__ = ["simulate", "resolve_robot", "robot_clearance", "frame_chunk", "MAX_OBJECTS"]
+__all__ = ["simulate", "resolve_robot", "robot_clearance", "object_clearance", "frame_chunk", "MAX_OBJECTS",
+           "RenderConst", "FrameBatch"]
 
 # RngBitGenerator-based keys: same statistics, ~3x faster to compile than threefry on XLA:CPU
 NOISE_PRNG = "rbg"
 MAX_OBJECTS = PLANE_ID_BASE - OBJECT_ID_BASE  # object ids OBJECT_ID_BASE + 0 .. MAX_OBJECTS-1
 
 
-def _robot_api():
-    try:
-        from .. import robot as R
-
-        return (R.load_robot, R.forward_kinematics, R.robot_shapes, R.robot_signed_distance)
-    except (ImportError, AttributeError):  # the package __init__ may not re-export yet
-        from ..robot.filter import robot_shapes, robot_signed_distance
-        from ..robot.kinematics import forward_kinematics
-        from ..robot.urdf import load_robot
-
-        return load_robot, forward_kinematics, robot_shapes, robot_signed_distance
+def _pytree(cls):
+    return jax.tree_util.register_dataclass(cls, data_fields=[f for f in cls.__dataclass_fields__], meta_fields=[])
 
 
-def resolve_robot(scenario: Scenario, robot=None):
-    """The robot to draw: ``robot`` if given, else the scenario's (``None`` = no robot)."""
-    if robot is not None or scenario.robot is None:
-        return robot
-    return _robot_api()[0](scenario.robot)
+@_pytree
+@dataclass(frozen=True)
+class RenderConst:
+    """What stays fixed over a recording: the drawn robot (None: no robot), the room's planes
+    (P,), the robot hulls' bounding spheres in their link frames (Hn,) with their links, the
+    cameras' intrinsics (C,4) and extrinsics (C,4,4), and the sensor noise parameters."""
+
+    robot: Any
+    plane_normal: jax.Array
+    plane_offset: jax.Array
+    plane_id: jax.Array
+    hull_center: jax.Array
+    hull_radius: jax.Array
+    hull_link: jax.Array
+    intrinsics: jax.Array
+    extrinsics: jax.Array
+    noise: NoiseParams
 
 
-def _joint_matrix(scenario: Scenario, robot, t: np.ndarray) -> tuple[tuple, np.ndarray]:
-    """(joint names, joints (T,J)) in the robot's q order; unlisted joints stay at 0 (or at
-    the middle of their limits if 0 is outside them). Raises naming the joint."""
-    tr = scenario.trajectory
-    where = f"{scenario.source}: " if scenario.source else ""
-    if robot is None:
-        if tr.names:
-            raise ScenarioError(f"{where}trajectory.joints: the scenario has no robot")
-        return (), np.zeros((len(t), 0), np.float32)
-    names = tuple(robot.joint_names)
-    bad = [n for n in tr.names if n not in names]
-    if bad:
-        raise ScenarioError(f"{where}trajectory.joints.{bad[0]}: robot {robot.name!r} has no joint {bad[0]!r}; "
-                            f"joints: {list(names)}")
-    lo, hi = np.asarray(robot.lower, np.float64), np.asarray(robot.upper, np.float64)
-    q = np.zeros((len(t), len(names)))
-    for j, n in enumerate(names):
-        q[:, j] = 0.0 if lo[j] <= 0 <= hi[j] else 0.5 * (lo[j] + hi[j])
-    if tr.names:
-        qt = tr.positions(t)
-        for k, n in enumerate(tr.names):
-            j = names.index(n)
-            c, a = tr.center[k], tr.amplitude[k]
-            if c - a < lo[j] - 1e-9 or c + a > hi[j] + 1e-9:
-                raise ScenarioError(f"{where}trajectory.joints.{n}: center +- amplitude = [{c - a:.4f}, {c + a:.4f}] rad "
-                                    f"leaves the joint limits [{lo[j]:.4f}, {hi[j]:.4f}]")
-            q[:, j] = qt[:, k]
-    return names, q.astype(np.float32)
+@_pytree
+@dataclass(frozen=True)
+class FrameBatch:
+    """B frames, each camera at its own capture time: joints (B,C,J) of the drawn robot,
+    objects (Shapes with leading (B,C) axes), noise keys (B,), delivered (B,C) bool (False:
+    the camera delivers no image in that tick; its depth is 0 and it counts no pixel)."""
 
-
-# --------------------------------------------------------------------------------------
-# Robot geometry helpers
-# --------------------------------------------------------------------------------------
+    joints: jax.Array
+    objects: Shapes
+    keys: jax.Array
+    delivered: jax.Array
 
 
 def _local_hull_bounds(robot, fk, shapes_fn, q0):
@@ -112,260 +102,297 @@ def _local_hull_bounds(robot, fk, shapes_fn, q0):
             np.asarray(s.hull_id, np.int32))
 
 
-CLEARANCE_FRAMES, CLEARANCE_POINTS = 64, 1024  # fixed block shape: one compilation for every call
-
-
-def robot_clearance(robot, joints: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Signed distance (T,P) of points (T,P,3) to the robot posed at joints (T,J).
-    Evaluated in fixed (CLEARANCE_FRAMES, CLEARANCE_POINTS) blocks (padded), so any T, P
-    reuses one compiled function."""
-    t_len, p_len = points.shape[:2]
-    if robot is None:
-        return np.full((t_len, p_len), np.inf)
-    _, fk, _, sdf = _robot_api()
-    f = _clearance_fn(fk, sdf)
-    out = np.empty((t_len, p_len))
-    bt, bp = CLEARANCE_FRAMES, CLEARANCE_POINTS
-    for i in range(0, t_len, bt):
-        rows = np.minimum(np.arange(i, i + bt), t_len - 1)
-        for j in range(0, p_len, bp):
-            cols = np.minimum(np.arange(j, j + bp), p_len - 1)
-            d = np.asarray(f(robot, jnp.asarray(joints[rows], jnp.float32),
-                             jnp.asarray(points[rows][:, cols], jnp.float32)))
-            k, m = min(bt, t_len - i), min(bp, p_len - j)
-            out[i:i + k, j:j + m] = d[:k, :m]
-    return out
-
-
-@partial(jax.jit, static_argnums=(0, 1))
-def _clearance_impl(fk, sdf, robot, joints, points):
-    return jax.lax.map(lambda x: sdf(robot, fk(robot, x[0]), x[1]), (joints, points))
-
-
-def _clearance_fn(fk, sdf):
-    return partial(_clearance_impl, fk, sdf)
-
-
-def _resolve_approach(obj: SimObject, spec: dict, robot, t, joints, scenario) -> SimObject:
-    """Turn an ``approach`` spec into an :class:`Approach` whose closest gap to the moving
-    robot (signed distance of the sphere's centre minus its radius, minimum over all frames)
-    equals ``spec['gap']``, found by bisection on the stand-off."""
-    where = f"{scenario.source}: " if scenario.source else ""
-    if robot is None:
-        raise ScenarioError(f"{where}objects.{obj.name}.motion: an approach motion needs the robot")
-    if obj.shape.kind != "sphere":
-        raise ScenarioError(f"{where}objects.{obj.name}.shape: an approach motion needs a sphere")
-    try:
-        link = robot.link_names.index(spec["link"])
-    except ValueError:
-        raise ScenarioError(f"{where}objects.{obj.name}.motion.link: robot has no link {spec['link']!r}; "
-                            f"links: {list(robot.link_names)}") from None
-    _, fk, _, _ = _robot_api()
-    tc = spec["t_closest"]
-    k = int(np.argmin(np.abs(t - tc)))
-    T = np.asarray(fk(robot, jnp.asarray(joints[k])))[link]
-    target = T[:3, :3] @ spec["point"] + T[:3, 3]
-    window = (t >= spec["start"]) & (t <= spec["stop"])
-
-    def motion(standoff):
-        return Approach(target, spec["direction"], standoff, tc, spec["travel"], spec["tau"], spec["start"], spec["stop"])
-
-    def gaps(standoffs):
-        """min over frames of the gap, for each stand-off (one batched SDF call)."""
-        c = np.stack([motion(s).sample(t[window]).center for s in standoffs], axis=1)  # (T,G,3)
-        return np.min(robot_clearance(robot, joints[window], c), axis=0) - obj.shape.radius
-
-    lo, hi = 0.0, 1.0
-    for _ in range(4):  # grid refinement: 4 x 32 stand-offs, bracket shrinks 31x per pass
-        grid = np.linspace(lo, hi, 32)
-        g = gaps(grid)
-        ok = np.nonzero(g >= spec["gap"])[0]
-        if len(ok) == 0:
-            raise ScenarioError(f"{where}objects.{obj.name}.motion: still within {spec['gap']} m of the robot 1 m out "
-                                "along the direction; choose another direction or time")
-        k = int(ok[0])
-        lo, hi = (grid[k - 1], grid[k]) if k > 0 else (grid[0], grid[0])
-    m = motion(hi)
-    g = float(gaps([hi])[0])
-    meta = dict(obj.meta, approach_link=spec["link"], target_gap=spec["gap"], min_gap=g, t_closest=tc)
-    return SimObject(obj.name, obj.shape, m, meta)
-
 
 # --------------------------------------------------------------------------------------
 # The jitted chunk
 # --------------------------------------------------------------------------------------
 
 
+def _camera_scene(const: RenderConst, q, obj: Shapes, fk, shapes_fn) -> Scene:
+    """The scene one camera sees: the robot posed at ``q`` (J,) and the objects ``obj``."""
+    nobj = obj.hull_id.shape[0]
+    if const.robot is None:
+        hc = jnp.zeros((nobj, 3), jnp.float32)
+        return Scene(obj, const.plane_normal, const.plane_offset, const.plane_id, hc, jnp.full((nobj,), 1e30, jnp.float32))
+    T = fk(const.robot, q)
+    shapes = concat_shapes(shapes_fn(const.robot, T), obj)
+    link = const.hull_link
+    hc = jnp.einsum("hij,hj->hi", T[link, :3, :3], const.hull_center) + T[link, :3, 3]
+    hc = jnp.concatenate([hc, jnp.zeros((nobj, 3), hc.dtype)])
+    hr = jnp.concatenate([const.hull_radius, jnp.full((nobj,), 1e30, jnp.float32)])
+    return Scene(shapes, const.plane_normal, const.plane_offset, const.plane_id, hc, hr)
+
+
+def _slot_truth(depth, ids, clean, obj: Shapes, const: RenderConst):
+    """Per camera and object slot: clean visible pixel count (C,S) int32 and the sum of their
+    noise-free points (C,S,3); a one-hot matrix product per camera instead of a scatter."""
+    c = depth.shape[0]
+    pts, _, _ = deproject(depth, const.intrinsics, const.extrinsics)
+    slot_ids = jnp.concatenate([obj.sphere_id, obj.capsule_id, obj.cylinder_id, obj.box_id], axis=1)  # (C,S)
+    onehot = ((ids.reshape(c, -1, 1) == slot_ids[:, None, :]) & (slot_ids >= 0)[:, None, :]
+              & clean.reshape(c, -1, 1)).astype(jnp.float32)  # (C,N,S)
+    ext = jnp.concatenate([pts, jnp.ones((pts.shape[0], 1), pts.dtype)], axis=1).reshape(c, -1, 4)
+    acc = jnp.einsum("cnk,cns->cks", ext, onehot)  # (C,4,S): sum x, y, z and count
+    return jnp.round(acc[:, 3]).astype(jnp.int32), jnp.swapaxes(acc[:, :3], 1, 2)
+
+
 @partial(jax.jit, static_argnames=("fk", "shapes_fn", "height", "width"))
-def _chunk(robot, joints, obj_shapes, plane_normal, plane_offset, plane_id, hull_local_c, hull_local_r, hull_link,
-           intrinsics, extrinsics, keys, noise: NoiseParams, *, fk, shapes_fn, height, width):
-    """Render ``B`` frames. Returns noisy depth (B,C,H,W), and per object slot (the
-    objects' sphere, capsule, cylinder, box slots in that order, S_obj of them) n_visible
-    (B,S_obj) int32 and the sum of the clean visible points (B,S_obj,3)."""
+def _chunk(const: RenderConst, batch: FrameBatch, *, fk, shapes_fn, height, width):
+    """Render ``B`` frames. Returns noisy depth (B,C,H,W) and, per camera and object slot
+    (the objects' sphere, capsule, cylinder, box slots in that order, S of them), the clean
+    visible pixel count (B,C,S) int32 and the sum of their noise-free points (B,C,S,3)."""
 
-    def frame(x):
-        q, obj, key = x
-        if robot is not None:
-            T = fk(robot, q)
-            shapes = concat_shapes(shapes_fn(robot, T), obj)
-            hc = jnp.einsum("hij,hj->hi", T[hull_link, :3, :3], hull_local_c) + T[hull_link, :3, 3]
-            nobj = obj.hull_id.shape[0]
-            hc = jnp.concatenate([hc, jnp.zeros((nobj, 3), hc.dtype)])
-            hr = jnp.concatenate([hull_local_r, jnp.full((nobj,), 1e30, jnp.float32)])
-        else:
-            shapes = obj
-            hc = jnp.zeros((obj.hull_id.shape[0], 3), jnp.float32)
-            hr = jnp.full((obj.hull_id.shape[0],), 1e30, jnp.float32)
-        scene = Scene(shapes, plane_normal, plane_offset, plane_id, hc, hr)
-        depth, ids = render(scene, intrinsics, extrinsics, height, width)
-        noisy, clean = apply_noise(key, depth, noise)
+    def frame(x: FrameBatch):
+        def camera(_, y):
+            q, obj, k, e = y
+            d, i = render(_camera_scene(const, q, obj, fk, shapes_fn), k[None], e[None], height, width)
+            return None, (d[0], i[0])
+
+        depth, ids = jax.lax.scan(camera, None, (x.joints, x.objects, const.intrinsics, const.extrinsics))[1]
+        noisy, clean = apply_noise(x.keys, depth, const.noise)
+        on = x.delivered[:, None, None]
         with jax.named_scope("ground_truth"):
-            # per object *slot* (few), by a one-hot matrix product instead of a scatter
-            pts, _, _ = deproject(depth, intrinsics, extrinsics)
-            slot_ids = jnp.concatenate([obj.sphere_id, obj.capsule_id, obj.cylinder_id, obj.box_id])  # (S_obj,)
-            onehot = ((ids.reshape(-1)[:, None] == slot_ids[None, :]) & (slot_ids >= 0)[None, :]
-                      & clean.reshape(-1)[:, None]).astype(jnp.float32)  # (N,S_obj)
-            ext = jnp.concatenate([pts, jnp.ones((pts.shape[0], 1), pts.dtype)], axis=1)  # (N,4)
-            acc = ext.T @ onehot  # (4,S_obj): sum x, y, z and count per slot
-            cnt = jnp.round(acc[3]).astype(jnp.int32)
-            tot = acc[:3].T
-        return noisy, cnt, tot
+            cnt, tot = _slot_truth(depth, ids, clean & on, x.objects, const)
+        return jnp.where(on, noisy, 0.0), cnt, tot
 
-    return jax.lax.map(frame, (joints, obj_shapes, keys))
+    return jax.lax.map(frame, batch)
 
 
-def frame_chunk(*args, **kw):
+def frame_chunk(const: RenderConst, batch: FrameBatch, **static):
     """The jitted chunk renderer (exposed for tests that count compilations)."""
-    return _chunk(*args, **kw)
+    return _chunk(const, batch, **static)
 
 
 # --------------------------------------------------------------------------------------
-# Entry point
+# Host side
 # --------------------------------------------------------------------------------------
 
 
-def simulate(scenario, robot=None, seed: int = 0, progress: bool = True, chunk: int = 30,
-             frames: int | None = None) -> Recording:
-    """Simulate a scenario (name, YAML path or :class:`Scenario`) into a Recording.
+@dataclass
+class _Plan:
+    """Everything the render loop needs, prepared on the host."""
 
-    Args:
-      robot: a ``jaxtrack.robot.Robot``; default: load the scenario's ``robot``.
-      seed: seeds the sensor noise (frame i uses ``fold_in(key(seed), i)``).
-      progress: show a tqdm bar.
-      chunk: frames per jitted call (a static shape; the last call is padded).
-      frames: simulate only the first ``frames`` frames (tests).
-    Returns:
-      Recording with depth (T,C,H,W) float32, intrinsics, extrinsics, camera_frames,
-      joints (T,J), joint_names, stamps, truth (GroundTruth), meta (scenario name, seed,
-      objects' metadata such as the speed sweep's entry speeds / jumps, min robot gaps,
-      timings).
-    """
-    t_start = time.perf_counter()
-    sc = load_scenario(scenario)
-    robot = resolve_robot(sc, robot)
-    t = sc.stamps if frames is None else sc.stamps[: int(frames)]
-    n = len(t)
-    joint_names, joints = _joint_matrix(sc, robot, t)
-    objects = [(_resolve_approach(o, o.motion, robot, t, joints, sc) if isinstance(o.motion, dict) else o)
-               for o in sc.objects]
+    sc: Scenario
+    first: int  # index of the first tick (noise keys use absolute tick indices)
+    robot: Any  # the tracker's model (joints, clearances)
+    drawn: Any  # the model the cameras see (None: no robot)
+    drawn_info: dict | None
+    t: np.ndarray  # (T,) master stamps
+    camera_stamps: np.ndarray | None  # (T,C) or None (synchronised)
+    delivered: np.ndarray  # (T,C) bool
+    joints: np.ndarray  # (T,J) tracker order, at the master stamps
+    camera_joints: np.ndarray  # (T,C,Jd) drawn robot's order, at the capture times
+    objects: list
+    samples: list  # MotionSample per object at the master stamps
+    shapes: Shapes  # leading (T,C) axes, at the capture times
+
+
+def _drawn_robot(sc: Scenario, robot):
+    if sc.render_robot is None or robot is None:
+        return robot, None
+    from pathlib import Path
+
+    from .visual import load_render_robot
+
+    base = Path(sc.source).parent if sc.source else None
+    return load_render_robot(sc.render_robot, robot, base)
+
+
+def _to_drawn(robot, drawn, q: np.ndarray) -> np.ndarray:
+    """Joint values (...,J) in the tracker robot's order -> the drawn robot's order."""
+    if drawn is robot:
+        return q
+    out = np.zeros(q.shape[:-1] + (drawn.num_joints,), np.float32)
+    for j, name in enumerate(drawn.joint_names):
+        if name in robot.joint_names:
+            out[..., j] = q[..., robot.joint_names.index(name)]
+    return out
+
+
+def _shapes_at(sc, objects, times) -> Shapes:
+    try:
+        return object_shapes(objects, [o.motion.sample(times) for o in objects], sc.capacity, times)
+    except ValueError as e:
+        raise ScenarioError(f"{sc.source or sc.name}: {e}") from None
+
+
+def _plan(sc: Scenario, robot, first: int, frames) -> _Plan:
+    t = sc.stamps[first:] if frames is None else sc.stamps[first:first + int(frames)]
+    n, c = len(t), len(sc.cameras.names)
+    _, joints = _joint_matrix(sc, robot, t)
+    objects = resolve_objects(sc, robot, t, joints)
     if len(objects) > MAX_OBJECTS:
         raise ScenarioError(f"{sc.source or sc.name}: {len(objects)} objects, more than MAX_OBJECTS = {MAX_OBJECTS}")
     samples = [o.motion.sample(t) for o in objects]
-    try:
-        obj_shapes = object_shapes(objects, samples, sc.capacity, t)
-    except ValueError as e:
-        raise ScenarioError(f"{sc.source or sc.name}: {e}") from None
-    t_host = time.perf_counter() - t_start
+    drawn, info = _drawn_robot(sc, robot)
+    stamps = sc.cameras.capture_stamps(first + n)
+    stamps = None if stamps is None else stamps[first:]
+    if stamps is None:  # synchronised: one sample per tick, shared by every camera (views, no copies)
+        delivered = np.ones((n, c), bool)
+        try:
+            shp = object_shapes(objects, samples, sc.capacity, t)
+        except ValueError as e:
+            raise ScenarioError(f"{sc.source or sc.name}: {e}") from None
+        shapes = jax.tree_util.tree_map(lambda a: np.broadcast_to(a[:, None], (n, c) + a.shape[1:]), shp)
+        cam_q = np.broadcast_to(joints[:, None], (n, c, joints.shape[1]))
+    else:
+        delivered = np.isfinite(stamps)
+        cam_t = np.where(delivered, stamps, t[:, None])
+        per = [_shapes_at(sc, objects, cam_t[:, k]) for k in range(c)]
+        shapes = jax.tree_util.tree_map(lambda *a: np.stack(a, axis=1), *per)
+        cam_q = np.stack([_joint_matrix(sc, robot, cam_t[:, k])[1] for k in range(c)], axis=1)
+    if drawn is not None:
+        cam_q = _to_drawn(robot, drawn, cam_q)
+    return _Plan(sc, first, robot, drawn, info, t, stamps, delivered, joints, cam_q, objects, samples, shapes)
 
-    if robot is not None:
+
+def _render_const(plan: _Plan):
+    """(RenderConst, static keyword arguments of _chunk)."""
+    sc, drawn = plan.sc, plan.drawn
+    if drawn is not None:
         api = _robot_api()
         fk, shapes_fn = api[1], api[2]
-        hull_c, hull_r, hull_link = _local_hull_bounds(robot, fk, shapes_fn, joints[0] if n else np.zeros(robot.num_joints))
+        q0 = plan.camera_joints[0, 0] if len(plan.t) else np.zeros(drawn.num_joints)
+        hull_c, hull_r, hull_link = _local_hull_bounds(drawn, fk, shapes_fn, q0)
     else:
         fk = shapes_fn = None
         hull_c, hull_r, hull_link = np.zeros((0, 3), np.float32), np.zeros(0, np.float32), np.zeros(0, np.int32)
     cams = sc.cameras
-    c, h, w = len(cams.names), cams.height, cams.width
-    depth = np.zeros((n, c, h, w), np.float32)
-    n_vis = np.zeros((n, len(objects)), np.int64)
-    sums = np.zeros((n, len(objects), 3), np.float64)
+    const = RenderConst(drawn, jnp.asarray(sc.plane_normal), jnp.asarray(sc.plane_offset), jnp.asarray(sc.plane_ids),
+                        jnp.asarray(hull_c), jnp.asarray(hull_r), jnp.asarray(hull_link),
+                        jnp.asarray(cams.intrinsics), jnp.asarray(cams.extrinsics), sc.noise)
+    return const, dict(fk=fk, shapes_fn=shapes_fn, height=cams.height, width=cams.width)
+
+
+def _render_all(plan: _Plan, seed: int, chunk: int, progress: bool):
+    """Depth (T,C,H,W), per-camera visible counts (T,O,C) and point sums (T,O,3); the next
+    chunk is dispatched before the current one is copied back."""
+    const, static = _render_const(plan)
+    cams, n, no = plan.sc.cameras, len(plan.t), len(plan.objects)
+    depth = np.zeros((n, len(cams.names), cams.height, cams.width), np.float32)
+    n_vis = np.zeros((n, no, len(cams.names)), np.int64)
+    sums = np.zeros((n, no, 3), np.float64)
     base_key = jax.random.key(seed, impl=NOISE_PRNG)
-    static = dict(fk=fk, shapes_fn=shapes_fn, height=h, width=w)
-    slot_ids = np.concatenate([obj_shapes.sphere_id, obj_shapes.capsule_id, obj_shapes.cylinder_id, obj_shapes.box_id],
-                              axis=1)  # (T,S_obj) object id per slot and frame
-    planes = (jnp.asarray(sc.plane_normal), jnp.asarray(sc.plane_offset), jnp.asarray(sc.plane_ids))
-    const = (jnp.asarray(hull_c), jnp.asarray(hull_r), jnp.asarray(hull_link), jnp.asarray(cams.intrinsics),
-             jnp.asarray(cams.extrinsics))
-    no = len(objects)
+    sh = plan.shapes
+    slot_ids = np.concatenate([sh.sphere_id, sh.capsule_id, sh.cylinder_id, sh.box_id], axis=2)  # (T,C,S)
 
     def launch(i0):
-        i1 = min(i0 + chunk, n)
         idx = np.minimum(np.arange(i0, i0 + chunk), n - 1)
-        sl = jax.tree_util.tree_map(lambda a: jnp.asarray(a[idx]), obj_shapes)
-        keys = jax.vmap(lambda i: jax.random.fold_in(base_key, i))(jnp.asarray(np.arange(i0, i0 + chunk)))
-        out = _chunk(robot, jnp.asarray(joints[idx]), sl, *planes, *const, keys, sc.noise, **static)
-        return i0, i1, out
+        keys = jax.vmap(lambda i: jax.random.fold_in(base_key, i))(jnp.asarray(plan.first + np.arange(i0, i0 + chunk)))
+        batch = FrameBatch(jnp.asarray(plan.camera_joints[idx]), jax.tree_util.tree_map(lambda a: jnp.asarray(a[idx]), sh),
+                           keys, jnp.asarray(plan.delivered[idx]))
+        return i0, min(i0 + chunk, n), _chunk(const, batch, **static)
 
     bar = None
     if progress:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=n, desc=f"simulate {sc.name}", unit="frame")
-    t_render0 = time.perf_counter()
-    pending = launch(0) if n else None
-    first_done = None
-    i = chunk
+        bar = tqdm(total=n, desc=f"simulate {plan.sc.name}", unit="frame")
+    pending, i, first = (launch(0) if n else None), chunk, None
+    t0 = time.perf_counter()
     while pending is not None:
-        nxt = launch(i) if i < n else None  # dispatch ahead: the device renders while the host copies
+        nxt = launch(i) if i < n else None  # the device renders while the host copies
         i0, i1, (d, cnt, tot) = pending
         k = i1 - i0
         depth[i0:i1] = np.asarray(d)[:k]
         cnt, tot, sid = np.asarray(cnt)[:k], np.asarray(tot)[:k], slot_ids[i0:i1]
-        rows, cols = np.nonzero(sid >= 0)
-        obj = sid[rows, cols] - OBJECT_ID_BASE
-        n_vis[i0 + rows, obj] = cnt[rows, cols]
-        sums[i0 + rows, obj] = tot[rows, cols]
-        if first_done is None:
-            first_done = time.perf_counter() - t_render0
+        rows, cams_, cols = np.nonzero(sid >= 0)
+        obj = sid[rows, cams_, cols] - OBJECT_ID_BASE
+        n_vis[i0 + rows, obj, cams_] = cnt[rows, cams_, cols]
+        np.add.at(sums, (i0 + rows, obj), tot[rows, cams_, cols])
+        first = time.perf_counter() - t0 if first is None else first
         if bar is not None:
             bar.update(k)
         pending, i = nxt, i + chunk
     if bar is not None:
         bar.close()
-    t_render = time.perf_counter() - t_render0
+    return depth, n_vis, sums, first
 
+
+def _truth(plan: _Plan, n_vis_cam, sums) -> GroundTruth:
+    sc, objects, samples = plan.sc, plan.objects, plan.samples
+    n, no = len(plan.t), len(objects)
     center = np.stack([s.center for s in samples], 1) if objects else np.zeros((n, 0, 3))
     vel = np.stack([s.velocity for s in samples], 1) if objects else np.zeros((n, 0, 3))
     active = np.stack([s.active for s in samples], 1) if objects else np.zeros((n, 0), bool)
     inside = np.all((center >= sc.workspace_min) & (center <= sc.workspace_max), axis=-1)
+    n_vis = n_vis_cam.sum(axis=2)
     with np.errstate(invalid="ignore", divide="ignore"):
         vis_c = np.where(n_vis[..., None] > 0, sums / np.maximum(n_vis, 1)[..., None], np.nan)
-    truth = GroundTruth(
+    return GroundTruth(
         ids=OBJECT_ID_BASE + np.arange(no), names=tuple(o.name for o in objects), center=center.astype(np.float64),
         visible_centroid=vis_c, velocity=vel.astype(np.float64), n_visible=n_vis, present=active & inside,
+        n_visible_camera=n_vis_cam,
     )
+
+
+def _meta(plan: _Plan, truth: GroundTruth, seed: int, timing: dict) -> dict:
+    sc, objects = plan.sc, plan.objects
     rel_dn = []
-    for k in range(no):
-        nv = n_vis[truth.present[:, k], k].astype(np.float64)
+    for k in range(len(objects)):
+        nv = truth.n_visible[truth.present[:, k], k].astype(np.float64)
         rel_dn.append(float(np.max(np.abs(np.diff(nv)) / np.maximum(nv[:-1], 1))) if len(nv) > 1 else 0.0)
-    meta = {
+    drawn = plan.drawn
+    return {
         "scenario": sc.name, "description": sc.description, "source": sc.source, "seed": int(seed), "fps": sc.fps,
-        "robot": None if robot is None else robot.name, "planes": dict(zip(sc.plane_names, sc.plane_offset.tolist())),
+        "robot": None if plan.robot is None else plan.robot.name, "planes": dict(zip(sc.plane_names, sc.plane_offset.tolist())),
+        # the model the cameras saw (render_robot), when it differs from the tracker's
+        "render_robot": None if plan.drawn_info is None else dict(plan.drawn_info, name=drawn.name),
+        "cameras": {"synchronised": plan.camera_stamps is None,
+                    "timing": [{"name": nm, "rate": tm.rate or sc.fps, "phase": tm.phase, "dropouts": list(tm.dropouts)}
+                               for nm, tm in zip(sc.cameras.names, sc.cameras.timing)]},
         "noise": {f: float(np.asarray(getattr(sc.noise, f))) for f in vars(sc.noise)},
         # per object: its metadata (speed sweep: entry_speed / jump), and the largest relative
         # frame-to-frame change of its visible pixel count while present (camera overlaps make
         # it jump; the paper's f_n gate compares point counts)
         "objects": [dict(o.meta, name=o.name, id=int(OBJECT_ID_BASE + k), shape=o.shape.kind, size=_shape_desc(o),
                          n_visible_max_rel_change=rel_dn[k]) for k, o in enumerate(objects)],
-        "timing": {"host_s": t_host, "render_s": t_render, "first_chunk_s": first_done, "total_s": None},
+        "timing": timing,
     }
+
+
+def simulate(scenario, robot=None, seed: int = 0, progress: bool = True, chunk: int = 30,
+             frames: int | None = None, first: int = 0) -> Recording:
+    """Simulate a scenario (name, YAML path or :class:`Scenario`) into a Recording.
+
+    Args:
+      robot: a ``jaxtrack.robot.Robot`` (the tracker's model: joints, clearances, and what
+        the cameras see unless the scenario has ``render_robot``); default: load the
+        scenario's ``robot``.
+      seed: seeds the sensor noise (frame i uses ``fold_in(key(seed), i)``).
+      progress: show a tqdm bar.
+      chunk: frames per jitted call (a static shape; the last call is padded).
+      frames: simulate only ``frames`` frames (tests), starting at tick ``first`` (the
+        recording's stamps then start at ``first / fps``; noise is that of the full run).
+    Returns:
+      Recording with depth (T,C,H,W) float32, intrinsics, extrinsics, camera_frames,
+      joints (T,J), joint_names, stamps, camera_valid and camera_stamps (T,C) (None for a
+      synchronised rig), truth (GroundTruth), meta (scenario name, seed, objects' metadata
+      such as the speed sweep's entry speeds / jumps, the drawn robot model, camera timing,
+      timings).
+    """
+    t_start = time.perf_counter()
+    sc = load_scenario(scenario)
+    robot = resolve_robot(sc, robot)
+    if first < 0 or first >= sc.num_frames:
+        raise ValueError(f"simulate: first must be in [0, {sc.num_frames}), got {first}")
+    plan = _plan(sc, robot, int(first), frames)
+    t_host = time.perf_counter() - t_start
+    t_render0 = time.perf_counter()
+    depth, n_vis_cam, sums, first = _render_all(plan, seed, chunk, progress)
+    timing = {"host_s": t_host, "render_s": time.perf_counter() - t_render0, "first_chunk_s": first, "total_s": None}
+    truth = _truth(plan, n_vis_cam, sums)
+    meta = _meta(plan, truth, seed, timing)
+    cams = sc.cameras
     rec = Recording(
-        stamps=t.astype(np.float64), joint_names=joint_names, joints=joints, depth=depth,
-        intrinsics=np.asarray(cams.intrinsics, np.float32), extrinsics=np.asarray(cams.extrinsics, np.float32),
-        camera_frames=tuple(cams.names), base_frame=(robot.base_link if robot is not None else "base_link"),
-        truth=truth, meta=meta,
+        stamps=plan.t.astype(np.float64), joint_names=tuple(robot.joint_names) if robot is not None else (),
+        joints=plan.joints, depth=depth, intrinsics=np.asarray(cams.intrinsics, np.float32),
+        extrinsics=np.asarray(cams.extrinsics, np.float32), camera_frames=tuple(cams.names),
+        camera_valid=None if plan.camera_stamps is None else plan.delivered,
+        base_frame=(robot.base_link if robot is not None else "base_link"), truth=truth, meta=meta,
+        camera_stamps=plan.camera_stamps,
     )
-    meta["timing"]["total_s"] = time.perf_counter() - t_start
+    timing["total_s"] = time.perf_counter() - t_start
     return rec
 
 
@@ -376,36 +403,3 @@ def _shape_desc(o: SimObject) -> dict:
     if s.kind == "box":
         return {"size": list(s.size)}
     return {"radius": s.radius, "length": s.length}
-
-
-def object_clearance(scenario, robot=None, frames: int | None = None) -> np.ndarray:
-    """Smallest gap (m) between each object's surface and the moving robot over the frames
-    where the object is active: (O,) (inf without a robot); no rendering. Uses the object's
-    surface points where its centre is within its bounding radius + 0.15 m of the robot,
-    else the (lower-bound) centre distance minus the bounding radius."""
-    sc = load_scenario(scenario)
-    robot = resolve_robot(sc, robot)
-    t = sc.stamps if frames is None else sc.stamps[: int(frames)]
-    _, joints = _joint_matrix(sc, robot, t)
-    objects = [(_resolve_approach(o, o.motion, robot, t, joints, sc) if isinstance(o.motion, dict) else o)
-               for o in sc.objects]
-    out = np.full(len(objects), np.inf)
-    if robot is None:
-        return out
-    for k, o in enumerate(objects):
-        smp = o.motion.sample(t)
-        act = np.nonzero(smp.active)[0]
-        if len(act) == 0:
-            continue
-        dc = robot_clearance(robot, joints[act], smp.center[act][:, None, :])[:, 0]
-        is_near = dc < o.shape.bounding_radius + 0.15
-        gaps = [np.min(dc[~is_near]) - o.shape.bounding_radius] if np.any(~is_near) else []
-        near = act[is_near]
-        if len(near):
-            pts = surface_points(o.shape, smp.center[near], smp.rotation[near])
-            gaps.append(np.min(robot_clearance(robot, joints[near], pts)))
-        out[k] = float(min(gaps))
-    return out
-
-
-__all__.append("object_clearance")
