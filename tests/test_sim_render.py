@@ -281,3 +281,82 @@ def test_flying_pixels_blend_at_depth_edges(noise_fn):
     assert np.all(~clean[..., edge_cols]) and np.all(clean[..., [0, 10, 70, 99]])
     assert np.all((noisy[..., edge_cols] >= 1.0) & (noisy[..., edge_cols] <= 2.0))
     np.testing.assert_array_equal(noisy[..., :49], 1.0)
+
+
+# ----- the robot as the cameras see it (jaxtrack.sim.visual) ---------------------------
+
+INSIDE_TOL = 1e-4  # m: the collision model encloses the meshes it was built from with 0.1 mm
+
+
+def test_kdop_encloses_the_points_with_at_most_26_faces():
+    from jaxtrack.robot.geometry import hull_data
+    from jaxtrack.sim.visual import KDOP_DIRECTIONS, KDOP_PAD, kdop_vertices
+
+    pts = RNG.normal(size=(300, 3)) * [0.05, 0.02, 0.2] + [0.1, -0.2, 0.3]
+    h = hull_data(kdop_vertices(pts))
+    assert len(h.normal) <= 26
+    assert np.all(pts @ h.normal.T <= h.offset + 1e-9)  # encloses every point
+    # tight: the support along each of the 26 directions is the points' own, plus the pad
+    verts = kdop_vertices(pts)
+    np.testing.assert_allclose(np.max(verts @ KDOP_DIRECTIONS.T, axis=0),
+                               np.max(pts @ KDOP_DIRECTIONS.T, axis=0) + KDOP_PAD, atol=1e-9)
+
+
+def _solid_surface(shapes, k_kind, i):
+    """Surface points (P,3) of entry i of a posed Shapes' kind (cylinder or box)."""
+    from jaxtrack.sim.scene import ObjectShape, surface_points
+
+    if k_kind == "cylinder":
+        a, b, r = (np.asarray(x[i], np.float64) for x in (shapes.cylinder_a, shapes.cylinder_b, shapes.cylinder_radius))
+        z = (b - a) / np.linalg.norm(b - a)
+        x = np.cross(z, [1.0, 0, 0] if abs(z[0]) < 0.9 else [0, 1.0, 0])
+        x /= np.linalg.norm(x)
+        rot = np.stack([x, np.cross(z, x), z], axis=1)
+        shape = ObjectShape("cylinder", radius=float(r), length=float(np.linalg.norm(b - a)))
+        return surface_points(shape, (0.5 * (a + b))[None], rot[None])[0]
+    c, rot, h = (np.asarray(x[i], np.float64) for x in (shapes.box_center, shapes.box_rotation, shapes.box_half))
+    return surface_points(ObjectShape("box", size=tuple(2 * h)), c[None], rot[None])[0]
+
+
+def test_primitive_visual_model_differs_from_and_lies_inside_the_collision_model():
+    import importlib
+
+    from jaxtrack.robot import forward_kinematics, load_robot, robot_shapes
+    from jaxtrack.sim.visual import load_render_robot
+
+    sim = importlib.import_module("jaxtrack.sim.simulate")
+    robot = load_robot("robolink_rl_dp5")
+    drawn, info = load_render_robot({"urdf": ("shared:none.urdf", "builtin:robolink_rl_dp5_visual"),
+                                     "geometry": "visual"}, robot)
+    assert info["absent_candidates"] and info["kind"].startswith("visual primitives")
+    assert drawn.joint_names == robot.joint_names and drawn.link_names[:6] == robot.link_names[:6]
+    g, c = drawn.geometry, robot.geometry
+    assert len(g.cylinder_link) > len(c.cylinder_link)  # hubs and tubes instead of boxes
+    rng = np.random.default_rng(3)
+    lo, hi = np.maximum(robot.lower, -2.0), np.minimum(robot.upper, 2.0)
+    for q in rng.uniform(lo, hi, size=(2, robot.num_joints)).astype(np.float32):
+        s = robot_shapes(drawn, forward_kinematics(drawn, jnp.asarray(q)))
+        pts = np.concatenate([_solid_surface(s, "cylinder", i) for i in range(len(g.cylinder_link))]
+                             + [_solid_surface(s, "box", i) for i in range(len(g.box_link))])
+        sd = sim.robot_clearance(robot, q[None], pts[None].astype(np.float32))[0]
+        assert np.all(sd <= INSIDE_TOL)  # never outside the filter model
+        assert np.mean(sd < -0.005) > 0.3  # but not its surface either
+
+
+def test_render_robot_errors_name_the_key():
+    from jaxtrack.robot import load_robot
+    from jaxtrack.sim.scenarios import ScenarioError, parse_scenario
+    from jaxtrack.sim.visual import load_render_robot
+
+    with pytest.raises(ScenarioError, match="render_robot: none of the URDF candidates exists"):
+        load_render_robot({"urdf": ("/no/such.urdf",), "geometry": "visual", "where": "x.yaml: render_robot: "},
+                          load_robot("robolink_rl_dp5"))
+    base = {"cameras": {"rig": [{"name": "c0", "position": [0, 0, 0.03]}]}}
+    with pytest.raises(ScenarioError, match="render_robot.geometry"):
+        parse_scenario(dict(base, render_robot={"urdf": "a.urdf", "geometry": "shiny"}))
+    with pytest.raises(ScenarioError, match="render_robot: needs a robot"):
+        parse_scenario(dict(base, robot=None, render_robot={"urdf": "a.urdf"}))
+    with pytest.raises(ScenarioError, match=r"cameras.rig\[0\].rate"):
+        parse_scenario(dict(base, fps=30, cameras={"rig": [{"name": "c0", "position": [0, 0, 0.03], "rate": 60}]}))
+    with pytest.raises(ScenarioError, match=r"cameras.rig\[0\].dropouts"):
+        parse_scenario(dict(base, cameras={"rig": [{"name": "c0", "position": [0, 0, 0.03], "dropouts": [[2, 1]]}]}))

@@ -6,8 +6,14 @@ planes, sensor noise, scenarios and ground truth.
 * :mod:`.noise` - ToF effects: depth noise (sigma = 1 % of depth), dropouts, flying pixels,
   range limits; seeded.
 * :mod:`.scene` - object shapes and motions (true spherical pendulum, splines, constant
-  velocity with jumps, approach to a robot link).
-* :mod:`.scenarios` - ``configs/scenarios/*.yaml`` -> validated :class:`Scenario`.
+  velocity with jumps, approach to a robot link, ballistic flight, paths carried by a link).
+* :mod:`.scenarios` - ``configs/scenarios/*.yaml`` -> validated :class:`Scenario`
+  (:mod:`.schema`: the key-path-naming validation helpers).
+* :mod:`.timing` - per-camera capture rate, phase and dropouts -> capture stamps.
+* :mod:`.visual` - draw the robot from another model (URDF visual meshes or primitives)
+  than the one the tracker filters with.
+* :mod:`.robot_motion` - the joint trajectory, clearances to the moving robot, robot-relative
+  motions.
 * :mod:`.simulate` - ``simulate(scenario) -> Recording`` with ``GroundTruth`` (the name
   ``jaxtrack.sim.simulate`` is the function; the module is
   ``importlib.import_module("jaxtrack.sim.simulate")``).
@@ -25,3 +31,4 @@ from .render import (  # noqa: F401
 )
 from .scenarios import Scenario, ScenarioError, list_scenarios, load_scenario, parse_scenario  # noqa: F401
 from .simulate import object_clearance, simulate  # noqa: F401
+from .timing import CameraTiming, capture_stamps  # noqa: F401
