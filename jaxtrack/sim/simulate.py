@@ -35,7 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..cameras import deproject
-from ..types import GroundTruth, Recording, Shapes
+from ..types import GroundTruth, Recording, Shapes, pytree_dataclass
 from .noise import NoiseParams, apply_noise
 from .render import OBJECT_ID_BASE, PLANE_ID_BASE, Scene, concat_shapes, hull_bounding_sphere, render
 from .robot_motion import _joint_matrix, _robot_api, object_clearance, resolve_objects, resolve_robot, robot_clearance  # noqa: F401
@@ -50,12 +50,7 @@ NOISE_PRNG = "rbg"
 MAX_OBJECTS = PLANE_ID_BASE - OBJECT_ID_BASE  # object ids OBJECT_ID_BASE + 0 .. MAX_OBJECTS-1
 
 
-def _pytree(cls):
-    return jax.tree_util.register_dataclass(cls, data_fields=[f for f in cls.__dataclass_fields__], meta_fields=[])
-
-
-@_pytree
-@dataclass(frozen=True)
+@pytree_dataclass
 class RenderConst:
     """What stays fixed over a recording: the drawn robot (None: no robot), the room's planes
     (P,), the robot hulls' bounding spheres in their link frames (Hn,) with their links, the
@@ -73,8 +68,7 @@ class RenderConst:
     noise: NoiseParams
 
 
-@_pytree
-@dataclass(frozen=True)
+@pytree_dataclass
 class FrameBatch:
     """B frames, each camera at its own capture time: joints (B,C,J) of the drawn robot,
     objects (Shapes with leading (B,C) axes), noise keys (B,), delivered (B,C) bool (False:
