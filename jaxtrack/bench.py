@@ -1,9 +1,9 @@
 """``jaxtrack bench``: the fused step at the paper's size, its stages, the reference
 pipeline on the same frames, a scaling table and peak memory.
 
-Timing rules (DESIGN.md §5): compile is timed separately (``lower().compile()``); every
-timed call ends in ``jax.block_until_ready``; we report medians and p99 over many frames of
-changing content, and compare ratios measured side by side in one run.
+Timing rules (:mod:`jaxtrack.timing`): compile is timed separately (``lower().compile()``);
+every timed call ends in ``jax.block_until_ready``; we report medians and p99 over many
+frames of changing content, and compare ratios measured side by side in one run.
 
 JSON keys (``jaxtrack bench --json``) are documented in the README ("Benchmark").
 """
@@ -15,7 +15,6 @@ import platform
 import resource
 import sys
 import time
-from typing import Callable
 
 import jax
 import jax.numpy as jnp
@@ -23,32 +22,10 @@ import numpy as np
 
 from . import pipeline
 from .config import load_config
+from .timing import stats_ms, time_calls
 from .types import Config, Frame, Params, Recording, TrackerState
 
 __all__ = ["main", "time_calls", "bench_cases", "stage_functions"]
-
-
-def _stats(samples_s) -> dict:
-    a = np.asarray(samples_s, np.float64) * 1e3
-    return {
-        "median_ms": float(np.median(a)),
-        "p99_ms": float(np.percentile(a, 99)),
-        "mean_ms": float(a.mean()),
-        "min_ms": float(a.min()),
-        "n": int(a.size),
-    }
-
-
-def time_calls(fn: Callable, args_list, warmup: int = 3) -> dict:
-    """Median / p99 of ``fn(*args)`` over ``args_list``, each blocked until ready."""
-    for args in args_list[:warmup]:
-        jax.block_until_ready(fn(*args))
-    ts = []
-    for args in args_list:
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        ts.append(time.perf_counter() - t0)
-    return _stats(ts)
 
 
 def _device_frames(rec: Recording, n: int) -> list[Frame]:
@@ -66,7 +43,8 @@ def stage_functions(config: Config, robot):
         return points, in_range & in_crop
 
     def self_filter(params, frame, points, cand, robot):
-        from .robot import forward_kinematics, self_filter as sf
+        from .robot import forward_kinematics
+        from .robot import self_filter as sf
 
         t = forward_kinematics(robot, frame.joints)
         return sf(robot, t, points, cand, params.perception.robot_margin, params.perception.robot_scale)
@@ -120,7 +98,7 @@ def _bench_case(name: str, rec: Recording, config: Config, params: Params, robot
         "frames": len(ts),
         "points_per_frame": int(config.total_points),
         "compile_s": {"lower": t1 - t0, "compile": t2 - t1, "total": t2 - t0},
-        "step": _stats(ts),
+        "step": stats_ms(ts),
         "memory": mem,
         "content": {
             "points_reaching_clustering_median": float(np.median(c.points_in - c.invalid - c.out_of_range - c.outside_crop - c.on_robot)),
@@ -162,7 +140,7 @@ def _bench_case(name: str, rec: Recording, config: Config, params: Params, robot
             a = time.perf_counter()
             ref.step(fr)
             rts.append(time.perf_counter() - a)
-        result["reference"] = _stats(rts)
+        result["reference"] = stats_ms(rts)
         result["speedup_vs_reference"] = result["reference"]["median_ms"] / result["step"]["median_ms"]
     return result
 

@@ -90,7 +90,7 @@ def main(argv=None) -> int:
         elif args.command == "bench":
             from .bench import main as run
         else:
-            from .tune import main as run
+            from .tune.cli import main as run
         return int(run(args) or 0)
     except KeyboardInterrupt:
         print("jaxtrack: interrupted", file=sys.stderr)

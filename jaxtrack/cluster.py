@@ -43,14 +43,13 @@ Under ``vmap`` a ``lax.switch`` with a batched index runs every branch (still co
 slower); sweep over parameters with small batches or accept the cost.
 
 Public: ``cluster_points`` (-> ``ClusterResult``), ``label_voxels`` (the labelling core on
-a list of occupied cells, for tests), ``voxel_indices``, ``POINT_BUCKETS``,
-``VOXEL_BUCKETS``, ``bench_cases`` / ``benchmark`` (timings for ``jaxtrack bench``).
+a list of occupied cells, for tests), ``voxel_indices``, ``neighbour_offsets``,
+``POINT_BUCKETS``, ``VOXEL_BUCKETS``. ``jaxtrack bench`` times the clustering stage.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import time
 from dataclasses import dataclass
 from functools import partial
 from typing import Optional, Sequence
@@ -72,8 +71,6 @@ __all__ = [
     "neighbour_offsets",
     "POINT_BUCKETS",
     "VOXEL_BUCKETS",
-    "bench_cases",
-    "benchmark",
 ]
 
 # Static work sizes tried in order; the first that holds the data is used (lax.switch).
@@ -515,104 +512,3 @@ def cluster_points(points: Float[Array, "N 3"], valid: Bool[Array, "N"], min_poi
         clusters=clusters,
         clusters_dropped=jnp.maximum(clusters - k, 0).astype(jnp.int32),
     )
-
-
-# --------------------------------------------------------------------------------------
-# Benchmark inputs and timing (host side; used by `jaxtrack bench` and the tests)
-# --------------------------------------------------------------------------------------
-
-
-def _ray_box(o, d, lo, hi):
-    """Entry distance of rays (o + t d) into an axis-aligned box, inf on a miss."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t1 = (lo - o) / d
-        t2 = (hi - o) / d
-    tmin = np.nanmax(np.minimum(t1, t2), axis=-1)
-    tmax = np.nanmin(np.maximum(t1, t2), axis=-1)
-    return np.where((tmax >= np.maximum(tmin, 0)) & (tmin > 0), tmin, np.inf)
-
-
-def _ray_sphere(o, d, c, r):
-    oc = o - c
-    a = np.sum(d * d, -1)
-    b = np.sum(oc * d, -1)
-    disc = b * b - a * (np.sum(oc * oc, -1) - r * r)
-    t = (-b - np.sqrt(np.maximum(disc, 0))) / a
-    return np.where((disc >= 0) & (t > 0), t, np.inf)
-
-
-def bench_cases(seed: int = 0, heavy: bool = False, noise_fraction: float = 0.002):
-    """A synthetic frame at the paper's size: 4 upward ToF cameras (224 x 171 px, 62 x 45 deg)
-    in the robot base, ray-cast against a pendulum sphere (d = 0.16 m) and a plank, a few
-    flying pixels, the robot's column (removed, as the self-filter would) and a ceiling
-    above the crop box (removed). ``heavy`` adds a person-sized box (0.5 x 0.35 x 1.7 m)
-    close to the cameras (>= 50,000 points reach the clustering).
-
-    Returns ``(points (153216,3) float32, valid (153216,) bool, robot_distance (153216,))``
-    in image order, as the step's self-filter hands them to ``cluster_points``.
-    """
-    from .cameras import look_at  # host-side helper
-
-    rng = np.random.default_rng(seed)
-    h, w = 171, 224
-    fx, fy = (w / 2) / np.tan(np.radians(31)), (h / 2) / np.tan(np.radians(22.5))
-    u, v = np.meshgrid(np.arange(w) - (w - 1) / 2, np.arange(h) - (h - 1) / 2)
-    cam_rays = np.stack([u / fx, v / fy, np.ones_like(u)], -1).reshape(-1, 3)
-    pts, keep, dist = [], [], []
-    for az in (0.0, 90.0, 180.0, 270.0):
-        a = np.radians(az)
-        eye = np.array([0.12 * np.cos(a), 0.12 * np.sin(a), 0.05])
-        target = eye + np.array([np.cos(a) * np.sin(0.5), np.sin(a) * np.sin(0.5), np.cos(0.5)])
-        t_cb = look_at(eye, target).astype(np.float64)
-        d = cam_rays @ t_cb[:3, :3].T  # base-frame ray per pixel, unit optical z
-        o = np.broadcast_to(t_cb[:3, 3], d.shape)
-        objects = [
-            _ray_sphere(o, d, np.array([0.45, 0.15, 1.1]), 0.08),                      # pendulum
-            _ray_box(o, d, np.array([-0.45, 0.5, 0.7]), np.array([-0.39, 0.52, 1.2])),  # plank
-        ]
-        if heavy:
-            objects.append(_ray_box(o, d, np.array([0.1, -0.35, 0.15]), np.array([0.7, 0.1, 1.95])))
-        robot = _ray_box(o, d, np.array([-0.06, -0.06, 0.0]), np.array([0.06, 0.06, 0.6]))
-        ceiling = np.where(d[:, 2] > 0, (2.5 - o[:, 2]) / np.where(d[:, 2] > 0, d[:, 2], 1), np.inf)
-        t_obj = np.min(np.stack(objects), axis=0)
-        t = np.minimum(np.minimum(t_obj, robot), ceiling)
-        flying = rng.random(t.shape) < noise_fraction
-        t = np.where(flying, rng.uniform(0.3, 2.0, t.shape), t)
-        p = o + d * np.where(np.isfinite(t), t, 0)[:, None]
-        ok = np.isfinite(t) & (t < 4.0) & (robot > t) & (p[:, 2] > 0.02) & (p[:, 2] < 2.0) \
-            & (np.abs(p[:, 0]) < 2.0) & (np.abs(p[:, 1]) < 2.0)
-        pts.append(p)
-        keep.append(ok)
-        dist.append(np.linalg.norm(p[:, :2], axis=-1) - 0.06)
-    return (np.concatenate(pts).astype(np.float32), np.concatenate(keep),
-            np.concatenate(dist).astype(np.float32))
-
-
-def benchmark(config: Optional[Config] = None, reps: int = 200, seed: int = 0) -> dict:
-    """Median / p99 wall time (ms) of jitted ``cluster_points`` on ``bench_cases`` (typical and
-    heavy), compile time separately. Host-side helper for ``jaxtrack bench``; run it as
-    ``python -c "import json, jaxtrack.cluster as c; print(json.dumps(c.benchmark(), indent=1))"``.
-    """
-    config = config or Config()
-    fn = jax.jit(lambda p, v, m, r: cluster_points(p, v, m, config, r))
-    out, compiled = {}, None
-    for name, heavy in (("typical", False), ("heavy", True)):
-        pts, valid, rd = bench_cases(seed=seed, heavy=heavy)
-        args = jax.device_put((pts, valid, np.int32(10), rd))
-        if compiled is None:
-            t0 = time.perf_counter()
-            compiled = fn.lower(*args).compile()
-            out["compile_s"] = time.perf_counter() - t0
-        res = jax.block_until_ready(compiled(*args))
-        times = []
-        for _ in range(reps):
-            t0 = time.perf_counter()
-            jax.block_until_ready(compiled(*args))
-            times.append(time.perf_counter() - t0)
-        out[name] = {
-            "valid_points": int(valid.sum()),
-            "clusters": int(res.clusters),
-            "median_ms": float(np.median(times) * 1e3),
-            "p99_ms": float(np.percentile(times, 99) * 1e3),
-        }
-    return out

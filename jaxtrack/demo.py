@@ -41,7 +41,6 @@ from __future__ import annotations
 
 import csv
 import json
-import math
 import os
 import resource
 import sys
@@ -50,6 +49,9 @@ from pathlib import Path
 from typing import Optional
 
 import numpy as np
+
+from .capacity import fit_config, pad_frames
+from .jsonsafe import number as _finite
 
 __all__ = ["run_demo", "main", "report_table", "PHANTOM_ROBOT_DISTANCE", "NEAR_ROBOT_GAP", "TARGETS"]
 
@@ -79,12 +81,6 @@ def _peak_rss_mb() -> float:
     return r / 1024.0 if sys.platform != "darwin" else r / 2**20
 
 
-def _finite(v):
-    """JSON-safe float (None for NaN/inf)."""
-    if v is None:
-        return None
-    v = float(v)
-    return v if math.isfinite(v) else None
 
 
 # --------------------------------------------------------------------------------------
@@ -113,9 +109,7 @@ def track_recording_stacked(tracker, rec, chunk: int = TRACK_CHUNK, progress: bo
         k = i1 - i0
         mask = None
         if k < chunk:
-            frames = jax.tree_util.tree_map(
-                lambda a: np.concatenate([a, np.repeat(a[-1:], chunk - k, 0)]), frames)
-            mask = np.arange(chunk) < k
+            frames, mask = pad_frames(frames, chunk)
         state, out = tracker.run(state, frames, mask=mask)
         out = jax.device_get(out)
         outs.append(jax.tree_util.tree_map(lambda a: np.asarray(a)[:k], out))
@@ -478,8 +472,7 @@ def run_demo(out="demo_out", scenario: str = "paper", config: Optional[str] = No
         raise ValueError(f"scenario {sc.name!r}: needs at least 2 frames, got {len(rec)}")
 
     w, c = _now()
-    C, H, W = rec.depth.shape[1:]
-    tcfg = settings.config.replace(num_cameras=C, image_height=H, image_width=W)
+    tcfg = fit_config(settings.config, [rec])
     tracker = Tracker(tcfg, settings.params, robot)
     out_h = track_recording_stacked(tracker, rec, chunk=chunk, progress=progress)
     timing["track_s"], timing["track_cpu_s"] = _now()[0] - w, _now()[1] - c

@@ -67,6 +67,9 @@ __all__ = [
     "evaluate",
     "clear_mot_inputs",
     "clear_mot_jax",
+    "MOT_TOTALS",
+    "mot_totals",
+    "mot_scores",
     "mot_summary",
     "dominant_frequency",
 ]
@@ -433,31 +436,59 @@ def _idtp(cooc: np.ndarray) -> float:
     return float(cooc[r, c].sum())
 
 
+#: the additive totals of :class:`MOTCounts` that every score is computed from. Totals of
+#: several recordings add up (each recording's identities are its own, so IDTP adds too):
+#: sum them over a recordings axis and :func:`mot_scores` gives the pooled scores.
+MOT_TOTALS = ("num_objects", "num_predictions", "num_matches", "num_switches", "num_misses", "num_false_positives",
+              "num_fragmentations", "id_overflow", "dist_sum", "idtp", "vel_sq_sum", "vel_count")
+
+
+def mot_totals(counts: MOTCounts) -> dict:
+    """Host side: :class:`MOTCounts` (leading batch shape ``B...``) -> dict of numpy arrays
+    ``B...``, one per :data:`MOT_TOTALS`: the counts, ``dist_sum``, ``idtp`` (the best
+    one-to-one pairing of the co-occurrence, Hungarian) and the velocity error sums over
+    objects (``vel_sq_sum`` float64, ``vel_count``)."""
+    c = jax.tree_util.tree_map(np.asarray, counts)
+    batch = c.num_objects.shape
+    cooc = c.cooc.reshape((-1,) + c.cooc.shape[-2:]).astype(np.float64)
+    out = {k: getattr(c, k) for k in MOT_TOTALS[:8]}
+    out["dist_sum"] = np.asarray(c.dist_sum, np.float64)
+    out["idtp"] = np.array([_idtp(m) for m in cooc]).reshape(batch)
+    out["vel_sq_sum"] = np.asarray(c.vel_sq_sum, np.float64).sum(axis=-1)
+    out["vel_count"] = np.asarray(c.vel_count, np.int64).sum(axis=-1)
+    return out
+
+
+def mot_scores(totals: dict) -> dict:
+    """:func:`mot_totals` (or their sums over recordings) -> dict of numpy arrays: mota,
+    motp (NaN without a match), idf1, idp, idr, idtp, velocity_rmse (NaN without a sample)
+    and the integer counts."""
+    n_obj = np.asarray(totals["num_objects"], np.float64)
+    n_pred = np.asarray(totals["num_predictions"], np.float64)
+    det = np.asarray(totals["num_matches"], np.float64) + totals["num_switches"]
+    idtp = np.asarray(totals["idtp"], np.float64)
+    n_vel = np.asarray(totals["vel_count"])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = dict(
+            mota=1.0 - (totals["num_misses"] + totals["num_switches"] + totals["num_false_positives"]) / n_obj,
+            motp=np.where(det > 0, totals["dist_sum"] / np.maximum(det, 1), np.nan),
+            idf1=2 * idtp / (n_obj + n_pred), idp=idtp / n_pred, idr=idtp / n_obj, idtp=idtp,
+            velocity_rmse=np.where(n_vel > 0, np.sqrt(totals["vel_sq_sum"] / np.maximum(n_vel, 1)), np.nan))
+    for k in ("num_switches", "num_fragmentations", "num_false_positives", "num_misses", "num_matches",
+              "num_objects", "num_predictions", "id_overflow"):
+        out[k] = totals[k]
+    return out
+
+
 def mot_summary(counts: MOTCounts) -> dict:
     """Host side: :class:`MOTCounts` (any leading batch shape ``B...``) -> dict of numpy
     arrays of shape ``B...``: mota, motp, idf1, idp, idr, num_switches,
     num_fragmentations, num_false_positives, num_misses, num_matches, num_objects,
     num_predictions, id_overflow, velocity_rmse (overall), and per object (``B..., O``)
-    velocity_rmse_per_object."""
-    c = jax.tree_util.tree_map(np.asarray, counts)
-    batch = c.num_objects.shape
-    cooc = c.cooc.reshape((-1,) + c.cooc.shape[-2:]).astype(np.float64)
-    idtp = np.array([_idtp(m) for m in cooc]).reshape(batch)
-    n_obj = c.num_objects.astype(np.float64)
-    n_pred = c.num_predictions.astype(np.float64)
-    det = (c.num_matches + c.num_switches).astype(np.float64)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        mota = 1.0 - (c.num_misses + c.num_switches + c.num_false_positives) / n_obj
-        motp = np.where(det > 0, c.dist_sum / np.maximum(det, 1), np.nan)
-        idf1 = 2 * idtp / (n_obj + n_pred)
-        idp = idtp / n_pred
-        idr = idtp / n_obj
-    vel = velocity_rmse(c.vel_sq_sum, c.vel_count)
-    out = dict(mota=mota, motp=motp, idf1=idf1, idp=idp, idr=idr, idtp=idtp,
-               velocity_rmse=vel["overall"], velocity_rmse_per_object=vel["per_object"])
-    for k in ("num_switches", "num_fragmentations", "num_false_positives", "num_misses", "num_matches",
-              "num_objects", "num_predictions", "id_overflow"):
-        out[k] = getattr(c, k)
+    velocity_rmse_per_object. ``mot_scores(mot_totals(counts))`` plus the per-object
+    velocity errors."""
+    out = mot_scores(mot_totals(counts))
+    out["velocity_rmse_per_object"] = velocity_rmse(counts.vel_sq_sum, counts.vel_count)["per_object"]
     return out
 
 

@@ -4,7 +4,6 @@ jit / eager / vmap agreement, no recompilation."""
 import dataclasses
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -12,7 +11,7 @@ from hypothesis import strategies as st
 from scipy import ndimage
 
 from jaxtrack import Config
-from jaxtrack.cluster import ClusterResult, bench_cases, cluster_points, label_voxels
+from jaxtrack.cluster import ClusterResult, cluster_points, label_voxels
 
 STRUCT = np.ones((3, 3, 3), bool)
 POS_TOL = 1e-4      # m: centroid / bbox / distance agreement with float64 numpy
@@ -365,10 +364,3 @@ def test_no_recompilation_when_content_changes(jitted):
         pts, valid, rd = blobs(100 + s, n)
         jax.block_until_ready(g(pts, valid, np.int32(1 + s), rd))
     assert g._cache_size() == 1
-
-
-def test_bench_case_sizes():
-    pts, valid, rd = bench_cases()
-    assert pts.shape == (153216, 3) and 1000 < valid.sum() < 10_000
-    _, hv, _ = bench_cases(heavy=True)
-    assert hv.sum() >= 50_000

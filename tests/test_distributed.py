@@ -25,15 +25,16 @@ from jaxtrack import tune
 distributed = tune.init_distributed()  # from JAXTRACK_COORDINATOR / _NUM_PROCESSES / _PROCESS_ID
 import jax
 import numpy as np
+from jaxtrack.sim.toy import toy_config, toy_recording
 from jaxtrack.types import Params
 
 space = tune.parse_space({"mode": "grid", "params": {"d_th1": [0.03, 0.075, 0.15, 0.3, 0.5],
                                                      "r_diag": [1.0e-4, 1.0]}}, Params())   # 10 settings
-recs = [tune.toy_recording(60, seed=0, name="a"), tune.toy_recording(45, seed=1, name="b")]
+recs = [toy_recording(60, seed=0, name="a"), toy_recording(45, seed=1, name="b")]
 out = {}
 for mode in sys.argv[2].split(","):
     devices = None if mode == "all" else jax.devices()[:1]
-    res = tune.sweep(recs, space, config=tune.toy_config(), devices=devices, holdout=["b"])
+    res = tune.sweep(recs, space, config=toy_config(), options=tune.SweepOptions(devices=devices), holdout=["b"])
     c = res.counts
     out[mode] = dict(devices=res.memory["devices"], processes=jax.process_count(), chunk=res.memory["chunk"],
                      process_index=jax.process_index(), distributed=distributed,

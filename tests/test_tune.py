@@ -11,7 +11,9 @@ import pytest
 import yaml
 
 from jaxtrack import metrics, pipeline, tune
+from jaxtrack.capacity import fit_config, stacked_frames
 from jaxtrack.config import ConfigError, load_config
+from jaxtrack.sim.toy import toy_config, toy_recording
 from jaxtrack.types import Params, TrackerState
 
 #: velocity RMSE: the sweep (float32 sums on device) vs motmetrics' float64 path.
@@ -25,7 +27,7 @@ SPACE = {"mode": "grid", "params": {"d_th1": [0.03, 0.075, 0.15], "r_diag": [1e-
 @pytest.fixture(scope="module")
 def recs():
     # different lengths: the shorter one is padded with masked frames
-    return [tune.toy_recording(80, seed=0, name="a"), tune.toy_recording(55, seed=1, name="b")]
+    return [toy_recording(80, seed=0, name="a"), toy_recording(55, seed=1, name="b")]
 
 
 @pytest.fixture(scope="module")
@@ -35,7 +37,43 @@ def space():
 
 @pytest.fixture(scope="module")
 def result(recs, space):
-    return tune.sweep(recs, space, config=tune.toy_config(), holdout=["b"])
+    return tune.sweep(recs, space, config=toy_config(), holdout=["b"])
+
+
+@pytest.fixture(scope="module")
+def full_space(space):
+    """The grid's settings as a list, plus one that tracks nothing (min_cluster_points 400 >
+    the 120 points of every toy object): a perception field, so the full step runs."""
+    settings = [{k: v.tolist() for k, v in s.items()} for s in space.settings]
+    return tune.parse_space({"mode": "list", "settings": settings + [{"min_cluster_points": 400}]}, Params())
+
+
+@pytest.fixture(scope="module")
+def full(recs, full_space):
+    return tune.sweep(recs, full_space, config=toy_config(), holdout=["b"])
+
+
+@pytest.fixture(scope="module")
+def motmetrics_scores(recs, full_space):
+    """py-motmetrics (metrics.evaluate) of an ordinary Tracker run of every setting of
+    ``full_space`` on every recording: dict metric -> (S, R)."""
+    cfg = fit_config(toy_config(), recs)
+    run = jax.jit(lambda p, s, f, m: pipeline.run(p, s, f, config=cfg, mask=m))
+    t = max(len(r) for r in recs)
+    keys = ("mota", "motp", "idf1", "num_switches", "num_false_positives", "num_misses", "num_matches",
+            "num_objects", "num_predictions", "velocity_rmse")
+    out = {k: np.zeros((len(full_space), len(recs))) for k in keys}
+    for r, rec in enumerate(recs):
+        frames = jax.tree_util.tree_map(jnp.asarray, stacked_frames(rec, t, cfg.max_points))  # one compilation
+        n = len(rec)
+        for i in range(len(full_space)):
+            init = TrackerState.init(cfg.max_tracks, cfg.num_sources)
+            _, o = run(full_space.setting_params(i), init, frames, np.arange(t) < n)
+            ev = metrics.evaluate(rec.truth, jax.tree_util.tree_map(lambda a, n=n: np.asarray(a)[:n], o.tracks),
+                                  rec.stamps)
+            for k in keys:
+                out[k][i, r] = ev[k]
+    return out
 
 
 # ---------------------------------------------------------------------------- spaces
@@ -99,29 +137,19 @@ def test_shipped_spaces_load():
 # ---------------------------------------------------------------------------- the sweep
 
 
-def test_sweep_equals_runs_scored_by_motmetrics(recs, space, result):
+def test_sweep_equals_runs_scored_by_motmetrics(recs, space, result, motmetrics_scores):
     """Every (setting, recording) of the vmapped sweep equals an ordinary Tracker run of that
     setting scored by py-motmetrics (metrics.evaluate)."""
-    cfg = tune._adapt_config(tune.toy_config(), recs)
-    run = jax.jit(lambda p, s, f, m: pipeline.run(p, s, f, config=cfg, mask=m))
-    t = max(len(r) for r in recs)
     assert result.mode == "track"
-    for r, rec in enumerate(recs):
-        n = len(rec)
-        frames = jax.tree_util.tree_map(jnp.asarray, tune._frames(rec, t, cfg.max_points))  # one compilation
-        for i in range(len(space)):
-            _, out = run(space.setting_params(i), TrackerState.init(cfg.max_tracks), frames, np.arange(t) < n)
-            tracks = jax.tree_util.tree_map(lambda a: np.asarray(a)[:n], out.tracks)
-            ev = metrics.evaluate(rec.truth, tracks, rec.stamps)
-            got = {k: result.per_recording[k][i, r] for k in ("mota", "idf1", "num_switches", "num_false_positives",
-                                                                "num_misses", "num_objects", "velocity_rmse")}
-            for k in ("mota", "idf1"):
-                assert got[k] == pytest.approx(ev[k], abs=1e-12), (i, r, k)
-            for k in ("num_switches", "num_false_positives", "num_misses", "num_objects"):
-                assert int(got[k]) == ev[k], (i, r, k)
-            assert got["velocity_rmse"] == pytest.approx(ev["velocity_rmse"], rel=VEL_RTOL), (i, r)
+    mm, n = motmetrics_scores, len(space)
+    got = result.per_recording
+    for k in ("mota", "idf1"):
+        np.testing.assert_allclose(got[k], mm[k][:n], atol=1e-12, err_msg=k)
+    for k in ("num_switches", "num_false_positives", "num_misses", "num_objects"):
+        np.testing.assert_array_equal(got[k], mm[k][:n].astype(int), err_msg=k)
+    np.testing.assert_allclose(got["velocity_rmse"], mm["velocity_rmse"][:n], rtol=VEL_RTOL)
     # the sweep is not degenerate: the settings score differently
-    assert len(set(np.round(result.per_recording["velocity_rmse"][:, 0], 6))) > 1
+    assert len(set(np.round(got["velocity_rmse"][:, 0], 6))) > 1
 
 
 def test_ranking_pooling_and_holdout(result, space):
@@ -144,7 +172,7 @@ def test_ranking_pooling_and_holdout(result, space):
 
 
 def test_pooling_two_recordings(recs, space, result):
-    both = tune._pool(result.per_recording, np.array([True, True]))
+    both = tune.aggregate(result.per_recording, np.array([True, True]), "pooled")
     per = result.per_recording
     n_obj = per["num_objects"].sum(1)
     exp_mota = 1 - (per["num_misses"] + per["num_switches"] + per["num_false_positives"]).sum(1) / n_obj
@@ -153,15 +181,12 @@ def test_pooling_two_recordings(recs, space, result):
                                atol=SCORE_ATOL)
 
 
-def test_full_step_equals_perception_reuse(recs, space, result):
+def test_full_step_equals_perception_reuse(recs, space, result, full_space, full):
     """A space that sweeps a perception field runs the full step per setting; its settings
     that keep perception at the base values reproduce the perception-reuse sweep exactly."""
-    settings = [{k: v.tolist() for k, v in s.items()} for s in space.settings]
-    full_space = tune.parse_space({"mode": "list", "settings": settings + [{"min_cluster_points": 400}]}, Params())
     assert tune.touches_perception(full_space.keys)
     with pytest.raises(ValueError, match="min_cluster_points"):
-        tune.sweep(recs, full_space, config=tune.toy_config(), reuse=True)
-    full = tune.sweep(recs, full_space, config=tune.toy_config(), holdout=["b"])
+        tune.sweep(recs, full_space, config=toy_config(), options=tune.SweepOptions(reuse=True))
     assert full.mode == "full"
     n = len(space)
     for f in ("num_objects", "num_predictions", "num_matches", "num_switches", "num_false_positives", "cooc"):
@@ -171,11 +196,80 @@ def test_full_step_equals_perception_reuse(recs, space, result):
     assert np.all(full.per_recording["num_predictions"][n] == 0) and np.all(full.per_recording["num_predictions"][0] > 0)
 
 
+def _motmetrics_aggregate(mm: dict, how: str) -> dict:
+    """The oracle's (S,) scores over both recordings: per-recording means, or pooled from
+    motmetrics' own per-recording figures (IDTP = IDF1 (objects + predictions) / 2,
+    distance sum = MOTP x (matches + switches))."""
+    tot = {k: mm[k].sum(1) for k in ("num_switches", "num_false_positives", "num_misses", "num_objects",
+                                     "num_predictions", "num_fragmentations") if k in mm}
+    if how == "mean":
+        out = {k: mm[k].mean(1) for k in ("mota", "idf1", "motp", "velocity_rmse")}
+    else:
+        det = mm["num_matches"] + mm["num_switches"]
+        idtp = mm["idf1"] * (mm["num_objects"] + mm["num_predictions"]) / 2
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out = {"mota": 1 - (tot["num_misses"] + tot["num_switches"] + tot["num_false_positives"]) / tot["num_objects"],
+                   "idf1": 2 * idtp.sum(1) / (tot["num_objects"] + tot["num_predictions"]),
+                   "motp": np.where(det.sum(1) > 0, np.nansum(mm["motp"] * det, 1) / np.maximum(det.sum(1), 1), np.nan)}
+        out["velocity_rmse"] = None  # pooled velocity RMSE needs the sample counts: compared per recording above
+    return {**tot, **out}
+
+
+@pytest.mark.parametrize("rank", [("motp",), tune.DEFAULT_RANK, ("mota", "motp")])
+def test_ranking_equals_motmetrics_with_a_setting_that_matches_nothing(full, motmetrics_scores, rank):
+    """tune's ranking (metrics.mot_summary / mot_scores) = the ranking of py-motmetrics'
+    scores, on the training recording and over both recordings (mean and pooled). The
+    setting that tracks nothing has MOTP NaN in both and never ranks first."""
+    mm, nothing = motmetrics_scores, len(full.space) - 1
+    per = full.per_recording
+    assert np.isnan(mm["motp"][nothing]).all() and np.isnan(per["motp"][nothing]).all()
+    np.testing.assert_allclose(per["motp"], mm["motp"], rtol=1e-5, equal_nan=True)  # float32 sums on device
+    for how in ("mean", "pooled"):
+        mine = tune.aggregate(per, np.array([True, True]), how)
+        oracle = _motmetrics_aggregate(mm, how)
+        for k in ("mota", "idf1"):
+            np.testing.assert_allclose(mine[k], oracle[k], atol=SCORE_ATOL, err_msg=f"{how} {k}")
+        np.testing.assert_allclose(mine["motp"], oracle["motp"], rtol=1e-5, equal_nan=True, err_msg=how)
+        if "velocity_rmse" in rank and how == "pooled":
+            continue
+        order = tune.rank_order(mine, rank)
+        assert list(order) == list(tune.rank_order(oracle, rank)), (how, rank)
+        assert order[0] != nothing
+    # the sweep's own ranking (training recording "a" only) = motmetrics' on "a"
+    train_mm = {k: v[:, 0] for k, v in mm.items()}
+    assert list(tune.rank_order(full.scores, rank)) == list(tune.rank_order(train_mm, rank))
+
+
+def test_mean_ranking_does_not_let_the_largest_recording_decide():
+    """Two settings, a recording with 1000 object-frames and one with 100: setting 0 makes
+    fewer errors in all (pooled MOTA: it wins), setting 1 is far better on the small
+    recording and a little worse on the large one (per-recording mean: it wins). Oracle:
+    hand-computed MOTA = 1 - misses / objects."""
+    n_obj = np.array([[1000, 100], [1000, 100]])
+    misses = np.array([[10, 30], [40, 5]])  # MOTA: s0 (0.99, 0.70), s1 (0.96, 0.95)
+    z = np.zeros((2, 2), np.int64)
+    per = dict(num_objects=n_obj, num_predictions=n_obj - misses, num_matches=n_obj - misses, num_switches=z,
+               num_misses=misses, num_false_positives=z, num_fragmentations=z, id_overflow=z,
+               dist_sum=np.ones((2, 2)), idtp=(n_obj - misses).astype(float), vel_sq_sum=np.ones((2, 2)),
+               vel_count=np.ones((2, 2), np.int64))
+    per.update({k: v for k, v in metrics.mot_scores(per).items() if k not in per})
+    both = np.array([True, True])
+    pooled, mean = tune.aggregate(per, both, "pooled"), tune.aggregate(per, both, "mean")
+    np.testing.assert_allclose(pooled["mota"], [1 - 40 / 1100, 1 - 45 / 1100], atol=SCORE_ATOL)
+    np.testing.assert_allclose(mean["mota"], [(0.99 + 0.70) / 2, (0.96 + 0.95) / 2], atol=SCORE_ATOL)
+    np.testing.assert_array_equal(pooled["num_misses"], [40, 45])  # counts are summed in both modes
+    np.testing.assert_array_equal(mean["num_misses"], [40, 45])
+    assert tune.rank_order(pooled, ("mota",))[0] == 0 and tune.rank_order(mean, ("mota",))[0] == 1
+    with pytest.raises(ValueError, match="rank_by"):
+        tune.aggregate(per, both, "median")
+
+
 def test_chunking_to_a_memory_budget(recs, space, result):
     """A budget of a few settings' bytes cuts the settings axis into equal chunks (the last
     padded); the table does not change."""
     budget = int(result.memory["guess_per_setting_bytes"] * 5)
-    small = tune.sweep(recs, space, config=tune.toy_config(), holdout=["b"], memory_budget=budget)
+    small = tune.sweep(recs, space, config=toy_config(), holdout=["b"],
+                       options=tune.SweepOptions(memory_budget=budget))
     chunk = small.memory["chunk"]
     assert 1 <= chunk <= 5 and chunk < len(space)
     assert small.memory["compiled_bytes"] <= budget
@@ -186,15 +280,15 @@ def test_chunking_to_a_memory_budget(recs, space, result):
 
 
 def test_recordings_of_very_different_sizes_run_in_groups(recs, result):
-    long = tune.toy_recording(240, seed=2, name="long")
+    long = toy_recording(240, seed=2, name="long")
     assert tune.group_recordings([recs[0], long]) == [[0], [1]]
     sp = tune.parse_space({"mode": "list", "settings": [dict(s) for s in
                                                          [{k: v.tolist() for k, v in st.items()} for st in result.space.settings[:2]]]},
                           Params())
-    res = tune.sweep([recs[0], long], sp, config=tune.toy_config())
+    res = tune.sweep([recs[0], long], sp, config=toy_config())
     assert res.memory["groups"] == [["a"], ["long"]] and len(res.groups) == 2
     with pytest.raises(ValueError, match="groups"):
-        res.counts
+        _ = res.counts
     for k in ("mota", "idf1", "num_switches", "num_objects"):
         np.testing.assert_array_equal(res.per_recording[k][:, 0], result.per_recording[k][:2, 0], err_msg=k)
     assert np.all(res.per_recording["num_objects"][:, 1] > res.per_recording["num_objects"][:, 0])
@@ -206,7 +300,7 @@ def test_recordings_need_truth_and_known_holdout(recs, space):
     with pytest.raises(ValueError, match="no ground truth"):
         tune.load_recordings([dataclasses.replace(recs[0], truth=None)])
     with pytest.raises(ValueError, match="held-out recording"):
-        tune.sweep(recs, space, config=tune.toy_config(), holdout=["zzz"])
+        tune.sweep(recs, space, config=toy_config(), holdout=["zzz"])
 
 
 # ---------------------------------------------------------------------------- command line
@@ -221,7 +315,7 @@ def test_main_writes_table_config_plots_and_json(tmp_path, recs, capsys):
         write_recording(p, r)
         paths.append(str(p))
     cfg = tmp_path / "toy.yaml"
-    c = tune.toy_config()
+    c = toy_config()
     cfg.write_text(yaml.safe_dump({"config": {"num_cameras": 0, "max_points": c.max_points, "grid_origin": list(c.grid_origin),
                                               "grid_shape": list(c.grid_shape), "max_voxels": c.max_voxels,
                                               "max_clusters": c.max_clusters, "max_tracks": c.max_tracks}}))

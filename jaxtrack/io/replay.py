@@ -29,18 +29,23 @@ _DROP_COUNTS = ("voxels_dropped", "clusters_dropped", "tracks_dropped", "outside
 
 
 def _make_tracker(settings, robot, it_shape, max_points):
+    """A Tracker whose input capacities fit the recording (``it_shape`` (C, H, W), ``max_points``)."""
+    from ..capacity import fit_config_to_shape
+    from ..config import load_config
     from ..pipeline import Tracker
     from ..types import Config
 
     if isinstance(settings, Tracker):
         return settings
-    c, h, w = it_shape
-    caps = dict(num_cameras=c, image_height=h if c else 1, image_width=w if c else 1, max_points=max_points)
     if isinstance(settings, tuple):  # (Config, Params)
-        return Tracker(settings[0].replace(**caps), settings[1], robot)
-    if isinstance(settings, Config):
-        return Tracker(settings.replace(**caps), None, robot)
-    return Tracker.from_config(settings, robot="from-config" if robot is None else robot, **caps)
+        config, params = settings
+    elif isinstance(settings, Config):
+        config, params = settings, None
+    else:
+        loaded = load_config(settings)
+        config, params = loaded.config, loaded.params
+        robot = loaded.robot if robot is None else robot
+    return Tracker(fit_config_to_shape(config, it_shape, max_points), params, robot)
 
 
 def track_recording(input, settings=None, robot=None, out=None, csv=None, progress: bool = True,

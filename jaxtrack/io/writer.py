@@ -37,6 +37,7 @@ from mcap.writer import CompressionType, Writer
 from . import ros2
 from .assemble import RECORDING_METADATA, TRUTH_SCHEMA_NAME, TRUTH_TOPIC
 from .errors import JaxtrackIOError
+from ..jsonsafe import number as _num
 from ..types import STATUS_NAMES, Counts
 
 __all__ = ["McapOut", "RecordingWriter", "write_recording", "TrackWriter", "tracks_message",
@@ -79,12 +80,6 @@ def sigterm_as_interrupt():
 
 def _json(obj) -> bytes:
     return json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
-
-
-def _num(v):
-    """float -> JSON number, None for NaN/inf."""
-    v = float(v)
-    return v if math.isfinite(v) else None
 
 
 class McapOut:

@@ -2,20 +2,21 @@
 
 153,216 points (4 x 224 x 171) against the built-in robot and (when ../shared is present)
 the real RL-DP5 mesh model; medians of jitted, ``block_until_ready`` calls, compiled
-separately. A reference kernel (8 capsules, plain elementwise, DESIGN.md §5's 0.7 ms
-layout) runs side by side as the machine-load baseline.
+separately (:func:`jaxtrack.timing.time_compiled`). A reference kernel (8 capsules, plain
+elementwise: the simplest layout a self-filter can have) runs side by side as the
+machine-load baseline: compare the other figures with it, not across machines or loads.
 """
 
 from __future__ import annotations
 
 import argparse
-import time
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..timing import time_compiled
 from . import forward_kinematics, load_robot, self_filter
 from .geometry import capsule_sdf
 
@@ -23,14 +24,7 @@ N_POINTS = 4 * 224 * 171
 
 
 def _median_ms(fn, args, repeats):
-    c = jax.jit(fn).lower(*args).compile()
-    jax.block_until_ready(c(*args))
-    ts = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        jax.block_until_ready(c(*args))
-        ts.append(time.perf_counter() - t)
-    return 1e3 * float(np.median(ts))
+    return time_compiled(fn, args, repeats)["median_ms"]
 
 
 def _scene(robot, q, seed=0):

@@ -1,0 +1,52 @@
+"""Wall-time statistics of compiled calls (host side), shared by ``jaxtrack bench`` and
+``python -m jaxtrack.robot._bench``.
+
+Rules: compilation is timed apart from running (``lower().compile()``); every timed call
+ends in ``jax.block_until_ready`` so the time is the call's latency, not its dispatch; the
+figures are the median and the 99th percentile over many calls (a mean hides the tail a
+real-time loop cares about); a few warm-up calls run first and are not counted.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Callable, Sequence
+
+import jax
+import numpy as np
+
+__all__ = ["stats_ms", "time_calls", "time_compiled"]
+
+
+def stats_ms(samples_s) -> dict:
+    """Seconds per call -> ``median_ms``, ``p99_ms``, ``mean_ms``, ``min_ms`` and ``n``."""
+    a = np.asarray(samples_s, np.float64) * 1e3
+    return {
+        "median_ms": float(np.median(a)),
+        "p99_ms": float(np.percentile(a, 99)),
+        "mean_ms": float(a.mean()),
+        "min_ms": float(a.min()),
+        "n": int(a.size),
+    }
+
+
+def time_calls(fn: Callable, args_list: Sequence, warmup: int = 3) -> dict:
+    """:func:`stats_ms` of ``fn(*args)`` over ``args_list`` (each call blocked until ready),
+    after ``warmup`` untimed calls on the first arguments."""
+    for args in args_list[:warmup]:
+        jax.block_until_ready(fn(*args))
+    ts = []
+    for args in args_list:
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        ts.append(time.perf_counter() - t0)
+    return stats_ms(ts)
+
+
+def time_compiled(fn: Callable, args: tuple, repeats: int, warmup: int = 1) -> dict:
+    """``jax.jit(fn)`` compiled for ``args`` (``compile_s`` reported apart), then
+    :func:`time_calls` over ``repeats`` calls with the same arguments."""
+    t0 = time.perf_counter()
+    compiled = jax.jit(fn).lower(*args).compile()
+    compile_s = time.perf_counter() - t0
+    return dict(time_calls(compiled, [args] * max(1, int(repeats)), warmup=warmup), compile_s=compile_s)

@@ -1,0 +1,123 @@
+"""``jaxtrack tune RECORDINGS... --space FILE [--config FILE] [--out DIR] [--holdout NAME]
+[--rank-by mean|pooled] [--json]``.
+
+Writes ``DIR/results.csv`` (ranked), ``DIR/best.yaml`` (the best setting as a tracker
+config), ``DIR/mota_heatmap.png``, ``DIR/velocity_rmse.png`` and ``DIR/results.json``.
+Setting 0 of the report is the base config (prepended to the space) so the table says how
+much the sweep gains. The timing compares the sweep with one ordinary run of the first
+recording (``single_run``; disable with JAXTRACK_TUNE_BASELINE=0). With several processes
+(:func:`~jaxtrack.tune.sweep.init_distributed`) every process computes the same table and
+only process 0 writes and prints.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import jax
+
+from .. import jsonsafe
+from ..config import load_config
+from .program import single_run
+from .report import score_dict, write_outputs
+from .space import display_value, load_space, with_base
+from .sweep import RANK_BY, SweepOptions, init_distributed, load_recordings, sweep
+
+__all__ = ["main"]
+
+
+def _name(source) -> str:
+    s = str(source)
+    return Path(s).stem if s.endswith(".mcap") else s
+
+
+def _inputs(args, progress: bool):
+    """(settings, space with the base as setting 0, robot, recordings, held-out names)."""
+    settings = load_config(args.config)
+    space = with_base(load_space(args.space, settings.params), settings.params)
+    robot = None
+    if settings.robot:
+        from ..robot import load_robot
+
+        robot = load_robot(settings.robot)
+    sources = list(args.recordings)
+    holdout = getattr(args, "holdout", None)
+    if holdout and holdout not in sources:
+        sources.append(holdout)
+    recs = load_recordings(sources, robot=robot, progress=progress)
+    for r, s in zip(recs, sources):
+        r.meta["name"] = _name(s)
+    return settings, space, robot, recs, [_name(holdout)] if holdout else []
+
+
+def _timing(res, recs, settings, robot) -> dict:
+    timing = dict(res.timing)
+    if os.environ.get("JAXTRACK_TUNE_BASELINE", "1") != "0":
+        base = single_run(recs[0], settings.params, config=settings.config, robot=robot)
+        timing["single_run_s"] = base["run_s"]
+        timing["single_run_compile_s"] = base["compile_s"]
+        timing["single_run_recording"] = res.names[0]
+        timing["sweep_over_single_run"] = (timing["perception_s"] + timing["sweep_s"]) / base["run_s"]
+    return timing
+
+
+def _report(res, holdout: list, timing: dict, distributed: bool) -> dict:
+    space, best, train = res.space, res.best, res.train
+    report = {
+        "recordings": res.names, "held_out": holdout, "settings": len(space), "swept": list(space.keys),
+        "mode": res.mode, "rank": list(space.rank), "rank_by": res.rank_by, "timing": timing, "memory": res.memory,
+        "devices": res.memory["devices"], "processes": jax.process_count(), "distributed": distributed,
+        "best": {"setting": best, "values": {k: display_value(v) for k, v in space.settings[best].items()},
+                 "train": score_dict(res, best, train)},
+        "base": {"setting": 0, "train": score_dict(res, 0, train)},
+        "table": res.table.head(20).to_dict(orient="records"),
+    }
+    if holdout:
+        report["best"]["held_out"] = score_dict(res, best, ~train)
+        report["base"]["held_out"] = score_dict(res, 0, ~train)
+    return jsonsafe.tree(report)
+
+
+def _print_summary(res, report: dict) -> None:
+    space, timing = res.space, report["timing"]
+    cols = ["rank", "setting", *space.keys, "mota", "idf1", "num_switches", "velocity_rmse"]
+    print(res.table[cols].head(15).to_string(index=False, float_format=lambda v: f"{v:.4g}"))
+    print(f"\n{len(space)} settings x {len(res.names)} recordings in {timing['perception_s'] + timing['sweep_s']:.1f} s "
+          f"({timing['settings_per_s']:.1f} settings/s, mode {res.mode}, chunk {res.memory['chunk']} on "
+          f"{res.memory['devices']} device(s)); compile {timing['compile_s']:.1f} s; ranked by {res.rank_by}")
+    if "single_run_s" in timing:
+        print(f"one ordinary run of {timing['single_run_recording']}: {timing['single_run_s']:.2f} s -> the sweep "
+              f"costs {timing['sweep_over_single_run']:.2f} runs")
+    for part in ("train", "held_out"):
+        if part in report["best"]:
+            b, a = report["best"][part], report["base"][part]
+            print(f"{part}: best idf1 {b['idf1']:.4f} vel {b['velocity_rmse']} | base idf1 {a['idf1']:.4f} "
+                  f"vel {a['velocity_rmse']}")
+    print(f"wrote {', '.join(report['files'])}")
+
+
+def main(args) -> int:
+    """Run ``jaxtrack tune`` for parsed ``args`` (see the module docstring); returns 0."""
+    distributed = init_distributed()
+    lead = jax.process_index() == 0
+    quiet = bool(getattr(args, "json", False))
+    rank_by = getattr(args, "rank_by", None) or "mean"
+    if rank_by not in RANK_BY:
+        raise ValueError(f"--rank-by: must be one of {list(RANK_BY)}, got {rank_by!r}")
+    settings, space, robot, recs, holdout = _inputs(args, progress=lead and not quiet)
+    res = sweep(recs, space, config=settings.config, robot=robot, holdout=holdout,
+                options=SweepOptions(rank_by=rank_by), progress=lead)
+    report = _report(res, holdout, _timing(res, recs, settings, robot), distributed)
+    if not lead:
+        return 0
+    header = (f"jaxtrack tune: best of {len(space)} settings of {space.source}\n"
+              f"recordings: {', '.join(res.names)}" + (f" (held out: {', '.join(holdout)})" if holdout else "")
+              + f"; ranked by {res.rank_by}\n" + ", ".join(f"{k}={v}" for k, v in report["best"]["train"].items()))
+    write_outputs(res, report, settings, args.out, header)
+    if quiet:
+        print(json.dumps(report, indent=2))
+    else:
+        _print_summary(res, report)
+    return 0
