@@ -168,7 +168,7 @@ def _scaling(config: Config, params: Params, robot, rec: Recording, quick: bool)
         frames = [Frame(stamp=jnp.float32(i / 45), joints=jnp.asarray(rec.joints[i % len(rec)], jnp.float32),
                         points=jnp.asarray(pts), valid=jnp.ones((n,), bool)) for i in range(20 if quick else 40)]
         s = TrackerState.init(cfg.max_tracks, cfg.num_sources)
-        fn = jax.jit(lambda p, s, f, r: pipeline.step(p, s, f, config=cfg, robot=r))
+        fn = jax.jit(lambda p, s, f, r, cfg=cfg: pipeline.step(p, s, f, config=cfg, robot=r))
         st = time_calls(fn, [(params, s, f, robot) for f in frames])
         out["points"].append({"points": n, **st})
     ms = [8, 32, 128] if quick else [8, 32, 64, 128, 256]
@@ -176,7 +176,7 @@ def _scaling(config: Config, params: Params, robot, rec: Recording, quick: bool)
     for m in ms:
         cfg = config.replace(max_tracks=m, max_clusters=max(config.max_clusters, m))
         s = TrackerState.init(cfg.max_tracks, cfg.num_sources)
-        fn = jax.jit(lambda p, s, f, r: pipeline.step(p, s, f, config=cfg, robot=r))
+        fn = jax.jit(lambda p, s, f, r, cfg=cfg: pipeline.step(p, s, f, config=cfg, robot=r))
         st = time_calls(fn, [(params, s, f, robot) for f in frames])
         out["tracks"].append({"tracks": m, "clusters": cfg.max_clusters, **st})
     return out

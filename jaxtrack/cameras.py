@@ -42,7 +42,7 @@ def deproject(
     c, h, w = depth.shape
     finite = jnp.isfinite(depth) & (depth > 0)
     z = jnp.where(finite, depth, 0.0)
-    # Transform the few (DESIGN.md §5): the pixel ray is separable, x depends on the column
+    # Transform the few, not the many: the pixel ray is separable, x depends on the column
     # and y on the row, so every base-frame coordinate is plain elementwise (C,H,W)
     # arithmetic, p_i = t_i + z * (x R_i0 + y R_i1 + R_i2); no per-pixel 3x3 contraction.
     u = jnp.arange(w, dtype=jnp.float32)

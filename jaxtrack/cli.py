@@ -55,6 +55,8 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--config", default=None, help="base tracker YAML (default: configs/default.yaml)")
     u.add_argument("--out", default="tune_out", help="output directory")
     u.add_argument("--holdout", default=None, help="a recording to hold out and score the best setting on")
+    u.add_argument("--rank-by", choices=("mean", "pooled"), default="mean",
+                   help="rank on each recording's scores averaged (default) or on scores pooled over the recordings")
     _add_common(u)
     return ap
 

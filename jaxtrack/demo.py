@@ -112,7 +112,7 @@ def track_recording_stacked(tracker, rec, chunk: int = TRACK_CHUNK, progress: bo
             frames, mask = pad_frames(frames, chunk)
         state, out = tracker.run(state, frames, mask=mask)
         out = jax.device_get(out)
-        outs.append(jax.tree_util.tree_map(lambda a: np.asarray(a)[:k], out))
+        outs.append(jax.tree_util.tree_map(lambda a, k=k: np.asarray(a)[:k], out))
         if bar is not None:
             bar.update(k)
     if bar is not None:

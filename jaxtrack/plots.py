@@ -48,16 +48,18 @@ def _save(fig, path) -> str:
 # --------------------------------------------------------------------------------------
 
 
-def fig6_pendulum(path, t, position, velocity, true_position, true_velocity, *, measured: Optional[np.ndarray] = None,
+def fig6_pendulum(path, t, track: tuple, truth: tuple, *, measured: Optional[np.ndarray] = None,
                   title: str = "Pendulum: tracked position and velocity", settle: Optional[float] = None) -> str:
     """Fig. 6: x, y, z (m) and velocity (m/s) of one object over time, track vs truth.
 
     Args:
-      t: (T,) s. position, velocity: (T,3) of the track (NaN where not tracked).
-      true_position, true_velocity: (T,3) ground truth (true centre and its velocity).
+      t: (T,) s. track: (position, velocity), each (T,3), of the track (NaN where not
+        tracked). truth: (position, velocity), each (T,3), the ground truth (true centre
+        and its velocity).
       measured: optional (T,3) measured centroids (the visible surface) drawn as dots.
       settle: optional time (s) from which the velocity error is scored, shaded before.
     """
+    (position, velocity), (true_position, true_velocity) = track, truth
     plt = _plt()
     fig, axes = plt.subplots(4, 2, figsize=(12, 9.5), sharex=True, gridspec_kw={"width_ratios": [3, 1.2]})
     labels = "xyz"
@@ -120,6 +122,73 @@ def scene_frame(t: float, robot_points=None, robot_skeleton=None, cluster_points
                 cluster_points=list(cluster_points), tracks=list(tracks), truth_centers=truth_centers)
 
 
+def _scene_limits(frames: Sequence[dict]) -> list:
+    """((x0,x1), (y0,y1), (z0,z1)): a cube around everything the panels draw, 0.1 m margin."""
+    pts = []
+    for f in frames:
+        for k in ("robot_points", "robot_skeleton", "truth_centers"):
+            if f.get(k) is not None and len(f[k]):
+                pts.append(np.asarray(f[k]).reshape(-1, 3))
+        pts += [np.asarray(c).reshape(-1, 3) for c in f["cluster_points"] if len(c)]
+        pts += [np.asarray(tr["history"]).reshape(-1, 3) for tr in f["tracks"]]
+    allp = np.concatenate(pts) if pts else np.zeros((1, 3))
+    allp = allp[np.all(np.isfinite(allp), axis=1)]
+    lo, hi = allp.min(0) - 0.1, allp.max(0) + 0.1
+    c, r = 0.5 * (lo + hi), 0.5 * np.max(hi - lo)
+    return [(c[i] - r, c[i] + r) for i in range(3)]
+
+
+def _draw_tracks(ax, tracks: Sequence[dict], arrow_seconds: float) -> None:
+    """Track histories, velocity arrows and one label per place (duplicate tracks on one
+    object are listed together)."""
+    labels = []
+    for tr in tracks:
+        h = np.asarray(tr["history"]).reshape(-1, 3)
+        col = "tab:red" if tr.get("confirmed", True) else "tab:orange"
+        ax.plot(h[:, 0], h[:, 1], h[:, 2], "-o", color=col, ms=4.5, lw=1.5)
+        v = np.asarray(tr["velocity"], np.float64) * arrow_seconds
+        p = h[-1]
+        ax.quiver(p[0], p[1], p[2], v[0], v[1], v[2], color="tab:blue", lw=1.8, arrow_length_ratio=0.25)
+        labels.append((p, f"id {tr['id']}: {np.linalg.norm(tr['velocity']):.2f} m/s"))
+    placed = []
+    for p, text in labels:
+        for q in placed:
+            if np.linalg.norm(q[0] - p) < 0.08:
+                q[1].append(text)
+                break
+        else:
+            placed.append((p, [text]))
+    for p, texts in placed:
+        more = f" (+{len(texts) - 3} more)" if len(texts) > 3 else ""
+        ax.text(p[0], p[1], p[2] + 0.08, "\n".join(texts[:3]) + more, fontsize=7)
+
+
+def _draw_panel(ax, f: dict, cmap, arrow_seconds: float, limits) -> None:
+    """One :func:`scene_frame` on a 3-D axis."""
+    if f.get("robot_points") is not None and len(f["robot_points"]):
+        rp = np.asarray(f["robot_points"])
+        ax.scatter(rp[:, 0], rp[:, 1], rp[:, 2], s=0.6, c="0.55", alpha=0.35, depthshade=False)
+    if f.get("robot_skeleton") is not None:
+        sk = np.asarray(f["robot_skeleton"])
+        ax.plot(sk[:, 0], sk[:, 1], sk[:, 2], "-o", color="0.25", lw=3, ms=3)
+    for k, cp in enumerate(f["cluster_points"]):
+        cp = np.asarray(cp)
+        if len(cp):
+            ax.scatter(cp[:, 0], cp[:, 1], cp[:, 2], s=2.0, color=cmap(k % 10), alpha=0.6, depthshade=False)
+    _draw_tracks(ax, f["tracks"], arrow_seconds)
+    if f.get("truth_centers") is not None and len(f["truth_centers"]):
+        tc = np.asarray(f["truth_centers"])
+        ax.scatter(tc[:, 0], tc[:, 1], tc[:, 2], marker="x", s=30, c="k", depthshade=False)
+    ax.set_xlim(*limits[0])
+    ax.set_ylim(*limits[1])
+    ax.set_zlim(*limits[2])
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_zlabel("z (m)")
+    ax.view_init(elev=22, azim=-60)
+    ax.set_title(f"t = {f['t']:.2f} s", fontsize=10)
+
+
 def fig5_scene(path, frames: Sequence[dict], *, arrow_seconds: float = 1.0, limits=None,
                title: str = "Tracked clusters around the robot") -> str:
     """Fig. 5: one 3-D panel per time stamp (:func:`scene_frame` dicts).
@@ -127,71 +196,17 @@ def fig5_scene(path, frames: Sequence[dict], *, arrow_seconds: float = 1.0, limi
     Velocity arrows show the displacement over ``arrow_seconds``. ``limits``: ((x0,x1),
     (y0,y1), (z0,z1)) in m; default: the extent of everything drawn.
     """
+    from matplotlib.lines import Line2D
+
     plt = _plt()
     n = max(1, len(frames))
     cols = min(n, 2)
     rows = int(np.ceil(n / cols))
     fig = plt.figure(figsize=(6.2 * cols, 5.6 * rows))
     cmap = plt.get_cmap("tab10")
-    if limits is None:
-        pts = []
-        for f in frames:
-            for k in ("robot_points", "robot_skeleton", "truth_centers"):
-                if f.get(k) is not None and len(f[k]):
-                    pts.append(np.asarray(f[k]).reshape(-1, 3))
-            pts += [np.asarray(c).reshape(-1, 3) for c in f["cluster_points"] if len(c)]
-            pts += [np.asarray(tr["history"]).reshape(-1, 3) for tr in f["tracks"]]
-        allp = np.concatenate(pts) if pts else np.zeros((1, 3))
-        allp = allp[np.all(np.isfinite(allp), axis=1)]
-        lo, hi = allp.min(0) - 0.1, allp.max(0) + 0.1
-        c, r = 0.5 * (lo + hi), 0.5 * np.max(hi - lo)
-        limits = [(c[i] - r, c[i] + r) for i in range(3)]
+    limits = _scene_limits(frames) if limits is None else limits
     for j, f in enumerate(frames):
-        ax = fig.add_subplot(rows, cols, j + 1, projection="3d")
-        if f.get("robot_points") is not None and len(f["robot_points"]):
-            rp = np.asarray(f["robot_points"])
-            ax.scatter(rp[:, 0], rp[:, 1], rp[:, 2], s=0.6, c="0.55", alpha=0.35, depthshade=False)
-        if f.get("robot_skeleton") is not None:
-            sk = np.asarray(f["robot_skeleton"])
-            ax.plot(sk[:, 0], sk[:, 1], sk[:, 2], "-o", color="0.25", lw=3, ms=3)
-        for k, cp in enumerate(f["cluster_points"]):
-            cp = np.asarray(cp)
-            if len(cp):
-                ax.scatter(cp[:, 0], cp[:, 1], cp[:, 2], s=2.0, color=cmap(k % 10), alpha=0.6, depthshade=False)
-        labels = []
-        for tr in f["tracks"]:
-            h = np.asarray(tr["history"]).reshape(-1, 3)
-            col = "tab:red" if tr.get("confirmed", True) else "tab:orange"
-            ax.plot(h[:, 0], h[:, 1], h[:, 2], "-o", color=col, ms=4.5, lw=1.5)
-            v = np.asarray(tr["velocity"], np.float64) * arrow_seconds
-            p = h[-1]
-            ax.quiver(p[0], p[1], p[2], v[0], v[1], v[2], color="tab:blue", lw=1.8, arrow_length_ratio=0.25)
-            labels.append((p, f"id {tr['id']}: {np.linalg.norm(tr['velocity']):.2f} m/s"))
-        # one label per place: duplicate tracks on one object are listed together
-        placed = []
-        for p, text in labels:
-            for q in placed:
-                if np.linalg.norm(q[0] - p) < 0.08:
-                    q[1].append(text)
-                    break
-            else:
-                placed.append((p, [text]))
-        for p, texts in placed:
-            more = f" (+{len(texts) - 3} more)" if len(texts) > 3 else ""
-            ax.text(p[0], p[1], p[2] + 0.08, "\n".join(texts[:3]) + more, fontsize=7)
-        if f.get("truth_centers") is not None and len(f["truth_centers"]):
-            tc = np.asarray(f["truth_centers"])
-            ax.scatter(tc[:, 0], tc[:, 1], tc[:, 2], marker="x", s=30, c="k", depthshade=False)
-        ax.set_xlim(*limits[0])
-        ax.set_ylim(*limits[1])
-        ax.set_zlim(*limits[2])
-        ax.set_xlabel("x (m)")
-        ax.set_ylabel("y (m)")
-        ax.set_zlabel("z (m)")
-        ax.view_init(elev=22, azim=-60)
-        ax.set_title(f"t = {f['t']:.2f} s", fontsize=10)
-    from matplotlib.lines import Line2D
-
+        _draw_panel(fig.add_subplot(rows, cols, j + 1, projection="3d"), f, cmap, arrow_seconds, limits)
     handles = [Line2D([], [], color="0.6", marker=".", ls="", label="robot points (self-filtered)"),
                Line2D([], [], color="0.25", marker="o", lw=3, label="robot links (FK)"),
                Line2D([], [], color=cmap(0), marker=".", ls="", label="cluster points"),
@@ -296,8 +311,8 @@ def demo_figures(outdir, rec, out, slot, report: dict, robot=None, params=None) 
         vel[np.flatnonzero(ok)[vv]] = out.tracks.velocity[tt[ok], s[ok]][vv]
         first = np.flatnonzero(ok)
         st = rec.stamps[first[0]] + settle if len(first) else None
-        files["fig6"] = fig6_pendulum(outdir / "fig6_pendulum.png", rec.stamps, pos, vel, truth.center[:, o],
-                                      truth.velocity[:, o], measured=truth.visible_centroid[:, o],
+        files["fig6"] = fig6_pendulum(outdir / "fig6_pendulum.png", rec.stamps, (pos, vel),
+                                      (truth.center[:, o], truth.velocity[:, o]), measured=truth.visible_centroid[:, o],
                                       title=f"{names[o]}: tracked position and velocity vs ground truth "
                                             f"(scenario {report['scenario']})", settle=st)
     # Fig. 5

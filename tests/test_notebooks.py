@@ -14,7 +14,7 @@ nbformat = pytest.importorskip("nbformat")
 nbclient = pytest.importorskip("nbclient")
 
 NOTEBOOKS = Path(__file__).resolve().parents[1] / "notebooks"
-#: seconds per notebook (the issue: <= 2 min each on this CPU at small sizes).
+#: seconds per notebook: each must run in <= 2 min on a 2-core CPU at the test's small sizes.
 NOTEBOOK_TIMEOUT = 120
 NAMES = ["01_quickstart.ipynb", "02_tuning.ipynb", "03_real_data.ipynb"]
 

@@ -31,7 +31,7 @@ def test_fig6_pendulum(tmp_path):
     pos = true_p + rng.normal(0, 0.003, true_p.shape)
     vel = true_v + rng.normal(0, 0.02, true_v.shape)
     pos[:5] = np.nan  # not tracked yet
-    out = plots.fig6_pendulum(tmp_path / "f6.png", t, pos, vel, true_p, true_v, measured=true_p + 0.01, settle=1.0)
+    out = plots.fig6_pendulum(tmp_path / "f6.png", t, (pos, vel), (true_p, true_v), measured=true_p + 0.01, settle=1.0)
     _check_png(out)
 
 

@@ -18,7 +18,7 @@ from jaxtrack.types import Shapes
 
 FLOAT_TOL = 5e-5       # m: float32 arithmetic on metre-scale coordinates
 SIGN_BAND = 1e-3       # m: signs must agree outside this band around the surface
-CONVEX_MESH_TOL = 1e-4  # m: exact polytope SDF vs trimesh (the issue allows 1 mm)
+CONVEX_MESH_TOL = 1e-4  # m: exact polytope SDF vs trimesh (robot margins are centimetres)
 MESHES = ("robots", "igus_robolink_rl_dp_5", "meshes")
 
 

@@ -340,6 +340,46 @@ def test_main_writes_table_config_plots_and_json(tmp_path, recs, capsys):
     for png in ("mota_heatmap.png", "velocity_rmse.png"):
         assert (out / png).stat().st_size > 5000
     assert json.loads((out / "results.json").read_text())["best"] == report["best"]
+    assert report["rank_by"] == "mean"
+
+
+def test_cli_rank_by_mean_and_pooled(tmp_path, recs, capsys, monkeypatch):
+    """``jaxtrack tune A B --rank-by mean|pooled``: the table's scores are the per-recording
+    means (oracle: the mean of the table's own per-recording columns) or the pooled scores
+    (counts: the sum of the per-recording columns)."""
+    from jaxtrack.cli import main as cli
+    from jaxtrack.io import write_recording
+
+    monkeypatch.setenv("JAXTRACK_TUNE_BASELINE", "0")
+    paths = []
+    for r in recs:
+        paths.append(str(tmp_path / f"{r.meta['name']}.mcap"))
+        write_recording(paths[-1], r)
+    c = toy_config()
+    cfg = tmp_path / "toy.yaml"
+    cfg.write_text(yaml.safe_dump({"config": {"num_cameras": 0, "max_points": c.max_points,
+                                              "grid_origin": list(c.grid_origin), "grid_shape": list(c.grid_shape),
+                                              "max_voxels": c.max_voxels, "max_clusters": c.max_clusters,
+                                              "max_tracks": c.max_tracks}}))
+    sp = tmp_path / "space.yaml"
+    sp.write_text(yaml.safe_dump({"mode": "grid", "params": {"d_th1": [0.01, 0.075], "r_diag": [1e-4, 1.0]}}))
+    import pandas as pd
+
+    tables = {}
+    for how in ("mean", "pooled"):
+        out = tmp_path / how
+        assert cli(["tune", *paths, "--space", str(sp), "--config", str(cfg), "--out", str(out), "--json",
+                    "--rank-by", how]) == 0
+        report = json.loads(capsys.readouterr().out)
+        assert report["rank_by"] == how and report["recordings"] == ["a", "b"]
+        tables[how] = t = pd.read_csv(out / "results.csv")
+        np.testing.assert_array_equal(t["num_switches"], t["num_switches@a"] + t["num_switches@b"])
+    t = tables["mean"]
+    np.testing.assert_allclose(t["mota"], (t["mota@a"] + t["mota@b"]) / 2, atol=SCORE_ATOL)
+    np.testing.assert_allclose(t["idf1"], (t["idf1@a"] + t["idf1@b"]) / 2, atol=SCORE_ATOL)
+    with pytest.raises(SystemExit) as e:  # argparse: usage and exit code 2
+        cli(["tune", *paths, "--space", str(sp), "--rank-by", "median"])
+    assert e.value.code == 2 and "--rank-by" in capsys.readouterr().err
 
 
 def test_cli_parses_and_reports_bad_space(tmp_path, capsys):

@@ -3,7 +3,7 @@
 Sign convention: positive outside, negative inside, zero on the surface (trimesh uses the
 opposite sign in ``proximity.signed_distance``).
 
-Layout (DESIGN.md §5, "transform the few, not the many"): the few shape parameters are
+Layout ("transform the few, not the many"): the few shape parameters are
 moved to the world frame once; points stay as three flat ``(N,)`` coordinate arrays and
 every solid is plain elementwise arithmetic on them, unrolled in Python over the (static)
 list of solids. Broadcast ``(N, K)`` layouts measured 20-50x slower on XLA:CPU.
