@@ -64,7 +64,14 @@ NEAR_ROBOT_GAP = 0.03
 SETTLE_S = 1.0
 #: frames per jitted tracker call (the last call is padded and masked).
 TRACK_CHUNK = 150
-#: the issue's targets (checked in ``report['targets']``).
+#: pass/fail thresholds of ``report['targets']``: MOTA and IDF1 at least ``mota_min`` /
+#: ``idf1_min`` and at most ``switches_max`` ID switches (paper scenario); pendulum frequency
+#: within ``frequency_rel_err_max`` (relative) of the small-angle theory; pendulum velocity
+#: RMSE after the settling time at most ``velocity_rmse_tuned_max`` m/s (judged for tuned
+#: configs only); speed sweep: at least ``entry_fraction_below_min`` of the objects entering
+#: at <= ``speed_low_factor`` x the gate's speed limit (d_th2 / T_s) tracked from their second
+#: frame, and the paper's gate failing above ``speed_high_factor`` x the limit; the whole demo
+#: within ``wall_s_max`` s and ``peak_rss_mb_max`` MB.
 TARGETS = {
     "mota_min": 0.99, "idf1_min": 0.99, "switches_max": 0, "frequency_rel_err_max": 0.01,
     "velocity_rmse_tuned_max": 0.05, "entry_fraction_below_min": 0.95, "speed_low_factor": 0.95,

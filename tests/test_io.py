@@ -27,7 +27,7 @@ from conftest import REPO, shared_path
 DEPTH_16U_TOL = 0.0005 + 1e-6  # 16UC1 quantisation: half a millimetre
 FLOAT32_TOL = 1e-6  # float32 round trips of metres
 ROT_TOL = 1e-6  # extrinsics through float64 quaternions
-RANGE_TOL = 1e-3  # issue 5's bounds of the real Kinect cloud
+RANGE_TOL = 1e-3  # m: the real Kinect cloud's per-axis bounds, printed to 1 mm below
 
 MOVEIT_POINTS = 233_301
 START_NS = 1_700_000_000_000_000_000
