@@ -10,9 +10,9 @@ Gates (the paper's Algorithm 1, all three must hold for track r and cluster c):
 The gating position is ``p_hat(r) = p(r) + v(r) * T`` (:func:`gating_position`): ``p(r)``
 the centroid of the track's last matched cluster, ``v(r)`` its filtered velocity and ``T``
 the real time since that match, so a track that missed frames is predicted further. This
-is the corrected Algorithm 1 (DESIGN.md §1): the velocity moves the track *forward*
+is Algorithm 1 of the paper with its prediction made explicit: the velocity moves the track *forward*
 (``p(r) + v T``, never ``p(r) - v T``) over the real time since the last match, not over one
-nominal period. (The printed form DESIGN.md quotes, ``||p(r) - p(c) + v(r) T_s||``, is
+nominal period. (The form printed in the paper, ``||p(r) - p(c) + v(r) T_s||``, is
 algebraically the same vector as ``p(r) + v(r) T_s - p(c)``; the tests pin down the forward
 sign and the elapsed T.) Tracks without a valid velocity gate on ``p(r)`` itself with ``d_th2``.
 

@@ -1,6 +1,6 @@
 """Shared types of the pipeline: everything else stands on this module.
 
-Conventions (DESIGN.md §3, §4):
+Conventions:
 
 * ``Config`` is static: a frozen, hashable dataclass of capacities, grid dimensions and
   modes. Changing it recompiles the step; that is expected.

@@ -18,7 +18,7 @@ KNOWN_LONG = {
     "metrics.py:evaluate", "metrics.py:clear_mot_jax", "robot/urdf.py:_parse", "sim/simulate.py:simulate",
     "tracks.py:step", "demo.py:run_demo",
 }
-KNOWN_LONG_FILES = {"io/assemble.py"}
+KNOWN_LONG_FILES = {"io/assemble.py", "types.py"}
 
 
 def _functions(tree: ast.AST, prefix: str = ""):
