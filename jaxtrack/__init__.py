@@ -7,21 +7,21 @@ The pipeline, one module per stage (see README "Architecture"):
 composed into one jitted step by ``pipeline``.
 """
 
+from . import robot  # noqa: F401
+from .config import ConfigError, dump_config, load_config  # noqa: F401
+from .pipeline import Tracker  # noqa: F401
 from .types import (  # noqa: F401
     ClusterTable,
     Config,
     Counts,
     Frame,
+    GroundTruth,
     Output,
     Params,
+    Recording,
     Shapes,
     TrackerState,
     TrackTable,
-    GroundTruth,
-    Recording,
 )
-from .config import ConfigError, dump_config, load_config  # noqa: F401
-from .pipeline import Tracker  # noqa: F401
-from . import robot  # noqa: F401
 
 __version__ = "0.1.0"

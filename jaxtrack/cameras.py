@@ -8,7 +8,6 @@ v = row), as in ``sensor_msgs/CameraInfo``'s K matrix; depth is the z coordinate
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float

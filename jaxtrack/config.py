@@ -17,7 +17,7 @@ from __future__ import annotations
 import dataclasses
 import os
 from pathlib import Path
-from typing import Any, Union, get_type_hints
+from typing import Any, Union
 
 import jax.numpy as jnp
 import numpy as np

@@ -433,7 +433,7 @@ def default_config_for(scenario_name: str) -> str:
 # --------------------------------------------------------------------------------------
 
 
-def run_demo(out="demo_out", scenario: str = "paper", config: Optional[str] = None, seed: int = 0, *,
+def run_demo(out="demo_out", scenario: str = "paper", config: Optional[str] = None, seed: int = 0, *,  # noqa: PLR0913
              recording: bool = True, plots: bool = True, progress: bool = True, frames: Optional[int] = None,
              chunk: int = TRACK_CHUNK, robot=None) -> dict:
     """Simulate ``scenario``, track it with ``config``, score, write files; return the report.

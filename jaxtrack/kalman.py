@@ -45,7 +45,7 @@ import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 from jaxtyping import Array, Bool, Float
 
-from .types import FilterParams, Q_MODELS
+from .types import Q_MODELS, FilterParams
 
 __all__ = [
     "Q_MODELS",
@@ -68,14 +68,14 @@ def _symmetrize(P):
     return 0.5 * (P + P.T)
 
 
-def predict_one(x: Float[Array, "n"], P: Float[Array, "n n"], F: Float[Array, "n n"],
-                Q: Float[Array, "n n"]) -> tuple[Float[Array, "n"], Float[Array, "n n"]]:
+def predict_one(x: Float[Array, " n"], P: Float[Array, "n n"], F: Float[Array, "n n"],
+                Q: Float[Array, "n n"]) -> tuple[Float[Array, " n"], Float[Array, "n n"]]:
     """One prediction: ``x- = F x``, ``P- = F P F^T + Q`` (symmetrised)."""
     return F @ x, _symmetrize(F @ P @ F.T + Q)
 
 
-def update_one(x: Float[Array, "n"], P: Float[Array, "n n"], z: Float[Array, "m"],
-               H: Float[Array, "m n"], R: Float[Array, "m m"]) -> tuple[Float[Array, "n"], Float[Array, "n n"]]:
+def update_one(x: Float[Array, " n"], P: Float[Array, "n n"], z: Float[Array, " m"],
+               H: Float[Array, "m n"], R: Float[Array, "m m"]) -> tuple[Float[Array, " n"], Float[Array, "n n"]]:
     """One measurement update, Joseph form.
 
     ``S = H P H^T + R``, ``K = P H^T S^-1`` (Cholesky solve), ``x+ = x + K (z - H x)``,

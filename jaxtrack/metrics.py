@@ -167,7 +167,7 @@ def _distances(gt, hyp, threshold):
     return np.where(d <= threshold, d, np.nan)
 
 
-def evaluate(
+def evaluate(  # noqa: PLR0913
     truth: GroundTruth,
     tracks: TrackTable,
     stamps,
@@ -337,7 +337,7 @@ def _greedy_pairs(dist, avail):
 
 
 @jax.named_scope("clear_mot")
-def clear_mot_jax(
+def clear_mot_jax(  # noqa: PLR0913
     gt_pos: Float[Array, "T O 3"],
     gt_valid: Bool[Array, "T O"],
     trk_pos: Float[Array, "T M 3"],

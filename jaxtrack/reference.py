@@ -63,7 +63,17 @@ from typing import Iterable, Optional
 import numpy as np
 
 from .cameras import deproject_numpy
-from .types import TRACK_COASTING, TRACK_CONFIRMED, TRACK_EMPTY, TRACK_TENTATIVE, Config, Frame, Params, Shapes, TrackTable
+from .types import (
+    TRACK_COASTING,
+    TRACK_CONFIRMED,
+    TRACK_EMPTY,
+    TRACK_TENTATIVE,
+    Config,
+    Frame,
+    Params,
+    Shapes,
+    TrackTable,
+)
 
 __all__ = [
     "LINKAGE_FACTOR",
@@ -391,12 +401,12 @@ def algorithm1(tracks: list, has_velocity: list, clusters: dict, stamp: float, p
                 cand.append((d, i, k))
     match = [-1] * len(tracks)
     if mode == "paper":
-        for d, i, k in cand:  # cand is in (track, cluster slot) order: first admissible wins
+        for _d, i, k in cand:  # cand is in (track, cluster slot) order: first admissible wins
             if match[i] < 0:
                 match[i] = k
     elif mode == "greedy":
         used = set()
-        for d, i, k in sorted(cand):
+        for _d, i, k in sorted(cand):
             if match[i] < 0 and k not in used:
                 match[i] = k
                 used.add(k)

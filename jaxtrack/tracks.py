@@ -228,7 +228,7 @@ def _associate(params: Params, state: TrackerState, xp, Pp, since, clusters: Clu
     return pred, cost, gate, track_cluster, cluster_used
 
 
-def _measure(params: Params, state: TrackerState, pred, cost, gate, track_cluster, cluster_used,
+def _measure(params: Params, state: TrackerState, pred, cost, gate, track_cluster, cluster_used,  # noqa: PLR0913
              clusters: ClusterTable, voxels: VoxelTable | None, config: Config):
     """Per-track measurements after merges and fragments. Returns (Measurement, used (K,),
     n_shared, n_fragments)."""

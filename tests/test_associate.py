@@ -9,8 +9,7 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from jaxtrack import ClusterTable, Params
-from jaxtrack import associate
+from jaxtrack import ClusterTable, Params, associate
 
 M, K = 6, 7  # fixed padded shapes: one compilation for every hypothesis example
 # Cases where a float32 gate quantity lies this close (relative) to its threshold are
@@ -283,7 +282,7 @@ def test_vmap_over_params_equals_separate_runs(jit_associate):
     plist = [Params().replace(d_th1=t, d_th2=2 * t) for t in np.linspace(0.02, 0.3, 8)]
     stacked = jax.tree.map(lambda *a: jnp.stack(a), *plist)
     for mode in ("paper", "greedy"):
-        out = jax.vmap(lambda p: jit_associate(tr, table, p, mode))(stacked)
+        out = jax.vmap(lambda p, mode=mode: jit_associate(tr, table, p, mode))(stacked)
         for i, p in enumerate(plist):
             one = jit_associate(tr, table, p, mode)
             for a, b in zip(out, one):

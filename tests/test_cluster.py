@@ -349,7 +349,7 @@ def test_vmap_over_clouds_and_min_points(jitted):
     batched = f(P, Vm, mps, R[0])
     for i in range(3):
         single = jitted(CFG)(P[i], Vm[i], mps[i], R[0])
-        jax.tree_util.tree_map(lambda x, y: np.testing.assert_allclose(x[i], y, rtol=1e-6, atol=1e-6),
+        jax.tree_util.tree_map(lambda x, y, i=i: np.testing.assert_allclose(x[i], y, rtol=1e-6, atol=1e-6),
                                batched, single)
     g = jax.jit(jax.vmap(lambda p, v, m, r: run(CFG, p, v, m, r), in_axes=(None, None, 0, None)))
     g = g(P[1], Vm[1], mps, R[0])                                         # min_points only

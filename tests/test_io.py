@@ -15,14 +15,23 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
+from conftest import REPO, shared_path
 from jaxtrack import io as jio
 from jaxtrack.cameras import deproject_numpy, look_at
 from jaxtrack.io import ros2
 from jaxtrack.io.writer import McapOut
-from jaxtrack.types import (TRACK_CONFIRMED, TRACK_TENTATIVE, ClusterTable, Counts, GroundTruth, Output, PerceptionCounts, TrackCounts,
-                            Recording, TrackTable)
-
-from conftest import REPO, shared_path
+from jaxtrack.types import (
+    TRACK_CONFIRMED,
+    TRACK_TENTATIVE,
+    ClusterTable,
+    Counts,
+    GroundTruth,
+    Output,
+    PerceptionCounts,
+    Recording,
+    TrackCounts,
+    TrackTable,
+)
 
 DEPTH_16U_TOL = 0.0005 + 1e-6  # 16UC1 quantisation: half a millimetre
 FLOAT32_TOL = 1e-6  # float32 round trips of metres
@@ -235,7 +244,7 @@ def test_pcl_kinect_depth_through_mcap(tmp_path):
                                extrinsics={"kinect_depth_optical": np.eye(4)}, joint_topic=False))
     assert len(got) == 3
     dep = jax.jit(deproject)
-    for (fr, fi), d in zip(got, raw):
+    for (fr, _fi), d in zip(got, raw):
         np.testing.assert_array_equal(fr.intrinsics[0], np.float32(intr))
         pts, finite, _ = dep(fr.depth, fr.intrinsics, fr.extrinsics)
         ref = deproject_numpy(d.astype(np.float64) * scale, intr)

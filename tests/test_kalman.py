@@ -8,8 +8,7 @@ from filterpy.kalman import KalmanFilter as FilterpyKF
 from pykalman import KalmanFilter as PykalmanKF
 from pykalman.datasets import load_robot
 
-from jaxtrack import Params
-from jaxtrack import kalman
+from jaxtrack import Params, kalman
 
 # float32 single steps in a well-conditioned regime (covariance entries O(1..50)).
 KF_TOL = 1e-5

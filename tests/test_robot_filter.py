@@ -8,8 +8,7 @@ import pytest
 import trimesh
 
 from conftest import shared_path
-from jaxtrack.robot import (forward_kinematics, link_distances, load_robot, robot_signed_distance,
-                            self_filter)
+from jaxtrack.robot import forward_kinematics, link_distances, load_robot, robot_signed_distance, self_filter
 
 ENCLOSURE_TOL = 1e-5   # m: every real mesh vertex must be inside its link's primitives
 EXACT_TOL = 1e-6       # m: culled and dense evaluations are the same arithmetic
@@ -155,7 +154,6 @@ def test_builtin_encloses_real_collision_meshes(builtin, real):
         d = np.asarray(_link_distances(builtin, eye, jnp.asarray(v)))[:, link]
         assert d.max() <= ENCLOSURE_TOL, f"{name}: vertex {d.max():.2e} m outside the primitives"
         # primitives' volume by Monte Carlo in their bounding box (unions may overlap)
-        g = builtin.geometry
         lo = mesh.bounds[0] - 0.01
         hi = mesh.bounds[1] + 0.01
         samples = rng.uniform(lo, hi, (100_000, 3))

@@ -197,7 +197,7 @@ def _link_frame_sdf(robot, link, pts, n=1024):
 def test_real_convex_meshes_exact(real_robot):
     g = real_robot.geometry
     assert len(g.hull_link) == 4 and len(g.grid_link) == 2  # Joint0Coll, Joint1Coll are not convex
-    for k, link in enumerate(g.hull_link):
+    for link in g.hull_link:
         name = {2: "Joint2Coll", 3: "Joint3Coll", 4: "Joint4Coll", 5: "Joint5Coll"}[link]
         mesh = trimesh.load(shared_path(*MESHES, name + ".dae"), force="mesh")
         pts = _samples(mesh, n=250, seed=link)

@@ -1,7 +1,5 @@
 """Robot loading and forward kinematics: pytorch-kinematics as the oracle, load errors."""
 
-import contextlib
-import io
 import warnings
 from pathlib import Path
 
@@ -11,8 +9,15 @@ import numpy as np
 import pytest
 
 from conftest import shared_path
-from jaxtrack.robot import (URDFError, URDFWarning, builtin_path, builtin_robots, forward_kinematics,
-                            joint_vector, load_robot)
+from jaxtrack.robot import (
+    URDFError,
+    URDFWarning,
+    builtin_path,
+    builtin_robots,
+    forward_kinematics,
+    joint_vector,
+    load_robot,
+)
 from jaxtrack.robot.urdf import _captured_parser_messages
 
 DATA = Path(__file__).parent / "data" / "urdf"

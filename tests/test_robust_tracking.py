@@ -12,8 +12,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from jaxtrack import ClusterTable, Config, Params, TrackerState
-from jaxtrack import associate, cluster, kalman, tracks
+from jaxtrack import ClusterTable, Config, Params, TrackerState, associate, cluster, kalman, tracks
 from jaxtrack.types import TRACK_COASTING, TRACK_CONFIRMED, VoxelTable
 
 SETTINGS = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -142,7 +141,7 @@ def test_split_voxels_match_rule(seed, n_share):
         if not cand:
             continue
 
-        def score(r):
+        def score(r, i=i):
             out = np.maximum(np.maximum(pred[r] + lo[r] - centres[i], centres[i] - pred[r] - hi[r]), 0.0)
             return (float(out @ out) + 1e-3 * float(np.sum((centres[i] - pred[r]) ** 2)), r)
 

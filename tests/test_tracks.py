@@ -5,9 +5,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxtrack import ClusterTable, Config, Params, TrackerState
-from jaxtrack import kalman, tracks
-from jaxtrack.types import TRACK_COASTING, TRACK_CONFIRMED, TRACK_EMPTY, TRACK_TENTATIVE
+from jaxtrack import ClusterTable, Config, Params, TrackerState, kalman, tracks
+from jaxtrack.types import TRACK_CONFIRMED, TRACK_EMPTY, TRACK_TENTATIVE
 
 M, K = 4, 8
 T_S = 1.0 / 45.0
@@ -54,8 +53,9 @@ def jstep():
     return jax.jit(tracks.step, static_argnames=("config",))
 
 
-def run(jstep, frames, params=Params(), mode="greedy", m=M):
+def run(jstep, frames, params=None, mode="greedy", m=M):
     """frames: list of (stamp, objects). Returns the list of (state, table, counts)."""
+    params = Params() if params is None else params
     s = TrackerState.init(m)
     out = []
     for stamp, objs in frames:
@@ -101,7 +101,7 @@ def test_velocity_after_second_observation_confirmation_and_filter(jstep):
     assert all(int(t.id[0]) == 0 and int(t.cluster[0]) == 0 for t in tabs)
     # The step's filter is the kalman module's: init, then predict/update each frame.
     x, P = kalman.init_state(jnp.asarray(frames[0][1][0][0], jnp.float32)[None], SHARP.filter)
-    for stamp, objs in frames[1:]:
+    for _stamp, objs in frames[1:]:
         x, P = kalman.predict(x, P, T_S, SHARP.filter)
         x, P = kalman.update(x, P, jnp.asarray(objs[0][0], jnp.float32)[None], jnp.ones(1, bool), SHARP.filter)
     np.testing.assert_allclose(out[-1][0].x[0], x[0], rtol=KF_TOL, atol=KF_TOL)
@@ -140,7 +140,7 @@ def test_ids_unique_over_a_long_run_with_churn(jstep):
         frames.append((i * T_S, objs))
     out = run(jstep, frames, Params().replace(**coast(1)))
     seen, born_total = set(), 0
-    for s, tab, cnt in out:
+    for _s, tab, cnt in out:
         ids = [int(i) for i in tab.id if i >= 0]
         assert len(ids) == len(set(ids))
         born_total += int(cnt.tracks_born)
@@ -269,7 +269,7 @@ def test_jit_equals_eager(jstep, mode):
     clusters, stamps = random_scenario(1, n_frames=7)
     se = sj = TrackerState.init(M)
     for i in range(len(stamps)):
-        c = jax.tree.map(lambda a: a[i], clusters)
+        c = jax.tree.map(lambda a, i=i: a[i], clusters)
         se, te, ce = tracks.step(Params(), se, c, stamps[i], cfg(mode))
         sj, tj, cj = jstep(Params(), sj, c, stamps[i], cfg(mode))
         assert_trees_close((se, te, ce), (sj, tj, cj))
@@ -289,7 +289,7 @@ def test_vmap_over_params_equals_separate_runs_and_compiles_once():
     results = []
     for i, p in enumerate(plist):
         s, (t, c) = one(p, clusters, stamps, "greedy")
-        assert_trees_close(jax.tree.map(lambda a: a[i], (sv, tv, cv)), (s, t, c))
+        assert_trees_close(jax.tree.map(lambda a, i=i: a[i], (sv, tv, cv)), (s, t, c))
         results.append(np.asarray(t.id))
     assert one._cache_size() == 1  # 8 parameter sets, one compilation
     assert len({r.tobytes() for r in results}) > 1  # the sweep changes the tracks
@@ -298,5 +298,5 @@ def test_vmap_over_params_equals_separate_runs_and_compiles_once():
     f = jax.jit(lambda p, s, c, t: tracks.step(p, s, c, t, cfg()))
     s = TrackerState.init(M)
     for i in range(len(stamps)):
-        s, _, _ = f(plist[i % 8], s, jax.tree.map(lambda a: a[i], clusters), stamps[i])
+        s, _, _ = f(plist[i % 8], s, jax.tree.map(lambda a, i=i: a[i], clusters), stamps[i])
     assert f._cache_size() == 1

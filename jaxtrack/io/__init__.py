@@ -12,6 +12,8 @@ a Foxglove ``foxglove.SceneUpdate``).
 Errors: every user-caused failure raises a ``JaxtrackIOError`` subclass.
 """
 
+from . import ros2  # noqa: F401
+from .assemble import FrameInfo, FrameIterator, ReadStats, iter_frames, read_recording  # noqa: F401
 from .errors import (  # noqa: F401
     JaxtrackIOError,
     JointMappingError,
@@ -21,7 +23,6 @@ from .errors import (  # noqa: F401
     TransformError,
 )
 from .reader import McapSource, TopicInfo, open_source, recover_mcap  # noqa: F401
-from .assemble import FrameInfo, FrameIterator, ReadStats, iter_frames, read_recording  # noqa: F401
 from .writer import (  # noqa: F401
     RecordingWriter,
     TrackWriter,
@@ -30,4 +31,3 @@ from .writer import (  # noqa: F401
     tracks_message,
     write_recording,
 )
-from . import ros2  # noqa: F401

@@ -29,11 +29,11 @@ from typing import Iterator, Optional, Sequence
 
 import numpy as np
 
+from ..types import Frame, GroundTruth, Recording
 from . import ros2
 from .errors import JaxtrackIOError, JointMappingError, MessageDecodeError, TopicError
-from .reader import McapSource, natural_key, open_source
+from .reader import McapSource, open_source
 from .tf import TFBuffer
-from ..types import Frame, GroundTruth, Recording
 
 __all__ = ["FrameInfo", "ReadStats", "FrameIterator", "iter_frames", "read_recording",
            "TRUTH_TOPIC", "TRUTH_SCHEMA_NAME", "RECORDING_METADATA"]
@@ -132,7 +132,7 @@ class FrameIterator:
       stats: ReadStats, updated while iterating.
     """
 
-    def __init__(self, path, robot=None, *, config=None, camera_topics=None, cloud_topics=None,
+    def __init__(self, path, robot=None, *, config=None, camera_topics=None, cloud_topics=None,  # noqa: PLR0913, PLR0915
                  joint_topic=None, tf_topics=("/tf_static", "/tf"), base_frame=None,
                  extrinsics=None, tolerance=0.005, max_delay=0.1, reference_camera=None,
                  depth_scale=0.001, image_shape=None, max_points=None, progress=False,
@@ -309,7 +309,7 @@ class FrameIterator:
 
     # ------------------------------------------------------------------------------------
 
-    def _run(self) -> Iterator[tuple[Frame, FrameInfo]]:
+    def _run(self) -> Iterator[tuple[Frame, FrameInfo]]:  # noqa: PLR0915
         src, st = self.source, self.stats
         n_cam, n_cloud = self.num_cameras, len(self.cloud_topics)
         _, h, w = self.shape

@@ -45,7 +45,7 @@ def _scene(c, h, w, n_distinct, seed=0):
     return frames
 
 
-def write_synthetic(path, seconds: float = 10.0, *, cameras: int = 4, height: int = 171, width: int = 224,
+def write_synthetic(path, seconds: float = 10.0, *, cameras: int = 4, height: int = 171, width: int = 224,  # noqa: PLR0913
                     rate: float = 45.0, joints: int = 5, compression: str = "zstd", jitter_s: float = 0.002,
                     n_distinct: int = 45, seed: int = 0) -> dict:
     """Write a synthetic recording of ``seconds`` at ``rate`` Hz (constant memory; the image
@@ -77,7 +77,7 @@ has a core of its own) and this process's peak RSS."""
 
     t0, c0, m0 = time.perf_counter(), time.process_time(), time.thread_time()
     n = 0
-    for frame, _ in iter_frames(path, progress=False, **kw):
+    for _frame, _ in iter_frames(path, progress=False, **kw):
         n += 1
     dt = time.perf_counter() - t0
     cpu, main_cpu = time.process_time() - c0, time.thread_time() - m0

@@ -29,16 +29,16 @@ import signal
 import threading
 import weakref
 from pathlib import Path
-from typing import Optional, Sequence
+from typing import Optional
 
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
+from ..jsonsafe import number as _num
+from ..types import STATUS_NAMES, Counts
 from . import ros2
 from .assemble import RECORDING_METADATA, TRUTH_SCHEMA_NAME, TRUTH_TOPIC
 from .errors import JaxtrackIOError
-from ..jsonsafe import number as _num
-from ..types import STATUS_NAMES, Counts
 
 __all__ = ["McapOut", "RecordingWriter", "write_recording", "TrackWriter", "tracks_message",
            "scene_update", "TRACKS_SCHEMA", "SCENE_UPDATE_SCHEMA", "TRUTH_SCHEMA",
@@ -202,7 +202,7 @@ class RecordingWriter:
       depth_encoding: ``"16UC1"`` (mm, default) or ``"32FC1"`` (m); meta: JSON-able dict.
     """
 
-    def __init__(self, path, *, intrinsics=None, extrinsics=None, camera_frames=(), joint_names=(),
+    def __init__(self, path, *, intrinsics=None, extrinsics=None, camera_frames=(), joint_names=(),  # noqa: PLR0913
                  base_frame="base_link", start_ns=0, depth_encoding="16UC1", depth_scale=0.001,
                  compression="zstd", meta=None, image_shape=None):
         if depth_encoding not in ("16UC1", "32FC1"):

@@ -11,11 +11,17 @@ Public interface (see the docstrings for shapes):
 * ``self_filter(robot, transforms, points, valid, margin, scale)`` -> (keep, sdf)
 """
 
-from .filter import (CULL_CAPACITY, EXACT_BAND, link_distances, robot_shapes,  # noqa: F401
-                     robot_signed_distance, self_filter)
+from .filter import CULL_CAPACITY, EXACT_BAND, link_distances, robot_shapes, robot_signed_distance, self_filter  # noqa: F401
 from .geometry import shapes_signed_distance  # noqa: F401
-from .kinematics import (JOINT_FIXED, JOINT_PRISMATIC, JOINT_REVOLUTE, LinkGeometry,  # noqa: F401
-                         Robot, forward_kinematics, joint_vector)
+from .kinematics import (  # noqa: F401
+                     JOINT_FIXED,
+                     JOINT_PRISMATIC,
+                     JOINT_REVOLUTE,
+                     LinkGeometry,
+                     Robot,
+                     forward_kinematics,
+                     joint_vector,
+)
 from .urdf import URDFError, URDFWarning, builtin_path, builtin_robots, load_robot  # noqa: F401
 
 __all__ = [

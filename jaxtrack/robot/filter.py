@@ -15,17 +15,13 @@ the returned distance is exact within ``margin + EXACT_BAND`` and a lower bound 
 
 from __future__ import annotations
 
-from typing import Optional, Union
-
 import jax
 import jax.numpy as jnp
-import numpy as np
 from jax import lax
 from jaxtyping import Array, Bool, Float
 
 from ..types import Shapes
-from .geometry import (PAD_OFFSET, Accumulator, box_terms, capsule_sdf, cylinder_sdf, grid_sdf,
-                       hull_terms, sphere_sdf)
+from .geometry import PAD_OFFSET, Accumulator, box_terms, capsule_sdf, cylinder_sdf, grid_sdf, hull_terms, sphere_sdf
 from .kinematics import Robot
 
 __all__ = [
@@ -230,7 +226,7 @@ def link_distances(robot: Robot, transforms: Float[Array, "L 4 4"], points: Floa
         return _eval(robot, P, points, exact=True, per_link=True)
 
 
-def self_filter(robot: Robot, transforms: Float[Array, "L 4 4"], points: Float[Array, "N 3"],
+def self_filter(robot: Robot, transforms: Float[Array, "L 4 4"], points: Float[Array, "N 3"],  # noqa: PLR0913
                 valid: Bool[Array, "N"], margin=0.02, scale=1.0, *, strategy: str = "auto",
                 band: float = EXACT_BAND, capacity: int = CULL_CAPACITY):
     """Remove points on the robot: ``keep = valid & (sdf > margin)``.
@@ -275,7 +271,7 @@ def robot_shapes(robot: Robot, transforms: Float[Array, "L 4 4"], margin=0.0, sc
         u = (cb - ca) / jnp.linalg.norm(cb - ca, axis=1, keepdims=True)
         ca, cb = ca - m * u, cb + m * u
     hull_rows = []
-    for l, k, n, b in P["hull"]:
+    for l, _k, n, b in P["hull"]:
         hull_rows.append((l, n, b))
     for l, k, R, t, sl in P["grid"]:
         n = g.grid_hull_normal[k] @ R.T

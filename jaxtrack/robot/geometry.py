@@ -28,12 +28,11 @@ from the winding number), cached on disk, looked up with trilinear interpolation
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Optional, Sequence
+from typing import Optional
 
 import jax
 import jax.numpy as jnp
@@ -154,7 +153,7 @@ def box_terms(x, y, z, center, rotation, half):
     return o2, ins
 
 
-def hull_terms(x, y, z, normal, offset, nfaces: int, edges=(), edge_c=None, edge_k=None,
+def hull_terms(x, y, z, normal, offset, nfaces: int, edges=(), edge_c=None, edge_k=None,  # noqa: PLR0913
                cones=(), cone_ginv=None):
     """Convex polytope ``{p : n_f . p <= b_f}``: (o2, ins) with sdf = sqrt(o2) + ins.
 

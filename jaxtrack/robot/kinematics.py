@@ -9,8 +9,8 @@ the kinematic tree into straight-line code and ``vmap`` over ``q`` works.
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, field
-from typing import Mapping, Optional, Sequence, Union
+from dataclasses import dataclass
+from typing import Mapping, Optional, Sequence
 
 import jax
 import jax.numpy as jnp

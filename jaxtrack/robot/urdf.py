@@ -20,7 +20,7 @@ from typing import Mapping, Optional, Union
 import numpy as np
 
 from .geometry import MAX_HULL_PLANES, PAD_OFFSET, build_sdf_grid, hull_data
-from .kinematics import (JOINT_FIXED, JOINT_PRISMATIC, JOINT_REVOLUTE, LinkGeometry, Robot)
+from .kinematics import JOINT_FIXED, JOINT_PRISMATIC, JOINT_REVOLUTE, LinkGeometry, Robot
 
 __all__ = ["URDFError", "URDFWarning", "load_robot", "builtin_robots", "builtin_path"]
 
@@ -128,7 +128,7 @@ class _Parsed:
     solids: list = field(default_factory=list)
 
 
-def _parse(path: Path, text: str, package_map: Mapping[str, str], verbose: bool) -> _Parsed:
+def _parse(path: Path, text: str, package_map: Mapping[str, str], verbose: bool) -> _Parsed:  # noqa: PLR0915
     from pytorch_kinematics.urdf_parser_py.urdf import URDF, Box, Capsule, Cylinder, Mesh, Sphere
 
     messages: list[str] = []

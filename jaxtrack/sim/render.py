@@ -21,8 +21,6 @@ nothing. Conventions used by the simulator: robot links ``0 .. 999``, objects
 
 from __future__ import annotations
 
-
-
 import jax
 import jax.numpy as jnp
 import numpy as np

@@ -56,7 +56,7 @@ import yaml
 
 from .noise import NoiseParams, noise_from_dict
 from .render import PLANE_ID_BASE, intrinsics_from_fov
-from .scene import KINDS, Approach, Linear, ObjectShape, Pendulum, SimObject, SplinePath, Static
+from .scene import KINDS, Linear, ObjectShape, Pendulum, SimObject, SplinePath, Static
 
 __all__ = [
     "ScenarioError",

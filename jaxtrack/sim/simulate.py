@@ -77,7 +77,7 @@ def _joint_matrix(scenario: Scenario, robot, t: np.ndarray) -> tuple[tuple, np.n
                             f"joints: {list(names)}")
     lo, hi = np.asarray(robot.lower, np.float64), np.asarray(robot.upper, np.float64)
     q = np.zeros((len(t), len(names)))
-    for j, n in enumerate(names):
+    for j, _n in enumerate(names):
         q[:, j] = 0.0 if lo[j] <= 0 <= hi[j] else 0.5 * (lo[j] + hi[j])
     if tr.names:
         qt = tr.positions(t)
@@ -197,7 +197,7 @@ def _resolve_approach(obj: SimObject, spec: dict, robot, t, joints, scenario) ->
 
 
 @partial(jax.jit, static_argnames=("fk", "shapes_fn", "height", "width"))
-def _chunk(robot, joints, obj_shapes, plane_normal, plane_offset, plane_id, hull_local_c, hull_local_r, hull_link,
+def _chunk(robot, joints, obj_shapes, plane_normal, plane_offset, plane_id, hull_local_c, hull_local_r, hull_link,  # noqa: PLR0913
            intrinsics, extrinsics, keys, noise: NoiseParams, *, fk, shapes_fn, height, width):
     """Render ``B`` frames. Returns noisy depth (B,C,H,W), and per object slot (the
     objects' sphere, capsule, cylinder, box slots in that order, S_obj of them) n_visible
@@ -244,7 +244,7 @@ def frame_chunk(*args, **kw):
 # --------------------------------------------------------------------------------------
 
 
-def simulate(scenario, robot=None, seed: int = 0, progress: bool = True, chunk: int = 30,
+def simulate(scenario, robot=None, seed: int = 0, progress: bool = True, chunk: int = 30,  # noqa: PLR0915
              frames: int | None = None) -> Recording:
     """Simulate a scenario (name, YAML path or :class:`Scenario`) into a Recording.
 
