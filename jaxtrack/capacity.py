@@ -19,11 +19,12 @@ import numpy as np
 
 from .types import Config, Frame, Recording
 
-__all__ = ["fit_config", "fit_config_to_shape", "pad_last", "pad_frames", "pad_points", "stacked_frames"]
+__all__ = ["recording_name", "fit_config", "fit_config_to_shape", "pad_last", "pad_frames", "pad_points", "stacked_frames"]
 
 
-def _name(rec: Recording, i: int) -> str:
-    return str(rec.meta.get("name") or rec.meta.get("scenario") or f"recording {i}")
+def recording_name(rec: Recording, fallback: str = "recording") -> str:
+    """A recording's name for messages and tables: ``meta["name"]``, else its scenario."""
+    return str(rec.meta.get("name") or rec.meta.get("scenario") or fallback)
 
 
 def fit_config_to_shape(config: Config, depth_shape: Optional[tuple], max_points: int) -> Config:
@@ -43,11 +44,11 @@ def fit_config(config: Config, recordings: Sequence[Recording]) -> Config:
     depth = {None if r.depth is None else tuple(r.depth.shape[1:]) for r in recs}
     if len(depth) > 1:
         raise ValueError("recordings differ in depth image shape (C, H, W): " + ", ".join(
-            f"{_name(r, i)}: {None if r.depth is None else r.depth.shape[1:]}" for i, r in enumerate(recs)))
+            f"{recording_name(r, f'recording {i}')}: {None if r.depth is None else r.depth.shape[1:]}" for i, r in enumerate(recs)))
     npts = max((r.points.shape[1] for r in recs if r.points is not None), default=0)
     if npts and any(r.points is None for r in recs):
         raise ValueError("some recordings carry point clouds and some do not: "
-                         + ", ".join(_name(r, i) for i, r in enumerate(recs)))
+                         + ", ".join(recording_name(r, f"recording {i}") for i, r in enumerate(recs)))
     return fit_config_to_shape(config, depth.pop() if depth else None, npts)
 
 

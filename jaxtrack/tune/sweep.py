@@ -55,7 +55,7 @@ from jax.sharding import NamedSharding
 from jax.sharding import PartitionSpec as P
 
 from .. import metrics
-from ..capacity import fit_config, pad_last, stacked_frames
+from ..capacity import fit_config, pad_last, recording_name, stacked_frames
 from ..types import Config, Params, Recording
 from . import program as prog
 from .space import RANK_METRICS, SearchSpace, perception_fields, touches_perception
@@ -199,10 +199,6 @@ def rank_order(scores: dict, rank: Sequence[str]) -> np.ndarray:
 # --------------------------------------------------------------------------------------
 
 
-def rec_name(rec: Recording, fallback="recording") -> str:
-    return str(rec.meta.get("name") or rec.meta.get("scenario") or fallback)
-
-
 def load_recordings(sources: Sequence, robot=None, seed: int = 0, progress: bool = False) -> list:
     """Scenario names / YAML paths (simulated) or ``.mcap`` paths -> list of Recording.
 
@@ -225,7 +221,7 @@ def load_recordings(sources: Sequence, robot=None, seed: int = 0, progress: bool
             rec = simulate(src, robot=robot, seed=seed, progress=progress)
             rec.meta.setdefault("name", str(rec.meta.get("scenario", src)))
         if rec.truth is None:
-            raise ValueError(f"recording {rec_name(rec, src)!r} has no ground truth: tuning needs it "
+            raise ValueError(f"recording {recording_name(rec, src)!r} has no ground truth: tuning needs it "
                              "(simulate a scenario or record with jaxtrack.io.write_recording(truth=...))")
         out.append(rec)
     return out
@@ -473,7 +469,7 @@ def sweep(recordings: Sequence[Recording], space: SearchSpace, *, config: Config
     if opts.rank_by not in RANK_BY:
         raise ValueError(f"rank_by must be one of {RANK_BY}, got {opts.rank_by!r}")
     config = fit_config(config, recs)
-    names = [rec_name(r, f"rec{i}") for i, r in enumerate(recs)]
+    names = [recording_name(r, f"rec{i}") for i, r in enumerate(recs)]
     train = _train_mask(names, holdout)
     kind = "track" if _use_track(space, opts.reuse) else "full"
     timing: dict = {"perception_s": 0.0, "compile_s": 0.0, "sweep_s": 0.0, "chunks": []}
