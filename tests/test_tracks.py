@@ -6,8 +6,7 @@ import numpy as np
 import pytest
 
 from conftest import PAPER_CONFIG, PAPER_PARAMS
-from jaxtrack import ClusterTable, Config, Params, TrackerState
-from jaxtrack import kalman, tracks
+from jaxtrack import ClusterTable, Config, Params, TrackerState, kalman, tracks
 from jaxtrack.types import TRACK_COASTING, TRACK_CONFIRMED, TRACK_EMPTY, TRACK_TENTATIVE
 
 M, K = 4, 8
@@ -57,6 +56,7 @@ def jstep():
 
 def run(jstep, frames, params=PAPER_PARAMS, mode="greedy", m=M):
     """frames: list of (stamp, objects). Returns the list of (state, table, counts)."""
+    params = Params() if params is None else params
     s = TrackerState.init(m)
     out = []
     for stamp, objs in frames:
@@ -102,7 +102,7 @@ def test_velocity_after_second_observation_confirmation_and_filter(jstep):
     assert all(int(t.id[0]) == 0 and int(t.cluster[0]) == 0 for t in tabs)
     # The step's filter is the kalman module's: init, then predict/update each frame.
     x, P = kalman.init_state(jnp.asarray(frames[0][1][0][0], jnp.float32)[None], SHARP.filter)
-    for stamp, objs in frames[1:]:
+    for _stamp, objs in frames[1:]:
         x, P = kalman.predict(x, P, T_S, SHARP.filter)
         x, P = kalman.update(x, P, jnp.asarray(objs[0][0], jnp.float32)[None], jnp.ones(1, bool), SHARP.filter)
     np.testing.assert_allclose(out[-1][0].x[0], x[0], rtol=KF_TOL, atol=KF_TOL)
@@ -141,7 +141,7 @@ def test_ids_unique_over_a_long_run_with_churn(jstep):
         frames.append((i * T_S, objs))
     out = run(jstep, frames, PAPER_PARAMS.replace(**coast(1)))
     seen, born_total = set(), 0
-    for s, tab, cnt in out:
+    for _s, tab, cnt in out:
         ids = [int(i) for i in tab.id if i >= 0]
         assert len(ids) == len(set(ids))
         born_total += int(cnt.tracks_born)
@@ -290,7 +290,7 @@ def test_vmap_over_params_equals_separate_runs_and_compiles_once():
     results = []
     for i, p in enumerate(plist):
         s, (t, c) = one(p, clusters, stamps, "greedy")
-        assert_trees_close(jax.tree.map(lambda a: a[i], (sv, tv, cv)), (s, t, c))
+        assert_trees_close(jax.tree.map(lambda a, i=i: a[i], (sv, tv, cv)), (s, t, c))
         results.append(np.asarray(t.id))
     assert one._cache_size() == 1  # 8 parameter sets, one compilation
     assert len({r.tobytes() for r in results}) > 1  # the sweep changes the tracks
@@ -299,5 +299,5 @@ def test_vmap_over_params_equals_separate_runs_and_compiles_once():
     f = jax.jit(lambda p, s, c, t: tracks.step(p, s, c, t, cfg()))
     s = TrackerState.init(M)
     for i in range(len(stamps)):
-        s, _, _ = f(plist[i % 8], s, jax.tree.map(lambda a: a[i], clusters), stamps[i])
+        s, _, _ = f(plist[i % 8], s, jax.tree.map(lambda a, i=i: a[i], clusters), stamps[i])
     assert f._cache_size() == 1
