@@ -39,6 +39,8 @@ shape fixed (M track slots, K cluster slots). Per frame, in order:
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
@@ -272,6 +274,39 @@ def _measure(params: Params, state: TrackerState, pred, cost, gate, track_cluste
     return (meas, used, duplicate, jnp.sum(shared.astype(jnp.int32)), jnp.sum((owner >= 0).astype(jnp.int32)))
 
 
+def _update(params: Params, state: TrackerState, xp, Pp, meas: Measurement, measured, dt, since) -> TrackerState:
+    """The Kalman update and the per-track bookkeeping of measured and coasting tracks
+    (before deaths and births): view-change re-anchoring, partial-view noise, remembered
+    extent and point count, hits, misses, age."""
+    dtype = state.x.dtype
+    fp, alive = params.filter, state.alive
+    memory = jnp.maximum(params.association.extent_memory, 1e-6)
+    gain = jnp.asarray(fp.view_gain, dtype)
+    anchor = gain * view_change(state.view, state.n_points, meas.camera_points, meas.n_points)
+    half = _remembered_half(state, meas, dt, params.association.extent_memory)
+    n_ref = jnp.maximum(meas.n_points.astype(dtype), jnp.exp(-(state.since_update + dt) / memory) * state.n_ref)
+    partial = jnp.clip(1.0 - meas.n_points.astype(dtype) / jnp.maximum(n_ref, 1.0), 0.0, 1.0)
+    r_extra = (gain * partial[:, None] * half) ** 2
+    xu, Pu = kalman.update(xp, Pp, meas.centroid, measured, fp, anchor=anchor, r_extra=r_extra)
+    m3 = measured[:, None]
+    n_m = jnp.maximum(meas.n_points, 1).astype(dtype)[:, None]
+    return dataclasses.replace(
+        state, x=xu, P=Pu,
+        z_last=jnp.where(m3, meas.centroid, state.z_last),
+        since_update=jnp.where(measured, 0.0, since),
+        volume=jnp.where(measured, meas.volume, state.volume),
+        n_points=jnp.where(measured, meas.n_points, state.n_points),
+        n_ref=jnp.where(measured, n_ref, state.n_ref),
+        box_lo=jnp.where(m3, -half, state.box_lo),
+        box_hi=jnp.where(m3, half, state.box_hi),
+        view=jnp.where(m3, meas.camera_points.astype(dtype) / n_m, state.view),
+        has_velocity=state.has_velocity | (measured & (state.hits >= 1)),
+        hits=state.hits + measured.astype(jnp.int32),
+        missed=jnp.where(measured, 0, state.missed + alive.astype(jnp.int32)),
+        age=state.age + alive.astype(jnp.int32),
+    )
+
+
 def step(params: Params, state: TrackerState, clusters: ClusterTable, stamp, config: Config,
          voxels: VoxelTable | None = None) -> tuple[TrackerState, TrackTable, TrackCounts]:
     """Advance the track table by one frame.
@@ -309,29 +344,8 @@ def step(params: Params, state: TrackerState, clusters: ClusterTable, stamp, con
         measured = meas.has & alive
 
     with jax.named_scope("tracks_update"):
-        gain = jnp.asarray(fp.view_gain, dtype)
-        anchor = gain * view_change(state.view, state.n_points, meas.camera_points, meas.n_points)
-        half = _remembered_half(state, meas, dt, params.association.extent_memory)
-        decay = jnp.exp(-(state.since_update + dt) / jnp.maximum(params.association.extent_memory, 1e-6))
-        n_ref = jnp.maximum(meas.n_points.astype(dtype), decay * state.n_ref)
-        partial = jnp.clip(1.0 - meas.n_points.astype(dtype) / jnp.maximum(n_ref, 1.0), 0.0, 1.0)
-        r_extra = (gain * partial[:, None] * half) ** 2
-        xu, Pu = kalman.update(xp, Pp, meas.centroid, measured, fp, anchor=anchor, r_extra=r_extra)
-        m3 = measured[:, None]
-        z = meas.centroid
-        n_m = jnp.maximum(meas.n_points, 1).astype(dtype)[:, None]
-        z_last = jnp.where(m3, z, state.z_last)
-        since_u = jnp.where(measured, 0.0, since)
-        volume = jnp.where(measured, meas.volume, state.volume)
-        n_points = jnp.where(measured, meas.n_points, state.n_points)
-        n_ref = jnp.where(measured, n_ref, state.n_ref)
-        box_lo = jnp.where(m3, -half, state.box_lo)
-        box_hi = jnp.where(m3, half, state.box_hi)
-        view = jnp.where(m3, meas.camera_points.astype(dtype) / n_m, state.view)
-        has_velocity = state.has_velocity | (measured & (state.hits >= 1))
-        hits = state.hits + measured.astype(jnp.int32)
-        missed = jnp.where(measured, 0, state.missed + alive.astype(jnp.int32))
-        age = state.age + alive.astype(jnp.int32)
+        u = _update(params, state, xp, Pp, meas, measured, dt, since)
+        hits, since_u = u.hits, u.since_update
 
     with jax.named_scope("tracks_death"):
         limit = jnp.where(hits >= life.min_hits, life.max_coast, life.max_coast_tentative)
@@ -347,22 +361,22 @@ def step(params: Params, state: TrackerState, clusters: ClusterTable, stamp, con
         xb, Pb = kalman.init_state(bm.centroid, fp)
         nb = jnp.maximum(bm.n_points, 1).astype(dtype)[:, None]
         new_state = TrackerState(
-            x=jnp.where(b3, xb, xu),
-            P=jnp.where(born[:, None, None], Pb, Pu),
-            z_last=jnp.where(b3, bm.centroid, z_last),
+            x=jnp.where(b3, xb, u.x),
+            P=jnp.where(born[:, None, None], Pb, u.P),
+            z_last=jnp.where(b3, bm.centroid, u.z_last),
             since_update=jnp.where(born, 0.0, since_u),
-            volume=jnp.where(born, bm.volume, volume),
-            n_points=jnp.where(born, bm.n_points, n_points),
-            n_ref=jnp.where(born, bm.n_points.astype(dtype), n_ref),
-            box_lo=jnp.where(b3, -_half_size(bm), box_lo),
-            box_hi=jnp.where(b3, _half_size(bm), box_hi),
-            view=jnp.where(b3, bm.camera_points.astype(dtype) / nb, view),
+            volume=jnp.where(born, bm.volume, u.volume),
+            n_points=jnp.where(born, bm.n_points, u.n_points),
+            n_ref=jnp.where(born, bm.n_points.astype(dtype), u.n_ref),
+            box_lo=jnp.where(b3, -_half_size(bm), u.box_lo),
+            box_hi=jnp.where(b3, _half_size(bm), u.box_hi),
+            view=jnp.where(b3, bm.camera_points.astype(dtype) / nb, u.view),
             id=jnp.where(born, state.next_id + birth_rank, jnp.where(alive_after, state.id, -1)).astype(jnp.int32),
-            age=jnp.where(born, 0, age).astype(jnp.int32),
+            age=jnp.where(born, 0, u.age).astype(jnp.int32),
             hits=jnp.where(born, 1, hits).astype(jnp.int32),
-            missed=jnp.where(born, 0, missed).astype(jnp.int32),
+            missed=jnp.where(born, 0, u.missed).astype(jnp.int32),
             alive=alive_after | born,
-            has_velocity=jnp.where(born, False, has_velocity & alive_after),
+            has_velocity=jnp.where(born, False, u.has_velocity & alive_after),
             next_id=(state.next_id + n_born).astype(jnp.int32),
             frame_index=state.frame_index + 1,
             last_stamp=stamp,

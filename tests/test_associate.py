@@ -10,7 +10,7 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from conftest import PAPER_PARAMS
-from jaxtrack import ClusterTable, Params, associate
+from jaxtrack import ClusterTable, associate
 
 M, K = 6, 7  # fixed padded shapes: one compilation for every hypothesis example
 # Cases where a float32 gate quantity lies this close (relative) to its threshold are

@@ -9,7 +9,7 @@ import scipy.ndimage
 import trimesh
 
 from conftest import PAPER_CONFIG, PAPER_PARAMS
-from jaxtrack import Config, Frame, GroundTruth, Params, Shapes
+from jaxtrack import Config, Frame, GroundTruth, Shapes
 from jaxtrack.cameras import deproject_numpy
 from jaxtrack.metrics import evaluate
 from jaxtrack.reference import (

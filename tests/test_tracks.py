@@ -7,7 +7,7 @@ import pytest
 
 from conftest import PAPER_CONFIG, PAPER_PARAMS
 from jaxtrack import ClusterTable, Config, Params, TrackerState, kalman, tracks
-from jaxtrack.types import TRACK_COASTING, TRACK_CONFIRMED, TRACK_EMPTY, TRACK_TENTATIVE
+from jaxtrack.types import TRACK_CONFIRMED, TRACK_EMPTY, TRACK_TENTATIVE
 
 M, K = 4, 8
 T_S = 1.0 / 45.0
@@ -270,7 +270,7 @@ def test_jit_equals_eager(jstep, mode):
     clusters, stamps = random_scenario(1, n_frames=7)
     se = sj = TrackerState.init(M)
     for i in range(len(stamps)):
-        c = jax.tree.map(lambda a: a[i], clusters)
+        c = jax.tree.map(lambda a, i=i: a[i], clusters)
         se, te, ce = tracks.step(PAPER_PARAMS, se, c, stamps[i], cfg(mode))
         sj, tj, cj = jstep(PAPER_PARAMS, sj, c, stamps[i], cfg(mode))
         assert_trees_close((se, te, ce), (sj, tj, cj))
