@@ -130,8 +130,15 @@ def perceive(params: Params, frame: Frame, *, config: Config, robot=None) -> Per
         from .robot import forward_kinematics, self_filter
 
         with jax.named_scope("self_filter"):
-            transforms = forward_kinematics(robot, frame.joints)
-            keep, sdf = self_filter(robot, transforms, points, candidate, pp.robot_margin, pp.robot_scale)
+            if frame.camera_joints is not None and config.num_cameras:  # robot posed per camera capture time
+                from .robot.filter import self_filter_per_camera
+
+                keep, sdf = self_filter_per_camera(robot, frame.camera_joints, frame.joints, points, candidate,
+                                                   pp.robot_margin, pp.robot_scale,
+                                                   num_depth_points=config.num_depth_points)
+            else:
+                transforms = forward_kinematics(robot, frame.joints)
+                keep, sdf = self_filter(robot, transforms, points, candidate, pp.robot_margin, pp.robot_scale)
     else:
         keep, sdf = candidate, jnp.full(points.shape[:1], jnp.inf, jnp.float32)
     with jax.named_scope("cluster"):
@@ -223,6 +230,9 @@ class Tracker:
         cfg = config
         self._step = jax.jit(lambda p, s, f, r: step(p, s, f, config=cfg, robot=r))
         self._run = jax.jit(lambda p, s, f, r, m: run(p, s, f, config=cfg, robot=r, mask=m))
+        from .timebase import TimeBase
+
+        self.timebase = TimeBase()  # host int64-ns anchor: the step sees small float32 seconds
 
     @classmethod
     def from_config(cls, name_or_path=None, robot: Any = "from-config", **config_overrides) -> "Tracker":
@@ -240,20 +250,44 @@ class Tracker:
         return cls(config, s.params, robot)
 
     def init(self) -> TrackerState:
-        """An empty tracker state."""
+        """An empty tracker state (and a new time base: the next frame's stamp is its anchor)."""
+        self.timebase.reset()
         return TrackerState.init(self.config.max_tracks, self.config.num_sources)
 
     def step(self, state: TrackerState, frame: Frame, params: Params | None = None):
-        """One frame: ``(state, frame) -> (state, Output)``."""
+        """One frame: ``(state, frame) -> (state, Output)``.
+
+        ``frame.stamp`` may be absolute (ROS epoch float64 seconds or int64 nanoseconds) or
+        relative seconds: the host's ``timebase`` turns it into float32 seconds since its
+        anchor (``Output.stamp`` is on that base; ``timebase.anchor_ns`` is absolute)."""
+        from .timebase import shift_state
+
         p = self.params if params is None else params
-        return self._step(p, state, _as_jnp_frame(frame), self.robot)
+        frame, shift = self.timebase.frame(frame)
+        return self._step(p, shift_state(state, shift), _as_jnp_frame(frame), self.robot)
 
     def run(self, state: TrackerState, frames: Frame, params: Params | None = None, mask=None):
-        """A stacked recording (leading time axis) through ``lax.scan``."""
+        """A stacked recording (leading time axis) through ``lax.scan``; stamps as in
+        ``step``. Where the time base re-anchors, the scan is split there and the pieces
+        padded to one length (one compilation)."""
+        from .timebase import restamp_stacked, shift_state
+
         p = self.params if params is None else params
         t = np.shape(frames.stamp)[0]
         m = np.ones((t,), bool) if mask is None else np.asarray(mask, bool)
-        return self._run(p, state, _as_jnp_frame(frames), self.robot, m)
+        rel, segs = self.timebase.plan(frames.stamp)
+        frames = restamp_stacked(frames, rel)
+        if len(segs) == 1:
+            return self._run(p, shift_state(state, segs[0][2]), _as_jnp_frame(frames), self.robot, m)
+        n = max(b - a for a, b, _ in segs)
+        outs = []
+        for a, b, shift in segs:
+            idx = np.minimum(np.arange(a, a + n), b - 1)
+            piece = jax.tree_util.tree_map(lambda x: np.asarray(x)[idx], frames)
+            state, out = self._run(p, shift_state(state, shift), _as_jnp_frame(piece), self.robot,
+                                   np.where(np.arange(a, a + n) < b, m[idx], False))
+            outs.append(jax.tree_util.tree_map(lambda x: x[:b - a], out))
+        return state, jax.tree_util.tree_map(lambda *x: jnp.concatenate(x), *outs)
 
     def functional_step(self):
         """``step(params, state, frame)`` with config and robot bound, for ``vmap``."""
@@ -262,4 +296,5 @@ class Tracker:
     def lower(self, state: TrackerState, frame: Frame, params: Params | None = None):
         """``jax.jit(...).lower`` of the step (for compile timing and cost analysis)."""
         p = self.params if params is None else params
+        frame = dataclasses.replace(frame, stamp=np.float32(np.asarray(frame.stamp, np.float64)))
         return self._step.lower(p, state, _as_jnp_frame(frame), self.robot)

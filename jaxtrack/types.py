@@ -402,6 +402,13 @@ class Frame:
       camera_valid: (C,) bool; a missing camera message masks that camera for the frame.
       points: (N, 3) float32 points already in the base frame.
       valid: (N,) bool validity mask of ``points``.
+      camera_stamp: (C,) float32 capture stamp of each camera's image, same time base as
+        ``stamp`` (the reader fills it; a masked camera carries the tick's stamp), or None.
+      camera_joints: (C, J) float32 joint positions at each camera's capture stamp, or None;
+        when given, the self-filter poses the robot per camera (``perceive``).
+
+    ``Frame.from_points`` and ``Frame.from_depth`` build a frame from a cloud of any size
+    or from depth images, padded and masked to a config's capacities.
     """
 
     stamp: Float[Array, ""]
@@ -412,6 +419,28 @@ class Frame:
     camera_valid: Optional[Bool[Array, "C"]] = None
     points: Optional[Float[Array, "N 3"]] = None
     valid: Optional[Bool[Array, "N"]] = None
+    camera_stamp: Optional[Float[Array, "C"]] = None
+    camera_joints: Optional[Float[Array, "C J"]] = None
+
+    @staticmethod
+    def from_points(points, capacity, stamp=0.0, joints=(), valid=None) -> "Frame":
+        """A point-cloud frame: ``points`` (N, 3) in the base frame, any N <= ``capacity``,
+        padded to ``(capacity, 3)`` with a validity mask. ``capacity`` is an int or a Config
+        (its ``max_points``; it must take clouds, ``num_cameras: 0``). ``stamp`` is seconds
+        (float) or int nanoseconds; ``joints`` (J,). Non-finite points are masked."""
+        from .frames import frame_from_points
+
+        return frame_from_points(points, capacity, stamp, joints, valid)
+
+    @staticmethod
+    def from_depth(depth, intrinsics, extrinsics, stamp=0.0, joints=(), config=None, camera_valid=None) -> "Frame":
+        """A depth frame: ``depth`` (C, H, W) or (H, W) metres, ``intrinsics`` (C, 4) or (4,),
+        ``extrinsics`` (C, 4, 4) or (4, 4); with ``config``, images smaller than its
+        ``image_height x image_width`` are padded with 0 (= invalid) and the camera count
+        is checked; a frame that does not fit raises a ``ValueError`` naming the key."""
+        from .frames import frame_from_depth
+
+        return frame_from_depth(depth, intrinsics, extrinsics, stamp, joints, config, camera_valid)
 
 
 # --------------------------------------------------------------------------------------

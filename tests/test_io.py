@@ -310,7 +310,8 @@ def test_assembly_jitter_rates_missing_and_joint_interpolation(tmp_path):
                 _depth_msgs(out, ch[1], f"c{ch[1]}", ns, data, intr, info_first=ch[2] % 3 != 0)
             else:
                 out.add(ch, ns, data)
-    it = jio.iter_frames(p, ["a", "b"], tolerance=0.004)
+    # max_age below one period: the half-rate camera is masked on odd ticks
+    it = jio.iter_frames(p, ["a", "b"], tolerance=0.004, max_age=0.01, camera_joints=True)
     frames = list(it)
     assert [fi.index for _, fi in frames] == list(range(10))
     assert it.camera_topics == ["/cam0/depth/image_raw", "/cam1/depth/image_raw"]
@@ -320,12 +321,29 @@ def test_assembly_jitter_rates_missing_and_joint_interpolation(tmp_path):
         assert fr.depth[0, 0, 0] == pytest.approx((1000 + 10 * t) * 1e-3)
         if t % 2 == 0:
             assert fr.depth[1, 0, 0] == pytest.approx((1001 + 10 * t) * 1e-3)
+            assert fi.camera_stamps_ns[1] == fi.stamp_ns + 3_000_000
+            # joints at camera 1's own capture time (3 ms after the tick), interpolation exact
+            np.testing.assert_allclose(fr.camera_joints[1], slope * (t * period + 3_000_000) * 1e-9, atol=1e-6)
         else:
             assert np.all(fr.depth[1] == 0)
         assert fr.stamp == np.float32(t * period * 1e-9)
         np.testing.assert_allclose(fr.joints, slope * t * period * 1e-9, atol=1e-6)
+        np.testing.assert_allclose(fr.camera_joints[0], fr.joints, atol=1e-6)
         np.testing.assert_allclose(fr.extrinsics[1], look_at([0, 1, 0], [0, 0, 1]), atol=ROT_TOL)
     assert it.stats.camera_missing == [0, 5] and it.stats.frames == 10
+    # default max_age (one master period): the slow camera's image is reused, flagged, never fresh twice
+    it = jio.iter_frames(p, ["a", "b"], tolerance=0.004)
+    frames = list(it)
+    assert len(frames) == 10 and it.stats.camera_missing == [0, 0]
+    for t, (fr, fi) in enumerate(frames):
+        assert fr.camera_valid.tolist() == [True, True]
+        assert fi.camera_reused.tolist() == [False, t % 2 == 1]
+        assert fr.depth[1, 0, 0] == pytest.approx((1001 + 10 * (t - t % 2)) * 1e-3)
+        assert fr.camera_stamp[1] == np.float32(((t - t % 2) * period + 3_000_000) * 1e-9)
+    cam1 = it.stats.sources[1]
+    assert (cam1.used, cam1.reused, cam1.masked, cam1.superseded) == (5, 5, 0, 0)
+    assert cam1.rate_hz == pytest.approx(45 / 2, rel=1e-6) and cam1.phase_ms == pytest.approx(3.0, abs=1e-6)
+    assert it.stats.master["master"] == "/cam0/depth/image_raw"
 
 
 def test_assembly_reports_non_monotonic_late_and_overflow(tmp_path):
@@ -342,7 +360,8 @@ def test_assembly_reports_non_monotonic_late_and_overflow(tmp_path):
         frames = list(it)
     msgs = " ".join(str(r.message) for r in rec)
     assert "go backwards" in msgs and "max_points=5" in msgs
-    assert it.stats.non_monotonic == {"/points": 1} and it.stats.late_dropped == 1
+    # the message stamped 1.5 s arrives after the one at 2 s: older than what tick 2 takes, never used
+    assert it.stats.non_monotonic == {"/points": 1} and it.stats.sources[0].superseded == 1
     assert len(frames) == 4 and it.stats.points_dropped == 4 and frames[-1][1].points_dropped == 4
     assert frames[-1][0].valid.all() and frames[-1][0].points.shape == (5, 3)
 
@@ -370,7 +389,7 @@ def test_assembly_errors_name_joints_frames_topics(tmp_path):
     assert fr.joints.tolist() == [0.0]
     with pytest.raises(jio.TopicError) as e:
         jio.iter_frames(p, camera_topics=["/cam7/depth"])
-    assert "'/cam7/depth'" in str(e.value) and "/cam0/depth/image_raw  [sensor_msgs/msg/Image" in str(e.value)
+    assert "'/cam7/depth'" in str(e.value) and "jaxtrack info" in str(e.value)
     with pytest.raises(jio.TopicError, match="expected 'sensor_msgs/msg/Image'"):
         jio.iter_frames(p, camera_topics=["/joint_states"])
 

@@ -1,7 +1,8 @@
 """ROS 2 MCAP input and output.
 
-Reading (streaming, constant memory): ``iter_frames(path, robot, ...)`` yields
-``(Frame, FrameInfo)`` per tick; ``read_recording(path, ...)`` stacks a whole recording
+Reading (streaming, constant memory; MCAP files, rosbag2 directories in mcap or sqlite3
+storage, ``.db3`` files): ``iter_frames(path, robot, ...)`` yields ``(Frame, FrameInfo)``
+per master-clock tick (``jaxtrack.io.policy``; options in ``ReadOptions``); ``read_recording(path, ...)`` stacks a whole recording
 into a host ``Recording`` (``.stacked()`` for ``Tracker.run`` / vmap). ``McapSource``
 lists topics and streams raw messages; ``recover_mcap`` salvages an unfinished file.
 
@@ -20,8 +21,9 @@ from .errors import (  # noqa: F401
     TopicError,
     TransformError,
 )
-from .reader import McapSource, TopicInfo, open_source, recover_mcap  # noqa: F401
-from .assemble import FrameInfo, FrameIterator, ReadStats, iter_frames, read_recording  # noqa: F401
+from .reader import McapSource, Source, TopicInfo, open_source, recover_mcap  # noqa: F401
+from .assemble import FrameInfo, FrameIterator, ReadOptions, ReadStats, iter_frames, read_recording  # noqa: F401
+from .policy import SourceStats  # noqa: F401
 from .writer import (  # noqa: F401
     RecordingWriter,
     TrackWriter,

@@ -28,7 +28,8 @@ from mcap.stream_reader import StreamReader
 
 from .errors import McapFormatError, TopicError
 
-__all__ = ["MCAP_MAGIC", "TopicInfo", "McapSource", "open_source", "natural_key", "recover_mcap"]
+__all__ = ["MCAP_MAGIC", "TopicInfo", "Source", "McapSource", "open_source", "natural_key", "recover_mcap",
+           "bag_storage"]
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 
@@ -49,20 +50,38 @@ class TopicInfo:
     schema_data: bytes = b""
 
 
-def _bag_files(path: Path) -> list[Path]:
+def _bag_info(path: Path) -> Optional[dict]:
     meta = path / "metadata.yaml"
-    if meta.is_file():
-        import yaml
+    if not meta.is_file():
+        return None
+    import yaml
 
-        try:
-            info = yaml.safe_load(meta.read_text())["rosbag2_bagfile_information"]
-        except Exception as exc:  # noqa: BLE001
-            raise McapFormatError(f"{meta}: not a rosbag2 metadata file ({exc})") from exc
+    try:
+        return yaml.safe_load(meta.read_text())["rosbag2_bagfile_information"]
+    except Exception as exc:  # noqa: BLE001
+        raise McapFormatError(f"{meta}: not a rosbag2 metadata file ({exc})") from exc
+
+
+def bag_storage(path: Union[str, os.PathLike]) -> str:
+    """``"sqlite3"`` for a ``.db3`` file or a bag directory in sqlite3 storage, else ``"mcap"``."""
+    path = Path(path)
+    if path.suffix == ".db3":
+        return "sqlite3"
+    if path.is_dir():
+        info = _bag_info(path)
+        if info is not None:
+            return str(info.get("storage_identifier", "mcap"))
+        if not any(path.glob("*.mcap")) and any(path.glob("*.db3")):
+            return "sqlite3"
+    return "mcap"
+
+
+def _bag_files(path: Path) -> list[Path]:
+    info = _bag_info(path)
+    if info is not None:
         storage = info.get("storage_identifier", "mcap")
         if storage != "mcap":
-            raise McapFormatError(
-                f"{path}: rosbag2 storage {storage!r} is not supported; convert it to MCAP with "
-                "`ros2 bag convert` (storage_id: mcap)")
+            raise McapFormatError(f"{path}: rosbag2 storage {storage!r} is not supported (mcap and sqlite3 are)")
         files = [path / f for f in info.get("relative_file_paths", [])]
         missing = [str(f) for f in files if not f.is_file()]
         if missing:
@@ -91,7 +110,91 @@ def _check_file(path: Path):
             "interrupted? jaxtrack.io.recover_mcap(path) salvages its complete chunks")
 
 
-class McapSource:
+class Source:
+    """What every recording reader offers: ``path``, ``topics`` {topic: TopicInfo},
+    ``metadata``, ``start_ns``/``end_ns`` (log time), and ``iter_messages``."""
+
+    path: Path
+    topics: dict
+    metadata: dict
+    start_ns: Optional[int] = None
+    end_ns: Optional[int] = None
+
+    progress: bool = False
+
+    def _iter_raw(self, topics) -> Iterator[tuple[TopicInfo, int, memoryview]]:  # pragma: no cover
+        raise NotImplementedError
+
+    def iter_messages(self, topics: Optional[Iterable[str]] = None, progress: Optional[bool] = None,
+                      desc: str = "reading") -> Iterator[tuple[TopicInfo, int, memoryview]]:
+        """Stream (TopicInfo, log_time_ns, data) in log-time order, constant memory, with an
+        optional tqdm bar over log time.
+
+        Raises:
+          McapFormatError: on corrupt data (the message names the file).
+        """
+        topics = None if topics is None else sorted(set(topics))
+        show = self.progress if progress is None else progress
+        if not show:
+            yield from self._iter_raw(topics)
+            return
+        from tqdm.auto import tqdm
+
+        span = ((self.end_ns or 0) - (self.start_ns or 0)) / 1e9
+        bar = tqdm(total=round(span, 3), unit="s", desc=desc, leave=False,
+                   bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} s log time [{elapsed}<{remaining}]")
+        try:
+            last_shown = self.start_ns or 0
+            for k, item in enumerate(self._iter_raw(topics), 1):
+                if k % 256 == 0:
+                    bar.update(max(item[1] - last_shown, 0) / 1e9)
+                    last_shown = item[1]
+                yield item
+        finally:
+            bar.close()
+
+    def describe(self) -> str:
+        """A table of the topics: name, type, encoding, message count."""
+        if not self.topics:
+            return "  (no topics)"
+        return "\n".join(f"  {t.topic}  [{t.type}, {t.encoding}, {t.count} msgs]"
+                         for t in sorted(self.topics.values(), key=lambda t: natural_key(t.topic)))
+
+    def topics_of_type(self, type_name: str) -> list[str]:
+        return sorted((t.topic for t in self.topics.values() if t.type == type_name), key=natural_key)
+
+    def require(self, topic: str, type_name: Optional[str] = None) -> TopicInfo:
+        """The TopicInfo of ``topic``, checked to exist, have ``type_name`` and messages."""
+        info = self.topics.get(topic)
+        if info is None:
+            raise TopicError(f"{self.path}: no topic {topic!r} (run `jaxtrack info {self.path}` to list them)")
+        if type_name is not None and info.type != type_name:
+            raise TopicError(f"{self.path}: topic {topic!r} has type {info.type!r}, expected {type_name!r} "
+                             f"(run `jaxtrack info {self.path}` to list the topics)")
+        if info.count == 0:
+            raise TopicError(f"{self.path}: topic {topic!r} ({info.type}) has no messages")
+        return info
+
+    def first_messages(self, topic: str, n: int = 1) -> list:
+        """The first ``n`` (TopicInfo, log_time_ns, data) of ``topic`` (fewer if it has fewer)."""
+        out = []
+        for item in self.iter_messages([topic], progress=False):
+            out.append(item)
+            if len(out) >= n:
+                break
+        return out
+
+    def first_message(self, topic: str) -> tuple[TopicInfo, int, memoryview]:
+        got = self.first_messages(topic, 1)
+        if not got:
+            raise TopicError(f"{self.path}: topic {topic!r} has no messages")
+        return got[0]
+
+    def close(self) -> None:
+        """Release open files (a no-op for readers that open them per pass)."""
+
+
+class McapSource(Source):
     """An MCAP file or a ROS 2 bag directory, opened for streaming.
 
     Attributes:
@@ -167,82 +270,27 @@ class McapSource:
                 self._extend_time(rec.log_time, rec.log_time)
         return channels, schemas, counts
 
-    # -- topics -------------------------------------------------------------------------
-
-    def describe(self) -> str:
-        """A table of the topics: name, type, encoding, message count."""
-        if not self.topics:
-            return "  (no topics)"
-        return "\n".join(f"  {t.topic}  [{t.type}, {t.encoding}, {t.count} msgs]"
-                         for t in sorted(self.topics.values(), key=lambda t: natural_key(t.topic)))
-
-    def topics_of_type(self, type_name: str) -> list[str]:
-        return sorted((t.topic for t in self.topics.values() if t.type == type_name), key=natural_key)
-
-    def require(self, topic: str, type_name: Optional[str] = None) -> TopicInfo:
-        """The TopicInfo of ``topic``, checked to exist, have ``type_name`` and messages."""
-        info = self.topics.get(topic)
-        if info is None:
-            raise TopicError(f"{self.path}: no topic {topic!r}; available topics:\n{self.describe()}")
-        if type_name is not None and info.type != type_name:
-            raise TopicError(f"{self.path}: topic {topic!r} has type {info.type!r}, expected {type_name!r}; "
-                             f"available topics:\n{self.describe()}")
-        if info.count == 0:
-            raise TopicError(f"{self.path}: topic {topic!r} ({info.type}) has no messages")
-        return info
-
     # -- messages -----------------------------------------------------------------------
 
-    def iter_messages(self, topics: Optional[Iterable[str]] = None, progress: Optional[bool] = None,
-                      desc: str = "reading") -> Iterator[tuple[TopicInfo, int, memoryview]]:
-        """Stream (TopicInfo, log_time_ns, data) in log-time order, constant memory.
-
-        Raises:
-          McapFormatError: on a corrupt chunk (the message names the file).
-        """
-        topics = None if topics is None else sorted(set(topics))
-        show = self.progress if progress is None else progress
-        bar = None
-        if show:
-            from tqdm.auto import tqdm
-
-            span = ((self.end_ns or 0) - (self.start_ns or 0)) / 1e9
-            bar = tqdm(total=round(span, 3), unit="s", desc=desc, leave=False,
-                       bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} s log time [{elapsed}<{remaining}]")
-        try:
-            last_shown = self.start_ns or 0
-            shown_every = 256
-            k = 0
-            for f in self.files:
-                if f in self._plans:
-                    for info, log_time, data in self._iter_chunks(f, topics):
-                        k += 1
-                        if bar is not None and k % shown_every == 0:
-                            bar.update(max(log_time - last_shown, 0) / 1e9)
-                            last_shown = log_time
-                        yield info, log_time, data
-                    continue
-                with open(f, "rb") as fh:
-                    infos: dict[int, TopicInfo] = {}
-                    try:
-                        for _schema, channel, msg in make_reader(fh).iter_messages(topics=topics):
-                            info = infos.get(channel.id)
-                            if info is None:
-                                info = infos[channel.id] = self.topics[channel.topic]
-                            k += 1
-                            if bar is not None and k % shown_every == 0:
-                                bar.update(max(msg.log_time - last_shown, 0) / 1e9)
-                                last_shown = msg.log_time
-                            yield info, msg.log_time, msg.data
-                    except (McapError, struct.error, EOFError, OSError) as exc:
-                        raise McapFormatError(f"{f}: corrupt MCAP data ({type(exc).__name__}: {exc})") from exc
-                    except Exception as exc:  # zstandard.ZstdError, lz4 errors
-                        if type(exc).__module__.split(".")[0] in ("zstandard", "lz4", "_zstd"):
-                            raise McapFormatError(f"{f}: corrupt compressed chunk ({exc})") from exc
-                        raise
-        finally:
-            if bar is not None:
-                bar.close()
+    def _iter_raw(self, topics) -> Iterator[tuple[TopicInfo, int, memoryview]]:
+        for f in self.files:
+            if f in self._plans:
+                yield from self._iter_chunks(f, topics)
+                continue
+            with open(f, "rb") as fh:
+                infos: dict[int, TopicInfo] = {}
+                try:
+                    for _schema, channel, msg in make_reader(fh).iter_messages(topics=topics):
+                        info = infos.get(channel.id)
+                        if info is None:
+                            info = infos[channel.id] = self.topics[channel.topic]
+                        yield info, msg.log_time, msg.data
+                except (McapError, struct.error, EOFError, OSError) as exc:
+                    raise McapFormatError(f"{f}: corrupt MCAP data ({type(exc).__name__}: {exc})") from exc
+                except Exception as exc:  # zstandard.ZstdError, lz4 errors
+                    if type(exc).__module__.split(".")[0] in ("zstandard", "lz4", "_zstd"):
+                        raise McapFormatError(f"{f}: corrupt compressed chunk ({exc})") from exc
+                    raise
 
     def _iter_chunks(self, f: Path, topics):
         """Indexed fast path: chunks in start-time order, read and decompressed two ahead
@@ -287,11 +335,6 @@ class McapSource:
                         yield infos[cid], log_time, payload
         finally:
             os.close(fd)
-
-    def first_message(self, topic: str) -> tuple[TopicInfo, int, memoryview]:
-        for item in self.iter_messages([topic], progress=False):
-            return item
-        raise TopicError(f"{self.path}: topic {topic!r} has no messages")
 
 
 _REC = struct.Struct("<BQ")
@@ -358,9 +401,18 @@ def _chunk_messages(data: memoryview, wanted, f: Path) -> list:
     return out
 
 
-def open_source(path, progress: bool = False) -> McapSource:
-    """Open ``path`` (``.mcap`` or bag directory), or pass an ``McapSource`` through."""
-    return path if isinstance(path, McapSource) else McapSource(path, progress=progress)
+def open_source(path, progress: bool = False) -> Source:
+    """Open ``path`` (``.mcap``, ``.db3``, or a rosbag2 directory of either), or pass a
+    ``Source`` through."""
+    if isinstance(path, Source):
+        return path
+    if not Path(path).exists():
+        raise McapFormatError(f"{path}: no such file or directory")
+    if bag_storage(path) == "sqlite3":
+        from .db3 import Db3Source
+
+        return Db3Source(path, progress=progress)
+    return McapSource(path, progress=progress)
 
 
 def recover_mcap(src: Union[str, os.PathLike], dst: Union[str, os.PathLike, None] = None) -> dict:

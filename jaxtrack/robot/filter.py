@@ -35,6 +35,7 @@ __all__ = [
     "robot_signed_distance",
     "link_distances",
     "self_filter",
+    "self_filter_per_camera",
 ]
 
 #: Distances are exact up to ``margin + EXACT_BAND`` (m) from the robot; beyond, a lower bound.
@@ -247,6 +248,32 @@ def self_filter(robot: Robot, transforms: Float[Array, "L 4 4"], points: Float[A
         sdf = _signed_distance(robot, transforms, points, margin, scale, strategy, band, capacity)
         keep = jnp.asarray(valid, bool) & (sdf > jnp.asarray(margin, sdf.dtype))
         return keep, sdf
+
+
+def self_filter_per_camera(robot: Robot, camera_joints: Float[Array, "C J"], joints: Float[Array, "J"],
+                           points: Float[Array, "N 3"], valid: Bool[Array, "N"], margin=0.02, scale=1.0, *,
+                           num_depth_points: int):
+    """``self_filter`` with the robot posed at each camera's own capture time.
+
+    ``points`` holds ``num_depth_points`` depth pixels first, camera by camera in equal blocks
+    (``Frame`` order), then any cloud points; block ``c`` is filtered against the robot at
+    ``camera_joints[c]`` (forward kinematics vmapped over cameras), the cloud points against
+    ``joints``. Unsynchronised cameras see the arm where it was when they exposed, not where
+    it is at the frame's stamp (at 2 m/s a 15 ms offset moves it 3 cm).
+    """
+    from .kinematics import forward_kinematics
+
+    c = camera_joints.shape[0]
+    per = num_depth_points // c
+    tc = jax.vmap(lambda q: forward_kinematics(robot, q))(camera_joints)
+    kd, sd = jax.vmap(lambda t, p, v: self_filter(robot, t, p, v, margin, scale))(
+        tc, points[:num_depth_points].reshape(c, per, 3), valid[:num_depth_points].reshape(c, per))
+    keep, sdf = kd.reshape(-1), sd.reshape(-1)
+    if points.shape[0] > num_depth_points:
+        kr, sr = self_filter(robot, forward_kinematics(robot, joints), points[num_depth_points:],
+                             valid[num_depth_points:], margin, scale)
+        keep, sdf = jnp.concatenate([keep, kr]), jnp.concatenate([sdf, sr])
+    return keep, sdf
 
 
 def robot_shapes(robot: Robot, transforms: Float[Array, "L 4 4"], margin=0.0, scale=1.0) -> Shapes:
