@@ -1,4 +1,4 @@
-"""``jaxtrack`` command line: demo, track, bench, tune.
+"""``jaxtrack`` command line: demo, track, info, bench, tune.
 
 Each subcommand lives in the module named after it; this file only parses arguments and
 turns the library's errors into one readable line and a non-zero exit code.
@@ -40,7 +40,15 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--no-robot", action="store_true", help="no self-filter (no robot in view)")
     t.add_argument("--out", default=None, help="output MCAP with tracks and a Foxglove SceneUpdate topic")
     t.add_argument("--csv", default=None, help="tracks as CSV")
+    from .io.replay import add_arguments as _reading_flags
+
+    _reading_flags(t)
     _add_common(t)
+
+    i = sub.add_parser("info", help="what a recording holds and what jaxtrack would read from it")
+    i.add_argument("input", help=".mcap / .db3 file or ROS 2 bag directory")
+    i.add_argument("--base-frame", default=None, help="base frame to check the sensors' TF against")
+    _add_common(i)
 
     b = sub.add_parser("bench", help="benchmark the fused step against the reference pipeline")
     b.add_argument("--frames", type=int, default=200, help="timed frames per case (default 200)")
@@ -87,6 +95,8 @@ def main(argv=None) -> int:
             from .demo import main as run
         elif args.command == "track":
             from .io.replay import main as run
+        elif args.command == "info":
+            from .io.info import main as run
         elif args.command == "bench":
             from .bench import main as run
         else:

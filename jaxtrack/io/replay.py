@@ -20,7 +20,7 @@ import numpy as np
 from .assemble import iter_frames
 from .writer import TrackWriter, sigterm_as_interrupt
 
-__all__ = ["track_recording", "CSV_COLUMNS"]
+__all__ = ["track_recording", "CSV_COLUMNS", "add_arguments", "read_options_from_args", "format_sources"]
 
 CSV_COLUMNS = ["frame", "stamp_ns", "t", "id", "status", "x", "y", "z", "vx", "vy", "vz", "velocity_valid",
                "n_points", "volume", "age", "min_robot_distance"]
@@ -166,13 +166,103 @@ def _print_summary(s: dict) -> None:
     for key in ("out", "csv"):
         if s.get(key):
             print(f"  wrote         {s[key]}")
+    for line in format_sources(s.get("read") or {}):
+        print(line)
     if s.get("interrupted"):
         print("  interrupted: the outputs hold the frames done")
 
 
+def add_arguments(t) -> None:
+    """The reading flags of ``jaxtrack track`` (each maps to a ``ReadOptions`` field)."""
+    t.add_argument("--base-frame", default=None, help="TF frame of the robot base (default: robot base link / TF root)")
+    t.add_argument("--topics", nargs="+", default=None, metavar="TOPIC",
+                   help="topics to read: depth Image, PointCloud2 and JointState topics (sorted by type)")
+    t.add_argument("--extrinsics", default=None, metavar="FILE",
+                   help="YAML of static camera poses: extrinsics: {FRAME: {translation: [..], rotation: [qx,qy,qz,qw]}}")
+    t.add_argument("--static-tf", nargs=9, action="append", default=None,
+                   metavar=("PARENT", "CHILD", "X", "Y", "Z", "QX", "QY", "QZ", "QW"),
+                   help="a static transform parent-from-child (repeatable)")
+    t.add_argument("--start", type=float, default=None, help="seconds after the first frame to start at")
+    t.add_argument("--duration", type=float, default=None, help="seconds to track")
+    t.add_argument("--master", default=None, help="camera topic (or index) whose stamps are the frame ticks "
+                   "(default: the fastest camera)")
+    t.add_argument("--rate", type=float, default=None, help="a fixed frame rate (Hz) instead of a master camera")
+    t.add_argument("--max-age", type=float, default=None, help="seconds a camera's newest image may be old at a "
+                   "tick before it is masked (default: one master period)")
+    t.add_argument("--camera-joints", action="store_true",
+                   help="pose the robot at each camera's own capture time for the self-filter")
+
+
+def read_options_from_args(args, src_path, settings=None) -> dict:
+    """``ReadOptions`` keywords from parsed ``jaxtrack track`` flags (and the config's
+    ``extrinsics:``); topics given with ``--topics`` are sorted by their type."""
+    from . import ros2
+    from .errors import TopicError
+    from .reader import open_source
+    from .tf import load_extrinsics, parse_extrinsics, static_tf_edge
+
+    kw = {}
+    extr = {}
+    cfg_extr = getattr(settings, "extrinsics", None)
+    if cfg_extr:
+        extr.update(parse_extrinsics(cfg_extr, "config extrinsics"))
+    base = None
+    if args.extrinsics:
+        e, base = load_extrinsics(args.extrinsics)
+        extr.update(e)
+    if extr:
+        kw["extrinsics"] = extr
+    if args.base_frame or base:
+        kw["base_frame"] = args.base_frame or base
+    if args.static_tf:
+        kw["static_tf"] = tuple(static_tf_edge(v) for v in args.static_tf)
+    if args.topics:
+        src = open_source(src_path)
+        cams, clouds, joints = [], [], []
+        for t in args.topics:
+            info = src.topics.get(t)
+            if info is None:
+                raise TopicError(f"--topics: {src.path} has no topic {t!r} (run `jaxtrack info {src.path}`)")
+            {ros2.IMAGE: cams, ros2.POINT_CLOUD2: clouds, ros2.JOINT_STATE: joints}.get(
+                info.type, [None]).append(t)
+            if info.type not in (ros2.IMAGE, ros2.POINT_CLOUD2, ros2.JOINT_STATE):
+                raise TopicError(f"--topics: {t!r} has type {info.type!r}; give depth Image, PointCloud2 or "
+                                 "JointState topics")
+        if len(joints) > 1:
+            raise TopicError(f"--topics: give at most one JointState topic, got {joints}")
+        src.close()
+        kw.update(camera_topics=tuple(cams), cloud_topics=tuple(clouds))
+        if joints:
+            kw["joint_topic"] = joints[0]
+    for k in ("start", "duration", "rate", "max_age"):
+        if getattr(args, k, None) is not None:
+            kw[k] = getattr(args, k)
+    if args.master is not None:
+        kw["master"] = int(args.master) if str(args.master).isdigit() else args.master
+    if args.camera_joints:
+        kw["camera_joints"] = True
+    return kw
+
+
+def format_sources(read: dict) -> list:
+    """Per-camera reading statistics as printable lines."""
+    lines = []
+    m = read.get("master") or {}
+    if m:
+        lines.append(f"  frame ticks   {m['master']} every {m['period_ms']:.1f} ms; cameras older than "
+                     f"{m['max_age_ms']:.1f} ms masked")
+    for s in read.get("sources", []):
+        lines.append(f"  {s['topic']:<28} {s['rate_hz']:6.2f} Hz  phase {s['phase_ms']:+6.1f} ms  used {s['used']}  "
+                     f"reused {s['reused']}  masked {s['masked']}  skipped {s['superseded']}  "
+                     f"longest gap {s['longest_gap_s']:.2f} s")
+    for t in read.get("silent", []):
+        lines.append(f"  warning: {t} was silent for more than 1 s (masked while stale)")
+    return lines
+
+
 def main(args) -> int:
     """``jaxtrack track INPUT [--config FILE] [--robot NAME | --urdf PATH] [--no-robot] [--out OUT.mcap]
-    [--csv TRACKS.csv] [--json]``."""
+    [--csv TRACKS.csv] [--json]`` plus the reading flags of ``add_arguments``."""
     import json
 
     from ..config import load_config
@@ -181,8 +271,11 @@ def main(args) -> int:
     settings = load_config(args.config)
     source = None if getattr(args, "no_robot", False) else (args.urdf or args.robot or settings.robot)
     robot = load_robot(source) if source else None
+    kw = read_options_from_args(args, args.input, settings) if hasattr(args, "topics") else {}
+    if robot is None:
+        kw.setdefault("joint_topic", False)
     summary = track_recording(args.input, (settings.config, settings.params), robot, out=args.out, csv=args.csv,
-                              progress=not args.json)
+                              progress=not args.json, **kw)
     if args.json:
         print(json.dumps(summary, indent=2, default=str))
     else:

@@ -16,7 +16,7 @@ import numpy as np
 from .errors import TransformError
 from .ros2 import matrix_to_quat, quat_to_matrix, transform_matrix
 
-__all__ = ["TFBuffer"]
+__all__ = ["TFBuffer", "parse_extrinsics", "load_extrinsics", "static_tf_edge"]
 
 
 def _slerp(q0, q1, a):
@@ -141,3 +141,73 @@ class TFBuffer:
         """(4, 4) -> (translation (3,), quaternion xyzw (4,))."""
         m = np.asarray(matrix, np.float64)
         return m[:3, 3].copy(), matrix_to_quat(m[:3, :3])
+
+
+def parse_extrinsics(doc, where: str = "extrinsics") -> dict:
+    """{frame id or topic: (4, 4) camera-to-base} from a mapping whose entries are either
+    ``{translation: [x, y, z], rotation: [qx, qy, qz, qw]}`` or ``{matrix: 4x4 rows}``.
+
+    Raises:
+      TransformError naming ``where`` and the entry.
+    """
+    if not isinstance(doc, dict) or not doc:
+        raise TransformError(f"{where}: expected a mapping of camera frame id (or topic) -> pose, got {doc!r}")
+    out = {}
+    for key, v in doc.items():
+        at = f"{where}.{key}"
+        try:
+            if isinstance(v, dict) and "matrix" in v:
+                m = np.asarray(v["matrix"], np.float64)
+                if m.shape != (4, 4) or not np.allclose(m[3], [0, 0, 0, 1]):
+                    raise ValueError("matrix must be 4x4 with last row 0 0 0 1")
+            elif isinstance(v, dict) and set(v) >= {"translation", "rotation"}:
+                t = np.asarray(v["translation"], np.float64).reshape(3)
+                q = np.asarray(v["rotation"], np.float64).reshape(4)
+                if not np.linalg.norm(q) > 0:
+                    raise ValueError("rotation quaternion is zero")
+                m = transform_matrix(t, q)
+            else:
+                raise ValueError("give translation: [x, y, z] and rotation: [qx, qy, qz, qw], or matrix: (4x4)")
+            if not np.all(np.isfinite(m)):
+                raise ValueError("non-finite values")
+        except (ValueError, TypeError) as exc:
+            raise TransformError(f"{at}: {exc}") from exc
+        out[str(key)] = m
+    return out
+
+
+def load_extrinsics(path) -> tuple[dict, "str | None"]:
+    """Read an extrinsics YAML file: ``extrinsics:`` (see ``parse_extrinsics``) and an
+    optional ``base_frame:``. Returns (extrinsics, base_frame or None)."""
+    from pathlib import Path
+
+    import yaml
+
+    p = Path(path)
+    try:
+        doc = yaml.safe_load(p.read_text())
+    except OSError as exc:
+        raise TransformError(f"--extrinsics {p}: cannot read ({exc.strerror or exc})") from exc
+    except yaml.YAMLError as exc:
+        raise TransformError(f"--extrinsics {p}: not valid YAML ({str(exc).splitlines()[0]})") from exc
+    if not isinstance(doc, dict) or "extrinsics" not in doc:
+        raise TransformError(f"--extrinsics {p}: expected a mapping with an 'extrinsics:' entry "
+                             "(camera frame id -> translation/rotation or matrix)")
+    unknown = sorted(set(doc) - {"extrinsics", "base_frame"})
+    if unknown:
+        raise TransformError(f"--extrinsics {p}: unknown key(s) {unknown}; expected extrinsics, base_frame")
+    return parse_extrinsics(doc["extrinsics"], f"{p}: extrinsics"), doc.get("base_frame")
+
+
+def static_tf_edge(values) -> tuple:
+    """``--static-tf PARENT CHILD x y z qx qy qz qw`` -> (parent, child, (4, 4))."""
+    if len(values) != 9:
+        raise TransformError(f"--static-tf needs PARENT CHILD x y z qx qy qz qw (9 values), got {len(values)}")
+    parent, child, *nums = values
+    try:
+        v = np.array([float(x) for x in nums])
+    except ValueError as exc:
+        raise TransformError(f"--static-tf {parent} {child}: x y z qx qy qz qw must be numbers ({exc})") from exc
+    if not np.all(np.isfinite(v)) or not np.linalg.norm(v[3:]) > 0:
+        raise TransformError(f"--static-tf {parent} {child}: values must be finite and the quaternion non-zero")
+    return parent, child, transform_matrix(v[:3], v[3:])
