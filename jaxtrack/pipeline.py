@@ -262,7 +262,10 @@ class Tracker:
         anchor (``Output.stamp`` is on that base; ``timebase.anchor_ns`` is absolute)."""
         from .timebase import shift_state
 
+        from .frames import check_frame
+
         p = self.params if params is None else params
+        check_frame(frame, self.config)
         frame, shift = self.timebase.frame(frame)
         return self._step(p, shift_state(state, shift), _as_jnp_frame(frame), self.robot)
 
@@ -270,9 +273,11 @@ class Tracker:
         """A stacked recording (leading time axis) through ``lax.scan``; stamps as in
         ``step``. Where the time base re-anchors, the scan is split there and the pieces
         padded to one length (one compilation)."""
+        from .frames import check_frame
         from .timebase import restamp_stacked, shift_state
 
         p = self.params if params is None else params
+        check_frame(frames, self.config)
         t = np.shape(frames.stamp)[0]
         m = np.ones((t,), bool) if mask is None else np.asarray(mask, bool)
         rel, segs = self.timebase.plan(frames.stamp)
