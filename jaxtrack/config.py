@@ -49,7 +49,7 @@ def _find_config_dir() -> Path:
 
 CONFIG_DIR = _find_config_dir()
 
-_SECTIONS = ("config", "params", "robot", "base", "name", "description")
+_SECTIONS = ("config", "params", "robot", "base", "name", "description", "extrinsics")
 
 
 class ConfigError(ValueError):
@@ -64,6 +64,7 @@ class TrackerSettings:
     params: Params
     robot: str | None = None
     source: str | None = None
+    extrinsics: dict | None = None  # static camera poses for the reader (jaxtrack.io.tf.parse_extrinsics)
 
 
 def config_path(name_or_path: Union[str, os.PathLike]) -> Path:
@@ -217,7 +218,12 @@ def parse_config(data: dict, where: str = "", base_dir: Path | None = None) -> T
         raise ConfigError(f"{where}robot: expected a built-in robot name or a URDF path, got {robot!r}")
     if robot is not None and base_dir is not None and robot.endswith(".urdf") and not Path(robot).is_absolute():
         robot = str((base_dir / robot).resolve())
-    return TrackerSettings(config=config, params=params, robot=robot)
+    extrinsics = data.get("extrinsics")
+    if extrinsics is not None:
+        from .io.tf import parse_extrinsics
+
+        parse_extrinsics(extrinsics, f"{where}extrinsics")  # validated here, converted by the reader
+    return TrackerSettings(config=config, params=params, robot=robot, extrinsics=extrinsics)
 
 
 def load_config(name_or_path: Union[str, os.PathLike, None] = None) -> TrackerSettings:

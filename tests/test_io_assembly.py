@@ -6,13 +6,11 @@ import json
 
 import numpy as np
 import pytest
+from conftest import shared_path
 
 from jaxtrack import io as jio
-from jaxtrack.cameras import look_at
 from jaxtrack.io import ros2
 from jaxtrack.io.writer import McapOut
-
-from conftest import shared_path
 
 START_NS = 1_700_000_000_000_000_000
 INTR = [5.0, 5.0, 1.0, 0.5]
@@ -134,7 +132,7 @@ def test_assembly_matches_the_policy_oracle(tmp_path, name):
     ticks, rows = oracle(streams, it.master_slot, it.period_ns, age, int(o.tolerance * 1e9),
                          rate_start=start)
     assert [fi.stamp_ns for _, fi in frames] == ticks
-    for (fr, fi), row in zip(frames, rows):
+    for (fr, fi), row in zip(frames, rows, strict=True):
         for c, (s, reused) in enumerate(row):
             assert bool(fr.camera_valid[c]) == (s is not None)
             if s is None:
@@ -209,7 +207,7 @@ def test_db3_reads_like_the_mcap_and_tracks_identically(tmp_path):
     for path in (tmp_path / "bag", db3_file):
         b = list(jio.iter_frames(path, joint_topic=False))
         assert len(a) == len(b) > 20
-        for (fa, ia), (fb, ib) in zip(a, b):
+        for (fa, ia), (fb, ib) in zip(a, b, strict=True):
             assert ia.stamp_ns == ib.stamp_ns
             for k in ("depth", "camera_valid", "intrinsics", "extrinsics", "camera_stamp", "stamp"):
                 np.testing.assert_array_equal(getattr(fa, k), getattr(fb, k))
@@ -217,7 +215,7 @@ def test_db3_reads_like_the_mcap_and_tracks_identically(tmp_path):
     tr = Tracker(Config(num_cameras=4, image_height=H, image_width=W, max_clusters=4, max_tracks=4))
     _, oa = tr.run(tr.init(), ra.stacked())
     _, ob = tr.run(tr.init(), rb.stacked())
-    for x, y in zip(jax_leaves(oa), jax_leaves(ob)):
+    for x, y in zip(jax_leaves(oa), jax_leaves(ob), strict=True):
         np.testing.assert_array_equal(x, y)
 
 
@@ -291,6 +289,12 @@ def test_track_flags_static_tf_extrinsics_topics_start_duration(tmp_path, capsys
     assert main(["track", str(p), "--no-robot", "--base-frame", "world", "--static-tf", "world", "lidar",
                  "0", "0", "1", "0", "0", "0", "1", "--start", "0.15", "--duration", "0.3", "--csv", str(csv2)]) == 0
     assert csv2.read_text() == csv.read_text()
+    cfg = tmp_path / "cfg.yaml"  # the same poses in the tracker config
+    cfg.write_text("base: default\nextrinsics:\n  lidar: {translation: [0, 0, 1], rotation: [0, 0, 0, 1]}\n")
+    csv3 = tmp_path / "c.csv"
+    assert main(["track", str(p), "--config", str(cfg), "--no-robot", "--base-frame", "world", "--start", "0.15",
+                 "--duration", "0.3", "--csv", str(csv3)]) == 0
+    assert csv3.read_text() == csv.read_text()
     assert main(["track", str(p), "--no-robot", "--topics", "/nope"]) == 2
     assert "--topics" in capsys.readouterr().err
     bad = tmp_path / "bad.yaml"

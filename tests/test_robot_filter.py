@@ -169,3 +169,32 @@ def test_builtin_encloses_real_collision_meshes(builtin, real):
     print(f"  total: mesh {total_mesh * 1e6:.0f} cm3, primitives {total_prim * 1e6:.0f} cm3 "
           f"(+{100 * (total_prim / total_mesh - 1):.1f}%)")
     assert total_prim / total_mesh < 1.25
+
+
+def test_per_camera_posing_equals_each_block_filtered_at_its_own_joints(builtin):
+    """``self_filter_per_camera``: camera c's pixel block against the robot at camera_joints[c],
+    the cloud tail at the frame's joints; oracle: ``self_filter`` per block. Under jit and vmap."""
+    from jaxtrack.robot.filter import self_filter_per_camera
+
+    pts, _ = _points(builtin, n=3 * 512 + 256)
+    valid = jnp.ones(pts.shape[0], bool)
+    qs = jnp.asarray(np.stack([Q, Q + 0.3, Q - 0.2]), jnp.float32)
+    q_frame = jnp.asarray(Q + 0.1, jnp.float32)
+    fn = jax.jit(lambda cq, q, p, v, m: self_filter_per_camera(builtin, cq, q, p, v, m, 1.0, num_depth_points=1536))
+    keep, sdf = fn(qs, q_frame, pts, valid, 0.02)
+    want_k, want_s = [], []
+    for c in range(3):
+        k, s = self_filter(builtin, forward_kinematics(builtin, qs[c]), pts[c * 512:(c + 1) * 512],
+                           valid[c * 512:(c + 1) * 512], 0.02, 1.0)
+        want_k.append(k)
+        want_s.append(s)
+    k, s = self_filter(builtin, forward_kinematics(builtin, q_frame), pts[1536:], valid[1536:], 0.02, 1.0)
+    np.testing.assert_array_equal(keep, np.concatenate(want_k + [k]))
+    np.testing.assert_allclose(sdf, np.concatenate(want_s + [s]), atol=EXACT_TOL)
+    # posing at other joints removes other points (the test can fail)
+    assert np.any(np.asarray(keep[:512]) != np.asarray(self_filter(builtin, forward_kinematics(builtin, q_frame),
+                                                                     pts[:512], valid[:512], 0.02, 1.0)[0]))
+    margins = jnp.asarray([0.0, 0.05])
+    keeps, _ = jax.vmap(fn, (None, None, None, None, 0))(qs, q_frame, pts, valid, margins)
+    for m, kk in zip(margins, keeps):
+        np.testing.assert_array_equal(kk, np.asarray(fn(qs, q_frame, pts, valid, m)[0]))

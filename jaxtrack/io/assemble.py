@@ -35,12 +35,12 @@ from typing import Any, Iterator, Mapping, Optional
 
 import numpy as np
 
+from ..types import Frame
 from . import ros2
 from .errors import JaxtrackIOError, JointMappingError, MessageDecodeError, TopicError
 from .policy import SourceStats, nominal_period_ns
 from .reader import Source, open_source
 from .tf import TFBuffer
-from ..types import Frame
 
 __all__ = ["ReadOptions", "FrameInfo", "ReadStats", "FrameIterator", "iter_frames", "read_recording",
            "TRUTH_TOPIC", "TRUTH_SCHEMA_NAME", "RECORDING_METADATA"]

@@ -8,9 +8,9 @@ from typing import Optional, Sequence
 
 import numpy as np
 
+from ..types import GroundTruth, Recording
 from .assemble import ReadOptions, iter_frames
 from .errors import MessageDecodeError, TopicError
-from ..types import GroundTruth, Recording
 
 __all__ = ["read_recording"]
 

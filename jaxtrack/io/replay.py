@@ -13,7 +13,6 @@ import contextlib
 import csv as _csv
 import time
 from pathlib import Path
-from typing import Optional
 
 import numpy as np
 

@@ -14,11 +14,11 @@ from typing import Optional
 
 import numpy as np
 
+from ..types import Frame
 from . import ros2
 from .assemble import _DEFAULT_INTRINSICS, _MAX_JUMP_NS, _SILENT_S, FrameInfo, _warn
 from .errors import MessageDecodeError, TopicError
 from .policy import Held, MasterClock, select
-from ..types import Frame
 
 __all__ = ["TickAssembler"]
 
