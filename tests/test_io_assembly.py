@@ -258,10 +258,12 @@ def test_info_lists_topics_tree_and_the_flags_that_fix_what_is_missing(tmp_path,
     text = capsys.readouterr().out
     assert "/points" in text and "sensor_msgs/msg/PointCloud2" in text and "--base-frame" in text
     assert "--no-robot" in text and "--extrinsics FILE or --static-tf" in text
+    assert "frame assembly (6 frames)" in text and "used 6" in text  # per-camera read stats
     assert main(["info", str(p), "--json"]) == 0
     d = json.loads(capsys.readouterr().out)
     assert d["clouds"][0]["topic"] == "/points" and d["clouds"][0]["nominal_rate_hz"] == pytest.approx(10.0)
     assert d["joint_topic"] is None and d["topics"][0]["count"] == 6
+    assert d["read"]["sources"][0]["used"] == 6 and d["read"]["sources"][0]["rate_hz"] == pytest.approx(10.0)
     q = tmp_path / "t.mcap"
     _cloud_bag(q, with_tf=True)
     d = jio.info.recording_info(q)

@@ -78,6 +78,22 @@ def _sensor(src, topic, kind) -> dict:
     return d
 
 
+def assembly_stats(path, cameras, clouds, progress: bool = False) -> dict:
+    """Read statistics of a full pass of the frame assembly over the topics ``cameras`` and
+    ``clouds`` (no tracking; sensor poses do not change them, so all are the identity)."""
+    import numpy as np
+
+    from .assemble import iter_frames
+
+    eye = {t: np.eye(4) for t in list(cameras) + list(clouds)}
+    it = iter_frames(path, None, joint_topic=False, base_frame="base", extrinsics=eye, tf_topics=(),
+                     camera_topics=tuple(cameras), cloud_topics=tuple(clouds), progress=progress)
+    for _ in it:
+        pass
+    it.close()
+    return it.stats.as_dict()
+
+
 def recording_info(path, base_frame: Optional[str] = None) -> dict:
     """A dict describing ``path`` (see the module docstring); ``format_info`` prints it."""
     src = open_source(path)
@@ -159,6 +175,10 @@ def format_info(d: dict) -> str:
     out.append(f"  joints  {d['joint_topic'] or '(none)'}  {d['joint_names']}")
     if d["master"]:
         out.append(f"  master clock: {d['master']['topic']} ({_hz(d['master']['rate_hz'])})")
+    if d.get("read"):
+        from .replay import format_sources
+
+        out += ["", f"frame assembly ({d['read']['frames']} frames):"] + format_sources(d["read"])
     out += ["", "missing:" if d["missing"] else "missing: nothing"]
     out += [f"  {m['what']}  ->  {m['fix']}" for m in d["missing"]]
     return "\n".join(out)
@@ -169,9 +189,13 @@ def _hz(r) -> str:
 
 
 def main(args) -> int:
-    """``jaxtrack info INPUT [--base-frame FRAME] [--json]``."""
+    """``jaxtrack info INPUT [--base-frame FRAME] [--json]``: the recording's description and
+    the per-camera statistics of one pass of the frame assembly."""
     import json
 
     d = recording_info(args.input, getattr(args, "base_frame", None))
+    if d["cameras"] or d["clouds"]:
+        d["read"] = assembly_stats(args.input, [c["topic"] for c in d["cameras"]], [c["topic"] for c in d["clouds"]],
+                                   progress=not args.json)
     print(json.dumps(d, indent=2) if args.json else format_info(d))
     return 0
