@@ -148,7 +148,7 @@ class ReadStats:
     messages: int = 0
     camera_missing: list = field(default_factory=list)  # per depth camera: ticks masked
     non_monotonic: dict = field(default_factory=dict)  # topic -> stamps going backwards
-    late_dropped: int = 0  # sensor messages that arrived after their tick was emitted
+    late: int = 0  # sensor messages that arrived after a tick they belonged to was emitted (still used if fresh)
     duplicates: int = 0  # second message of a source with the same stamp
     pixels_dropped: int = 0
     points_dropped: int = 0
@@ -338,7 +338,7 @@ class FrameIterator:
                 sum(next((m for m in ms if m.height * m.width), ms[0]).height *
                     next((m for m in ms if m.height * m.width), ms[0]).width for ms in clouds)
         self.max_points = int(max_points) if self.cloud_topics else 0
-        if self.max_points * 3 > o.max_pixels * 4:
+        if self.max_points > o.max_pixels:
             raise JaxtrackIOError(f"{src.path}: a point capacity of {self.max_points} exceeds the limit "
                                   f"(max_pixels={o.max_pixels})")
 

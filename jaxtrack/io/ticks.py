@@ -22,6 +22,8 @@ from .policy import Held, MasterClock, select
 
 __all__ = ["TickAssembler"]
 
+_MAX_HELD = 64  # messages held per camera while they wait for a tick
+
 
 def _intrinsics_for(infos: dict, frame: str, stamp: int):
     d = infos.get(frame)
@@ -114,7 +116,7 @@ class TickAssembler:
                                               f"({stamp} after {prev} ns); counted in stats.non_monotonic")
         self.last_stamp[topic] = stamp if prev is None else max(prev, stamp)
         if self.last_emitted is not None and stamp <= self.last_emitted + self.lead:
-            self.st.late_dropped += 1
+            self.st.late += 1
         gap = self.st.sources[slot].received(stamp)
         if gap > _SILENT_S:
             self._silent(topic, gap, stamp - int(gap * 1e9))
@@ -135,6 +137,8 @@ class TickAssembler:
             buf.append(item)
         else:
             buf.insert(bisect.bisect([h.stamp for h in buf], item.stamp), item)
+        while len(buf) > _MAX_HELD:  # no tick yet (the master has not started): bounded memory
+            self.st.sources[slot].superseded += int(not buf.popleft().used)
         self._ticks(self.clock.on_message(slot, item.stamp) + self.clock.advance(self.watermark))
 
     def _too_big(self, h: int, w: int) -> Optional[str]:
