@@ -175,22 +175,7 @@ class _no_warning:
 # --------------------------------------------------------------------------------------
 
 
-def mcap_to_db3(src, dst):
-    """Every message of an MCAP into a rosbag2 sqlite3 bag (rosbags' writer), same log times."""
-    from rosbags.rosbag2 import StoragePlugin, Writer
-    from rosbags.typesys import Stores, get_typestore
-
-    ts = get_typestore(Stores.ROS2_HUMBLE)
-    s = jio.McapSource(src)
-    with Writer(dst, version=8, storage_plugin=StoragePlugin.SQLITE3) as w:
-        conns = {}
-        for info, log, data in s.iter_messages():
-            if info.encoding != "cdr":
-                continue
-            c = conns.get(info.topic)
-            if c is None:
-                c = conns[info.topic] = w.add_connection(info.topic, info.type, typestore=ts)
-            w.write(c, log, bytes(data))
+from jaxtrack.io.db3 import mcap_to_db3  # noqa: E402
 
 
 def test_db3_reads_like_the_mcap_and_tracks_identically(tmp_path):

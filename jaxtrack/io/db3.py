@@ -17,7 +17,7 @@ from typing import Iterator, Union
 from .errors import McapFormatError
 from .reader import Source, TopicInfo
 
-__all__ = ["Db3Source"]
+__all__ = ["Db3Source", "mcap_to_db3"]
 
 
 def _rosbags_error(path, exc) -> McapFormatError:
@@ -81,3 +81,28 @@ class Db3Source(Source):
             self._reader.close()
         except Exception:  # noqa: BLE001 - closing twice
             pass
+
+
+def mcap_to_db3(src, dst) -> int:
+    """Copy every CDR message of an MCAP (file or bag directory) into a new rosbag2 sqlite3
+    bag directory ``dst`` (rosbags' writer, ROS 2 Humble message definitions), same log
+    times and payloads. Returns the number of messages written."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    from .reader import McapSource
+
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    s = McapSource(src)
+    n = 0
+    with Writer(dst, version=8, storage_plugin=StoragePlugin.SQLITE3) as w:
+        conns = {}
+        for info, log, data in s.iter_messages():
+            if info.encoding != "cdr":
+                continue
+            c = conns.get(info.topic)
+            if c is None:
+                c = conns[info.topic] = w.add_connection(info.topic, info.type, typestore=ts)
+            w.write(c, log, bytes(data))
+            n += 1
+    return n

@@ -5,8 +5,9 @@ cameras (a tilted floor plane and a sphere orbiting through the view, plus senso
 and 3 % dropped pixels), joint states at the camera rate, static TF. Not a simulator
 (that is ``jaxtrack.sim``): the content only has to look like depth data to the codecs.
 
-``python -m jaxtrack.io.synthetic bench`` prints reading throughput (frames/s) and the peak
-memory of reading a 1-min against a 10-min recording (each in a fresh subprocess).
+``python -m jaxtrack.io.synthetic bench [--db3]`` prints reading throughput (frames/s) and the
+peak memory of reading a 1-min against a 10-min recording (each in a fresh subprocess),
+with ``--db3`` also of the same content as a rosbag2 sqlite3 bag.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import argparse
 import json
 import os
 import resource
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -86,7 +88,7 @@ has a core of its own) and this process's peak RSS."""
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
 
 
-def _subprocess_measure(path) -> dict:
+def _subprocess_measure(path) -> dict:  # a fresh process: peak RSS of the read alone
     code = ("import json,sys; from jaxtrack.io.synthetic import measure_read; "
             f"print(json.dumps(measure_read({str(path)!r})))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
@@ -99,6 +101,7 @@ def main(argv=None):
     ap.add_argument("what", choices=["bench"])
     ap.add_argument("--seconds", type=float, nargs="*", default=[60.0, 600.0])
     ap.add_argument("--dir", default=None)
+    ap.add_argument("--db3", action="store_true", help="also read the same content as a sqlite3 (.db3) bag")
     a = ap.parse_args(argv)
     with tempfile.TemporaryDirectory(dir=a.dir) as d:
         for s in a.seconds:
@@ -112,6 +115,16 @@ def main(argv=None):
                               "cpu_ms_per_frame": round(r["cpu_ms_per_frame"], 3),
                               "main_thread_ms_per_frame": round(r["main_thread_ms_per_frame"], 3),
                               "read_peak_rss_mb": round(r["peak_rss_mb"], 1)}), flush=True)
+            if a.db3:  # the same content as a rosbag2 sqlite3 bag
+                from .db3 import mcap_to_db3
+
+                bag = os.path.join(d, f"syn_{int(s)}s_db3")
+                mcap_to_db3(p, bag)
+                r = _subprocess_measure(bag)
+                print(json.dumps({"recording_s": s, "storage": "sqlite3", "frames": r["frames"],
+                                  "read_frames_per_s": round(r["frames_per_s"]),
+                                  "read_peak_rss_mb": round(r["peak_rss_mb"], 1)}), flush=True)
+                shutil.rmtree(bag)
             os.remove(p)
 
 
