@@ -259,7 +259,9 @@ class Tracker:
 
         ``frame.stamp`` may be absolute (ROS epoch float64 seconds or int64 nanoseconds) or
         relative seconds: the host's ``timebase`` turns it into float32 seconds since its
-        anchor (``Output.stamp`` is on that base; ``timebase.anchor_ns`` is absolute)."""
+        anchor (``Output.stamp`` is on that base; ``timebase.anchor_ns`` is absolute). A
+        stamp that is not a time (NaN, inf) leaves the state unchanged (the output is the
+        frame perceived at the last good stamp) and is counted in ``timebase.rejected``."""
         from .timebase import shift_state
 
         from .frames import check_frame
@@ -267,6 +269,8 @@ class Tracker:
         p = self.params if params is None else params
         check_frame(frame, self.config)
         frame, shift = self.timebase.frame(frame)
+        if shift is None:  # a stamp that is not a time: perceived for the output, the state is kept
+            return state, self._step(p, state, _as_jnp_frame(frame), self.robot)[1]
         return self._step(p, shift_state(state, shift), _as_jnp_frame(frame), self.robot)
 
     def run(self, state: TrackerState, frames: Frame, params: Params | None = None, mask=None):

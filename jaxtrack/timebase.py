@@ -66,9 +66,12 @@ class TimeBase:
 
     def __init__(self):
         self.anchor_ns: Optional[int] = None
+        self.last_rel = np.float32(0.0)  # the last accepted frame's relative stamp
+        self.rejected = 0  # frames whose stamp was not a time (NaN, inf, beyond +-292 years)
 
     def reset(self) -> None:
         self.anchor_ns = None
+        self.last_rel = np.float32(0.0)
 
     def relative(self, ns: int) -> tuple[np.float32, int]:
         """(float32 seconds since the anchor, whole seconds the anchor moved by) for ``ns``."""
@@ -97,11 +100,20 @@ class TimeBase:
         return rel, [tuple(s) for s in segs]
 
     def frame(self, frame):
-        """(frame with float32 stamps relative to the anchor, anchor shift in s)."""
+        """(frame with float32 stamps relative to the anchor, anchor shift in s), or
+        (frame at the last accepted stamp, None) when its stamp is not a time (counted)."""
         ns = stamp_ns(frame.stamp)
         if ns is None:
-            raise ValueError(f"frame.stamp must be a finite time (float seconds or int nanoseconds), got {frame.stamp!r}")
+            self.rejected += 1
+            import warnings
+
+            warnings.warn(f"frame.stamp {frame.stamp!r} is not a time (float seconds or int nanoseconds): the frame "
+                          "does not advance the tracker state; counted in tracker.timebase.rejected",
+                          RuntimeWarning, stacklevel=3)
+            return dataclasses.replace(frame, stamp=self.last_rel, camera_stamp=None if frame.camera_stamp is None
+                                       else np.full(np.shape(frame.camera_stamp), self.last_rel, np.float32)), None
         rel, shift = self.relative(ns)
+        self.last_rel = rel
         return _restamp(frame, rel, ns), shift
 
 

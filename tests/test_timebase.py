@@ -110,3 +110,19 @@ def test_from_depth_pads_and_tracker_names_the_key():
         cloud.step(cloud.init(), Frame.from_points(np.zeros((3, 3)), capacity=4))
     with pytest.raises(ValueError, match="num_cameras = 0"):
         cloud.step(cloud.init(), dataclasses.replace(Frame.from_points(np.zeros((3, 3)), capacity=3), depth=f.depth))
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, 1e30])
+def test_a_stamp_that_is_not_a_time_keeps_the_state_and_is_counted(tracker, bad):
+    frames = _blob_frames(np.arange(6) * 0.2)
+    state = tracker.init()
+    for f in frames[:5]:
+        state, _ = tracker.step(state, f)
+    before = tracker.timebase.rejected
+    with pytest.warns(RuntimeWarning, match="not a time"):
+        kept, out = tracker.step(state, dataclasses.replace(frames[5], stamp=np.float64(bad)))
+    for a, b in zip(jax.tree_util.tree_leaves(kept), jax.tree_util.tree_leaves(state), strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert tracker.timebase.rejected == before + 1 and np.isfinite(np.asarray(out.tracks.position)).all()
+    state, out = tracker.step(kept, frames[5])  # the next good frame goes on
+    assert np.isfinite(np.asarray(state.x)).all() and float(out.stamp) == pytest.approx(1.0)
