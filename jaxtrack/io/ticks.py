@@ -318,6 +318,11 @@ class TickAssembler:
             chosen.append(None if item is None or item.data is None else (item, reused))
         return chosen
 
+    def _truth_at(self, t: int):
+        """The ground-truth record stamped nearest to ``t`` within ``tolerance`` (None)."""
+        near = [s for s in self.truth if abs(s - t) <= self.lead]
+        return self.truth.pop(min(near, key=lambda s: abs(s - t))) if near else None
+
     def _interp(self, stamp: int):
         """Joints at ``stamp`` (float32) and whether they were held; (None, True) without any."""
         js = self.joints
@@ -339,7 +344,7 @@ class TickAssembler:
         counted = t >= self.start_at
         chosen = self._take(t, picks, counted)
         self.last_emitted = t if self.last_emitted is None else max(self.last_emitted, t)
-        for old in [s for s in self.truth if s < t]:
+        for old in [s for s in self.truth if s < t - self.lead]:
             del self.truth[old]
         if not counted:
             return None
@@ -429,7 +434,7 @@ class TickAssembler:
         pix = cams[6] if c else 0
         pts = clouds[3] if clouds else 0
         info = FrameInfo(idx, t, cams[3] if c else np.zeros(0, np.int64), cams[1].copy() if c else np.zeros(0, bool),
-                         clouds[2] if clouds else np.zeros(0, np.int64), pix, pts, held, self.truth.pop(t, None),
+                         clouds[2] if clouds else np.zeros(0, np.int64), pix, pts, held, self._truth_at(t),
                          cams[2] if c else np.zeros(0, bool))
         st.frames += 1
         st.joints_held += int(held)
