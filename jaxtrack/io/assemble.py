@@ -69,7 +69,8 @@ class ReadOptions:
     Assembly policy (``jaxtrack.io.policy``):
       master: camera index or topic whose stamps are the ticks; None = the fastest camera.
       rate: a fixed master rate in Hz instead (from the first sensor stamp).
-      max_age: seconds a camera's newest message may be old at a tick; None = one period.
+      max_age: seconds a camera's newest message may be old at a tick; None = one master
+        period plus ``tolerance`` (a half-rate camera is then reused, not masked by jitter).
       tolerance: seconds after a tick that a message still belongs to it (0.005).
       max_delay: seconds a tick waits for late sensors before it is emitted (0.1).
       camera_joints: also interpolate the joints at each camera's capture stamp
@@ -393,8 +394,9 @@ class FrameIterator:
         else:
             names = self.camera_topics + self.cloud_topics
             if o.master is None:
-                known = [(p, i) for i, p in enumerate(periods) if p is not None]
-                m = min(known)[1] if known else 0
+                known = [p for p in periods if p is not None]
+                # the fastest camera; cameras within 1 % of it are ties, the first one wins
+                m = next(i for i, p in enumerate(periods) if p is not None and p <= min(known) * 1.01) if known else 0
             elif isinstance(o.master, (int, np.integer)) and not isinstance(o.master, bool):
                 m = int(o.master)
                 if not 0 <= m < n:
@@ -404,7 +406,8 @@ class FrameIterator:
             else:
                 raise JaxtrackIOError(f"master={o.master!r} is not one of the sensor topics {names}")
             self.master_slot, self.period_ns = m, periods[m] or 10**9
-        age = self.period_ns if o.max_age is None else int(round(o.max_age * 1e9))
+        lead = int(round(o.tolerance * 1e9))
+        age = self.period_ns + lead if o.max_age is None else int(round(o.max_age * 1e9))
         if age < 0:
             raise JaxtrackIOError(f"max_age={o.max_age!r} must be >= 0 seconds")
         self.max_age_ns = age

@@ -1,4 +1,10 @@
-"""Self-filter posing per camera vs once per frame, measured: ``python -m jaxtrack.io.async_bench``.
+"""Unsynchronised rigs, measured: ``python -m jaxtrack.io.async_bench [rig [SCENARIO]]``.
+
+``rig``: a simulated scene written as an MCAP where camera 1 is half a period out of phase,
+camera 2 at half rate and camera 3 silent for a second, read with the master-clock policy,
+tracked and scored against the same scene from four synchronised cameras (``rig()``).
+
+Without arguments: self-filter posing per camera vs once per frame (``main()``).
 
 Simulates the ``near_robot`` scenario's rig at 90 Hz with the arm driven fast (tip at about
 2 m/s median), then builds 45 Hz frames where cameras 2 and 3 expose 11.1 ms (half a period)
@@ -9,6 +15,7 @@ camera's capture time (``Frame.camera_joints``). Prints JSON: points removed as 
 ids. (Step time is ``jaxtrack bench``'s business, not this measurement's.)
 """
 
+import dataclasses
 import json
 
 import jax
@@ -73,5 +80,69 @@ def main() -> None:
     print(json.dumps(res, indent=1))
 
 
+
+
+def _write_rig(path, rec, deliver):
+    """``rec`` (a 90 Hz simulation) as a recording where camera c publishes frame t only where
+    ``deliver[t, c]``, each image stamped at its own capture time; joints at 90 Hz."""
+    from .writer import RecordingWriter, _truth_frame
+
+    with RecordingWriter(path, intrinsics=rec.intrinsics, extrinsics=rec.extrinsics, camera_frames=rec.camera_frames,
+                         joint_names=rec.joint_names, base_frame=rec.base_frame, start_ns=rec.start_ns) as w:
+        for t in range(len(rec)):
+            w.write_frame(rec.stamps[t], rec.joints[t], depth=rec.depth[t], camera_valid=deliver[t],
+                          truth=_truth_frame(rec.truth, t))
+
+
+def rig(scenario: str = "crossing", seconds: float = 6.0) -> dict:
+    """End to end through MCAP: a rig with camera 1 half a period out of phase, camera 2 at
+    half rate, camera 3 silent for a second, against the same scene with all four cameras
+    synchronised; read (master clock), tracked, scored with ``metrics.evaluate``."""
+    import tempfile
+    from pathlib import Path
+
+    from .. import metrics
+    from ..sim import load_scenario
+    from .assemble import read_recording
+
+    robot = load_robot("robolink_rl_dp5")
+    with tempfile.TemporaryDirectory() as d:
+        doc = yaml.safe_load(Path(load_scenario(scenario).source).read_text())
+        doc.update(fps=90.0, duration=seconds)
+        (Path(d) / "s.yaml").write_text(yaml.safe_dump(doc))
+        rec = sim.simulate(str(Path(d) / "s.yaml"), robot=robot, progress=False)
+        t = np.arange(len(rec))
+        sync = np.repeat((t % 2 == 0)[:, None], 4, 1)
+        unsync = np.stack([t % 2 == 0, t % 2 == 1, t % 4 == 0,
+                           (t % 2 == 0) & ~((rec.stamps >= 2.0) & (rec.stamps < 3.0))], 1)
+        res = {"scenario": scenario, "seconds": seconds}
+        tr = Tracker.from_config("default", robot=robot)
+        for name, deliver, kw in (("synchronised", sync, {}), ("unsynchronised", unsync, {}),
+                                  ("unsynchronised_camera_joints", unsync, {"camera_joints": True})):
+            p = Path(d) / f"{name}.mcap"
+            if not p.exists():
+                _write_rig(p, rec, deliver)
+            r = read_recording(p, robot, **kw)
+            frames = r.stacked()
+            if kw:
+                cj = np.stack([np.stack([np.interp(r.meta["camera_stamps"][:, c], rec.stamps, rec.joints[:, j])
+                                         for j in range(rec.joints.shape[1])], -1) for c in range(4)], 1)
+                frames = dataclasses.replace(frames, camera_joints=np.where(np.isnan(cj), r.joints[:, None], cj)
+                                             .astype(np.float32))
+            _, out = tr.run(tr.init(), frames)
+            ev = metrics.evaluate(r.truth, jax.device_get(out.tracks), r.stamps)
+            st = r.meta["read_stats"]
+            res[name] = {"frames": len(r), "idf1": ev["idf1"], "mota": ev["mota"], "id_switches": ev["num_switches"],
+                         "on_robot": int(np.sum(np.asarray(out.counts.on_robot))),
+                         "cameras": [{k: s[k] for k in ("used", "reused", "masked")} for s in st["sources"]],
+                         "silent": st["silent"]}
+    return res
+
+
 if __name__ == "__main__":
-    main()
+    import sys
+
+    if sys.argv[1:2] == ["rig"]:
+        print(json.dumps(rig(*sys.argv[2:3]), indent=1, default=float))
+    else:
+        main()

@@ -11,9 +11,9 @@ a capture stamp in ``[T - max_age, T + lead]``:
   when it is silent for more than 1.5 periods ticks go on at its nominal period (the
   master then counts as masked). ``master=`` names another camera (index or topic);
   ``rate=`` (Hz) runs a fixed clock from the first sensor stamp instead.
-* ``max_age`` (default one master period): a camera whose newest message is older than
-  this at a tick is **stale** and masked for that tick (``camera_valid`` False, counted
-  ``masked``).
+* ``max_age`` (default one master period plus ``lead``): a camera whose newest message is
+  older than this at a tick is **stale** and masked for that tick (``camera_valid`` False,
+  counted ``masked``); a camera at half the master's rate is reused once, not masked.
 * ``lead`` (``tolerance``, default 5 ms): a message stamped up to ``lead`` after the tick
   still belongs to it (cameras triggered with the master jitter around it).
 * a message chosen for the first time is **fresh** (counted ``used``); chosen again at a

@@ -187,7 +187,7 @@ def add_arguments(t) -> None:
                    "(default: the fastest camera)")
     t.add_argument("--rate", type=float, default=None, help="a fixed frame rate (Hz) instead of a master camera")
     t.add_argument("--max-age", type=float, default=None, help="seconds a camera's newest image may be old at a "
-                   "tick before it is masked (default: one master period)")
+                   "tick before it is masked (default: one master period + 5 ms)")
     t.add_argument("--camera-joints", action="store_true",
                    help="pose the robot at each camera's own capture time for the self-filter")
 
