@@ -24,6 +24,7 @@ from .errors import (  # noqa: F401
 from .reader import McapSource, Source, TopicInfo, open_source, recover_mcap  # noqa: F401
 from .assemble import FrameInfo, FrameIterator, ReadOptions, ReadStats, iter_frames, read_recording  # noqa: F401
 from .policy import SourceStats  # noqa: F401
+from .db3 import Db3Source, mcap_to_db3  # noqa: F401
 from .writer import (  # noqa: F401
     RecordingWriter,
     TrackWriter,

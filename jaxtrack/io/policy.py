@@ -105,7 +105,10 @@ class SourceStats:
     def as_dict(self) -> dict:
         keys = ("topic", "messages", "used", "reused", "masked", "superseded", "corrupt", "longest_gap_s",
                 "rate_hz", "phase_ms")
-        return {k: getattr(self, k) for k in keys}
+        out = {k: getattr(self, k) for k in keys}
+        for k in ("rate_hz", "phase_ms"):  # JSON has no NaN: unknown is None
+            out[k] = None if not np.isfinite(out[k]) else float(out[k])
+        return out
 
 
 def nominal_period_ns(stamps) -> Optional[int]:

@@ -250,9 +250,13 @@ def format_sources(read: dict) -> list:
     if m:
         lines.append(f"  frame ticks   {m['master']} every {m['period_ms']:.1f} ms; cameras older than "
                      f"{m['max_age_ms']:.1f} ms masked")
+
+    def num(v, fmt):
+        return format(v, fmt) if v is not None else "?"
+
     for s in read.get("sources", []):
-        lines.append(f"  {s['topic']:<28} {s['rate_hz']:6.2f} Hz  phase {s['phase_ms']:+6.1f} ms  used {s['used']}  "
-                     f"reused {s['reused']}  masked {s['masked']}  skipped {s['superseded']}  "
+        lines.append(f"  {s['topic']:<28} {num(s['rate_hz'], '6.2f')} Hz  phase {num(s['phase_ms'], '+6.1f')} ms  "
+                     f"used {s['used']}  reused {s['reused']}  masked {s['masked']}  skipped {s['superseded']}  "
                      f"longest gap {s['longest_gap_s']:.2f} s")
     for t in read.get("silent", []):
         lines.append(f"  warning: {t} was silent for more than 1 s (masked while stale)")
