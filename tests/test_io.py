@@ -254,7 +254,8 @@ def test_recording_round_trip(tmp_path, encoding, tol):
     rec = _recording(points=True)
     info = jio.write_recording(tmp_path / "r.mcap", rec, depth_encoding=encoding)
     assert info["frames"] == len(rec) and not (tmp_path / "r.mcap.tmp").exists()
-    back = jio.read_recording(tmp_path / "r.mcap")
+    # max_age below one period: a missing image is masked, not replaced by the camera's previous one
+    back = jio.read_recording(tmp_path / "r.mcap", max_age=0.01)
     assert len(back) == len(rec) and back.start_ns == rec.start_ns
     np.testing.assert_allclose(back.stamps, rec.stamps, atol=1e-9)
     assert back.joint_names == rec.joint_names and back.camera_frames == rec.camera_frames
