@@ -2,7 +2,8 @@
 
 float32 seconds lose resolution as they grow (0.43 ms spacing at one hour, 7.8 ms at one
 day, 62 ms at a week), so the compiled step never sees absolute time. The host keeps an
-int64-nanosecond **anchor**; each frame's stamp (ROS epoch float64 seconds, int64
+int64-nanosecond **anchor** (the first stamp rounded down to a multiple of 32 s, so
+relative stamps pass unchanged); each frame's stamp (ROS epoch float64 seconds, int64
 nanoseconds, or the reader's relative float32 seconds) becomes float32 seconds since the
 anchor, computed in integers. When that offset reaches ``REANCHOR_S`` (64 s), the anchor
 moves forward by a whole multiple of ``STEP_S`` (32 s) and the state's stamps move back by
@@ -75,8 +76,8 @@ class TimeBase:
 
     def relative(self, ns: int) -> tuple[np.float32, int]:
         """(float32 seconds since the anchor, whole seconds the anchor moved by) for ``ns``."""
-        if self.anchor_ns is None:
-            self.anchor_ns = int(ns)
+        if self.anchor_ns is None:  # a whole multiple of STEP_S: relative stamps below 32 s pass unchanged
+            self.anchor_ns = (int(ns) // (STEP_S * 10**9)) * STEP_S * 10**9
         off = int(ns) - self.anchor_ns
         shift = 0
         if off >= REANCHOR_S * 10**9 or off < -REANCHOR_S * 10**9:
