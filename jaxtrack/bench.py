@@ -230,7 +230,7 @@ def _tail(rec: Recording, start: int) -> Recording:
 
 
 def run_bench(n_frames: int = 200, quick: bool = False, scaling: bool = True, reference: bool = True,
-              progress: bool = True) -> dict:
+              progress: bool = True, live: bool = False) -> dict:
     if quick:
         n_frames = min(n_frames, 60)
     s = load_config("default")
@@ -259,6 +259,11 @@ def run_bench(n_frames: int = 200, quick: bool = False, scaling: bool = True, re
     if scaling:
         log("bench: scaling table ...")
         report["scaling"] = _scaling(config, params, robot, cases["paper"], quick)
+    if live:
+        from .live import bench_live
+
+        log("bench: live view overhead ...")
+        report["live"] = bench_live(cases["paper"], config, params, robot, n_frames)
     report["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     return report
 
@@ -290,12 +295,17 @@ def _print_table(r: dict) -> None:
         print("scaling: track slots -> median ms")
         for row in r["scaling"]["tracks"]:
             print(f"  {row['tracks']:>8}  {row['median_ms']:7.2f}")
+    if "live" in r:
+        lv = r["live"]
+        print(f"\nlive view (paper, {lv['frames']} frames, loop = step + host copy + records [+ publish]):")
+        print(f"  plain {lv['plain_ms']:.2f} ms   no client {lv['no_client_ms']:.2f} ms (+{lv['overhead_no_client_ms']:.2f})"
+              f"   client {lv['client_ms']:.2f} ms (+{lv['overhead_client_ms']:.2f})   worker {lv['worker_send_ms'] or 0:.2f} ms/sent frame")
     print(f"\npeak RSS {r['peak_rss_mb']:.0f} MB")
 
 
 def main(args) -> int:
     r = run_bench(n_frames=args.frames, quick=args.quick, scaling=not args.no_scaling,
-                  reference=not args.no_reference, progress=not args.json)
+                  reference=not args.no_reference, progress=not args.json, live=getattr(args, "live", False))
     if args.json:
         print(json.dumps(r, indent=2))
     else:

@@ -38,8 +38,17 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--robot", default=None, help="built-in robot name (default: the config's robot)")
     g.add_argument("--urdf", default=None, help="URDF path of the robot")
     t.add_argument("--no-robot", action="store_true", help="no self-filter (no robot in view)")
-    t.add_argument("--out", default=None, help="output MCAP with tracks and a Foxglove SceneUpdate topic")
+    t.add_argument("--out", default=None, help="output MCAP: tracks and markers (see --format)")
+    t.add_argument("--format", choices=("ros2", "json", "both"), default="ros2",
+                   help="--out encoding: ros2 (CDR TrackArray + MarkerArray, default; ros2 bag play / RViz), "
+                        "json (JSON tracks + Foxglove SceneUpdate), both (OUT and OUT.json.mcap)")
     t.add_argument("--csv", default=None, help="tracks as CSV")
+    t.add_argument("--predict", type=float, default=None, metavar="SECONDS",
+                   help="add each track's predicted position and its std at t + SECONDS")
+    t.add_argument("--live", action="store_true", help="serve a live view (Foxglove WebSocket) while tracking")
+    t.add_argument("--port", type=int, default=8765, help="--live port (default 8765)")
+    t.add_argument("--rate", type=float, default=0.0,
+                   help="replay pacing: 1.0 = real time, 0 = as fast as possible (default)")
     _add_common(t)
 
     b = sub.add_parser("bench", help="benchmark the fused step against the reference pipeline")
@@ -47,6 +56,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--quick", action="store_true", help="fewer frames and a smaller scaling table")
     b.add_argument("--no-scaling", action="store_true", help="skip the scaling table")
     b.add_argument("--no-reference", action="store_true", help="skip the reference pipeline")
+    b.add_argument("--live", action="store_true", help="also time the --live view's per-frame cost (loopback viewer)")
     _add_common(b)
 
     u = sub.add_parser("tune", help="sweep tracking parameters over recordings with ground truth")

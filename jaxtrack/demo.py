@@ -3,7 +3,8 @@
 :func:`run_demo` is the Python entry point (the CLI's ``main`` wraps it). It writes, in
 ``out``: ``recording.mcap`` (the simulated ROS 2 recording, replayable by ``jaxtrack track``),
 ``tracks.csv`` (alive tracks per frame), ``report.json`` (the dict it returns) and the
-figures (``fig6_pendulum.png``, ``fig5_scene.png``, ``speed_sweep.png`` for the speed sweep).
+figures (``fig6_pendulum.png``, ``fig5_scene.png``, ``distance.png`` (each object's distance to the robot
+over time, with the self-filter margin), ``speed_sweep.png`` for the speed sweep).
 
 Definitions used in the report (all distances in m, speeds in m/s):
 
@@ -40,6 +41,7 @@ Definitions used in the report (all distances in m, speeds in m/s):
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
 import os
@@ -279,9 +281,9 @@ def _object_gaps(rec, scenario, robot) -> np.ndarray:
     return gaps
 
 
-def near_robot_report(rec, scenario, robot, ids, counted) -> dict:
+def near_robot_report(rec, scenario, robot, ids, counted, gaps=None) -> dict:
     """Is each object ever lost while within ``NEAR_ROBOT_GAP`` of the robot?"""
-    gaps = _object_gaps(rec, scenario, robot)
+    gaps = _object_gaps(rec, scenario, robot) if gaps is None else gaps
     objs = []
     for o, name in enumerate(rec.truth.names):
         g = gaps[:, o]
@@ -361,10 +363,18 @@ def speed_sweep_report(rec, ids, counted, params) -> Optional[dict]:
 # --------------------------------------------------------------------------------------
 
 
-def write_tracks_csv(path, rec, out, ids_by_object=None) -> int:
+def _frame_output(out, f):
+    """Frame ``f`` of a stacked host ``Output``."""
+    import jax
+
+    return jax.tree_util.tree_map(lambda a: a[f], out)
+
+
+def write_tracks_csv(path, rec, out, ids_by_object=None, link_names=()) -> int:
     """Alive tracks per frame as CSV (the columns of ``jaxtrack track --csv`` plus
     ``object``: the ground-truth object the track is matched to this frame, or empty)."""
-    from .io.replay import CSV_COLUMNS
+    from .io.markers import track_records
+    from .io.replay import CSV_COLUMNS, csv_row
 
     tr = out.tracks
     names = list(rec.truth.names) if rec.truth is not None else []
@@ -379,14 +389,32 @@ def write_tracks_csv(path, rec, out, ids_by_object=None) -> int:
             if ids_by_object is not None:
                 for o in np.flatnonzero(ids_by_object[f] >= 0):
                     obj_of[int(ids_by_object[f, o])] = names[o]
-            for m in np.flatnonzero((tr.id[f] >= 0) & (tr.status[f] != 0)):
-                tid = int(tr.id[f, m])
-                w.writerow([f, stamp_ns, f"{t:.6f}", tid, int(tr.status[f, m]),
-                            *(f"{v:.6f}" for v in tr.position[f, m]), *(f"{v:.6f}" for v in tr.velocity[f, m]),
-                            int(bool(tr.velocity_valid[f, m])), int(tr.n_points[f, m]), f"{float(tr.volume[f, m]):.9g}",
-                            int(tr.age[f, m]), f"{float(tr.robot_distance[f, m]):.6f}", obj_of.get(tid, "")])
+            for r in track_records(_frame_output(out, f), link_names):
+                w.writerow(csv_row(f, stamp_ns, t, r) + [obj_of.get(r["id"], "")])
                 rows += 1
     return rows
+
+
+def clearance_report(out, slot, names) -> dict:
+    """Distances collision avoidance reads: every alive track's ``robot_distance`` must be
+    finite (coasting ones from their predicted box); the smallest tracked distance per
+    object."""
+    from .types import TRACK_COASTING
+
+    tr = out.tracks
+    alive = (tr.id >= 0) & (tr.status > 0)
+    unmeasured = alive & (tr.cluster < 0)  # coasting, or tentative without a cluster
+    bad = alive & ~np.isfinite(tr.robot_distance)
+    t = np.arange(tr.id.shape[0])
+    objs = []
+    for o, name in enumerate(names):
+        s = slot[:, o]
+        ok = s >= 0
+        d = tr.robot_distance[t[ok], s[ok]]
+        objs.append({"name": str(name), "min_tracked_distance_m": _finite(np.min(d)) if len(d) else None})
+    return {"alive_rows": int(alive.sum()), "coasting_rows": int(np.sum(alive & (tr.status == TRACK_COASTING))),
+            "unmeasured_rows": int(unmeasured.sum()), "non_finite_distance_rows": int(bad.sum()),
+            "non_finite_unmeasured_rows": int((bad & unmeasured).sum()), "objects": objs}
 
 
 def _targets(report: dict, scenario: str) -> dict:
@@ -473,6 +501,10 @@ def run_demo(out="demo_out", scenario: str = "paper", config: Optional[str] = No
 
     w, c = _now()
     rec = simulate(sc, robot=robot, seed=seed, progress=progress, frames=frames)
+    if rec.start_ns == 0:  # simulated: stamps from a realistic date, not 1 January 1970
+        from .io.writer import SIM_EPOCH_NS
+
+        rec = dataclasses.replace(rec, start_ns=SIM_EPOCH_NS)
     timing["simulate_s"], timing["simulate_cpu_s"] = _now()[0] - w, _now()[1] - c
     if len(rec) < 2:
         raise ValueError(f"scenario {sc.name!r}: needs at least 2 frames, got {len(rec)}")
@@ -489,6 +521,7 @@ def run_demo(out="demo_out", scenario: str = "paper", config: Optional[str] = No
     ev = metrics.evaluate(rec.truth, out_h.tracks, rec.stamps, settle=SETTLE_S)
     slot, ids, counted = _matched_ids(rec.truth, out_h.tracks)
     p = settings.params
+    gaps = _object_gaps(rec, sc, robot)
     report = {
         "scenario": sc.name, "scenario_source": sc.source, "config": settings.source, "seed": int(seed),
         "frames": len(rec), "duration_s": float(rec.stamps[-1] - rec.stamps[0]) if len(rec) else 0.0,
@@ -497,7 +530,8 @@ def run_demo(out="demo_out", scenario: str = "paper", config: Optional[str] = No
         "objects": [{k: (_finite(v) if isinstance(v, float) else v) for k, v in o.items()} for o in ev["objects"]],
         "pendulum": pendulum_report(rec, sc, out_h, slot, ev),
         "phantoms": phantom_report(rec, out_h, slot),
-        "near_robot": near_robot_report(rec, sc, robot, ids, counted),
+        "near_robot": near_robot_report(rec, sc, robot, ids, counted, gaps=gaps),
+        "clearance": clearance_report(out_h, slot, rec.truth.names),
         "speed_sweep": speed_sweep_report(rec, ids, counted, p),
         "volume_stability": volume_stability(rec.truth, out_h.clusters, float(np.asarray(p.association.f_V)), float(np.asarray(p.association.f_n))),
         "dropped": {k: int(np.sum(getattr(out_h.counts, k))) for k in
@@ -508,7 +542,7 @@ def run_demo(out="demo_out", scenario: str = "paper", config: Optional[str] = No
     w, c = _now()
     files = {}
     files["tracks_csv"] = str(outdir / "tracks.csv")
-    write_tracks_csv(files["tracks_csv"], rec, out_h, ids)
+    write_tracks_csv(files["tracks_csv"], rec, out_h, ids, robot.link_names if robot is not None else ())
     if recording:
         files["recording"] = str(outdir / "recording.mcap")
         write_recording(files["recording"], rec, progress=False)
@@ -519,6 +553,9 @@ def run_demo(out="demo_out", scenario: str = "paper", config: Optional[str] = No
 
         w, c = _now()
         files.update(P.demo_figures(outdir, rec, out_h, slot, report, robot=robot, params=p))
+        files["distance"] = P.distance_over_time(outdir / "distance.png", rec.stamps, out_h.tracks, slot,
+                                                 rec.truth.names, margin=float(np.asarray(p.perception.robot_margin)),
+                                                 true_gap=gaps, title=f"Distance to the robot (scenario {sc.name})")
         timing["plots_s"] = _now()[0] - w
     files["report"] = str(outdir / "report.json")
     wall, cpu = _now()

@@ -25,6 +25,7 @@ import numpy as np
 from . import cluster as _cluster
 from . import tracks as _tracks
 from .cameras import deproject
+from .clearance import add_clearance
 from .types import (
     ClusterTable,
     Config,
@@ -169,6 +170,7 @@ def step(params: Params, state: TrackerState, frame: Frame, *, config: Config, r
     """One fused tracker step: ``(params, state, frame) -> (state, Output)``. Pure."""
     per = perceive(params, frame, config=config, robot=robot)
     state, table, tc = track(params, state, per.clusters, frame.stamp, config=config, voxels=per.voxels)
+    table = add_clearance(robot, frame.joints, state, table, params.perception.robot_scale)
     out = Output(stamp=jnp.asarray(frame.stamp, jnp.float32), tracks=table, clusters=per.clusters,
                  counts=Counts(per.counts, tc), labels=per.labels)
     return state, out

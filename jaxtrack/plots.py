@@ -251,6 +251,46 @@ def speed_sweep_plot(path, sweep: dict, title: str = "Speed limits of the gates 
 # --------------------------------------------------------------------------------------
 
 
+def distance_over_time(path, t, tracks, slot, names, *, margin: float = 0.0, true_gap=None,
+                       title: str = "Distance to the robot") -> str:
+    """Each object's minimum distance to the robot over time: the tracked value
+    (``TrackTable.robot_distance`` of the track matched to the object; coasting frames
+    marked) against the true surface gap when given, with the self-filter margin (points
+    closer than it are removed as robot, so an object inside it cannot be seen).
+
+    t (T,) s; tracks: stacked host TrackTable (T, M); slot (T, O) track slot per object
+    (-1 none); names (O,); true_gap (T, O) m or None.
+    """
+    plt = _plt()
+    t = np.asarray(t, np.float64)
+    fig, ax = plt.subplots(figsize=(8, 3.6))
+    rows = np.arange(len(t))
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for o, name in enumerate(names):
+        c = colors[o % len(colors)]
+        s = np.asarray(slot)[:, o]
+        ok = s >= 0
+        d = np.full(len(t), np.nan)
+        d[ok] = tracks.robot_distance[rows[ok], s[ok]]
+        d[~np.isfinite(d)] = np.nan
+        ax.plot(t, d, color=c, lw=1.4, label=f"{name} (tracked)")
+        coast = np.zeros(len(t), bool)
+        coast[ok] = tracks.status[rows[ok], s[ok]] == 3  # TRACK_COASTING
+        if coast.any():
+            ax.plot(t[coast], d[coast], "o", color=c, ms=3, mfc="none", label=f"{name} coasting")
+        if true_gap is not None:
+            g = np.where(np.isfinite(true_gap[:, o]), true_gap[:, o], np.nan)
+            ax.plot(t, g, "--", color=c, lw=0.9, label=f"{name} (true gap)")
+    ax.axhline(margin, color="k", lw=1.0, ls=":", label=f"self-filter margin {margin * 100:.0f} cm")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("min. distance to robot (m)")
+    ax.set_ylim(bottom=min(0.0, ax.get_ylim()[0]))
+    ax.set_title(title)
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=3, fontsize=8, frameon=False)
+    return _save(fig, path)
+
+
 def _pick_frames(counted: np.ndarray, alive: np.ndarray, n: int = 4) -> list:
     """``n`` frame indices spread over the frames with the most objects and tracks."""
     score = counted.sum(1) + 0.0

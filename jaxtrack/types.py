@@ -602,7 +602,18 @@ class TrackTable:
       time_since_update (M,) float32 seconds since the last measurement (0 when measured),
       cluster (M,) int32: index of the cluster slot that measured the track this frame
         (the largest one when fragments were merged or a cluster was split), -1 if none,
-      robot_distance (M,): min distance of the matched cluster to the robot (inf if none).
+      robot_distance (M,): min distance of the matched cluster's points to the robot; for
+        an alive track without a cluster this frame (coasting), the distance of its
+        predicted box (position + the state's box_lo/box_hi) to the robot (filled by
+        ``pipeline.step``); inf only without a robot.
+
+    Filled by ``pipeline.step`` (``jaxtrack.clearance``; None from ``tracks.step`` alone):
+      covariance (M,6,6): the state covariance [p; v] (0 for empty slots).
+      link_distance (M,L): signed distance of the track's box (position + the last
+        measurement's extent) to each robot link (inf: link without geometry).
+      nearest_link (M,) int32: index into ``robot.link_names`` of the nearest link (-1 none).
+      point_object (M,3), point_robot (M,3): closest points on the object's box and on the
+        nearest link (base frame).
     """
 
     id: Int[Array, "M"]
@@ -620,6 +631,11 @@ class TrackTable:
     time_since_update: Float[Array, "M"]
     cluster: Int[Array, "M"]
     robot_distance: Float[Array, "M"]
+    covariance: Optional[Float[Array, "M 6 6"]] = None
+    link_distance: Optional[Float[Array, "M L"]] = None
+    nearest_link: Optional[Int[Array, "M"]] = None
+    point_object: Optional[Float[Array, "M 3"]] = None
+    point_robot: Optional[Float[Array, "M 3"]] = None
 
 
 @pytree_dataclass

@@ -265,9 +265,16 @@ class FrameIterator:
 
     def _decode(self, info, data):
         if info.type == TRUTH_SCHEMA_NAME or info.topic == getattr(self, "truth_topic", None):
+            if info.encoding == "cdr":  # jaxtrack_msgs/msg/GroundTruth (recordings written since CDR-only)
+                from .markers import decode_ground_truth
+
+                try:
+                    return decode_ground_truth(data)
+                except MessageDecodeError as exc:
+                    raise MessageDecodeError(f"{self.source.path}: topic {info.topic!r}: {exc}") from exc
             if info.encoding != "json":
                 raise MessageDecodeError(f"{self.source.path}: topic {info.topic!r} has message encoding "
-                                         f"{info.encoding!r}, expected 'json'")
+                                         f"{info.encoding!r}, expected 'cdr' or 'json'")
             try:
                 return json.loads(bytes(data))
             except ValueError as exc:

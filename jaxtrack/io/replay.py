@@ -18,12 +18,16 @@ from typing import Optional
 import numpy as np
 
 from .assemble import iter_frames
+from .markers import step_records
 from .writer import TrackWriter, sigterm_as_interrupt
 
 __all__ = ["track_recording", "CSV_COLUMNS"]
 
 CSV_COLUMNS = ["frame", "stamp_ns", "t", "id", "status", "x", "y", "z", "vx", "vy", "vz", "velocity_valid",
-               "n_points", "volume", "age", "min_robot_distance"]
+               "n_points", "volume", "age", "min_robot_distance",
+               "status_name", "x_std", "y_std", "z_std", "vx_std", "vy_std", "vz_std", "time_since_update",
+               "nearest_link", "object_x", "object_y", "object_z", "robot_x", "robot_y", "robot_z",
+               "predict_s", "predict_x", "predict_y", "predict_z", "predict_x_std", "predict_y_std", "predict_z_std"]
 
 _DROP_COUNTS = ("voxels_dropped", "clusters_dropped", "tracks_dropped", "outside_grid")
 
@@ -43,8 +47,27 @@ def _make_tracker(settings, robot, it_shape, max_points):
     return Tracker.from_config(settings, robot="from-config" if robot is None else robot, **caps)
 
 
-def track_recording(input, settings=None, robot=None, out=None, csv=None, progress: bool = True,
-                    **read_kw) -> dict:
+def _f6(v) -> str:
+    return "" if v is None else f"{float(v):.6f}"
+
+
+def csv_row(index: int, stamp_ns: int, t_rel: float, r: dict) -> list:
+    """One CSV row (``CSV_COLUMNS``) of a track record (``markers.track_records``); empty
+    cells where a value is unknown (no robot, no prediction)."""
+    pred = r.get("prediction")
+    none3 = (None, None, None)
+    return [index, stamp_ns, f"{t_rel:.6f}", r["id"], r["status_code"], *map(_f6, r["position"]),
+            *map(_f6, r["velocity"]), int(r["velocity_valid"]), r["n_points"], f"{r['volume']:.9g}", r["age"],
+            _f6(r["min_robot_distance"]), r["status"], *map(_f6, r["position_std"]), *map(_f6, r["velocity_std"]),
+            _f6(r["time_since_update"]), r.get("nearest_link") or "",
+            *map(_f6, r.get("closest_point_object") or none3), *map(_f6, r.get("closest_point_robot") or none3),
+            _f6(pred["horizon"] if pred else None), *map(_f6, pred["position"] if pred else none3),
+            *map(_f6, pred["position_std"] if pred else none3)]
+
+
+def track_recording(input, settings=None, robot=None, out=None, csv=None, progress: bool = True, *,
+                    out_format: str = "json", predict: Optional[float] = None, live=None, rate: float = 0.0,
+                    on_frame=None, **read_kw) -> dict:
     """Track a recording frame by frame.
 
     Args:
@@ -54,8 +77,17 @@ def track_recording(input, settings=None, robot=None, out=None, csv=None, progre
         the recording (a given ``Tracker`` must already match it).
       robot: a ``Robot`` (or name/URDF path) for the self-filter and the joint mapping;
         None = the config's ``robot:`` entry.
-      out: output ``.mcap`` for ``TrackWriter`` (tracks JSON + Foxglove SceneUpdate), or None.
+      out: output ``.mcap`` for ``TrackWriter``, or None; out_format: its ``format``
+        (``"ros2"`` CDR TrackArray + MarkerArray, ``"json"`` JSON + Foxglove SceneUpdate,
+        ``"both"``).
       csv: output CSV of alive tracks per frame (columns ``CSV_COLUMNS``), or None.
+      predict: seconds; adds each track's predicted position and its std at t + predict
+        to every output. live: a ``jaxtrack.live.LiveView`` fed every frame (or None).
+      rate: replay pacing, 1.0 = real time by the recording's stamps, 0 = as fast as
+        possible. on_frame: ``f(info, output, records, link_names)`` called after every
+        frame with the host ``Output`` and its ``markers.track_records`` (the ROS 2 node
+        publishes from it).
+      input may also be an open ``McapSource`` (e.g. ``jaxtrack.ros.LiveSource``).
       progress: tqdm bar while reading. ``read_kw``: passed to ``iter_frames`` (topics,
         tolerance, extrinsics, ...).
 
@@ -65,7 +97,9 @@ def track_recording(input, settings=None, robot=None, out=None, csv=None, progre
       took longer than the recording's median frame period), dropped (tracker counts summed
       over frames: voxels/clusters/tracks dropped, points outside the grid), read (reader
       stats: late/duplicate messages, masked cameras, points/pixels over capacity),
-      interrupted (True if stopped by Ctrl-C / SIGTERM), out, csv.
+      interrupted (True if stopped by Ctrl-C / SIGTERM), out, csv, host_ms_median (per
+      frame: records, writers, CSV), live_ms_median (per frame: handing the frame to the
+      live view) and live (its counters) with ``live``.
     """
     import jax
 
@@ -81,8 +115,16 @@ def track_recording(input, settings=None, robot=None, out=None, csv=None, progre
     it = iter_frames(input, robot_obj if robot_obj is not None and hasattr(robot_obj, "joint_names") else None,
                      config=given.config if given is not None else None, progress=progress, **read_kw)
     tracker = _make_tracker(settings, robot_obj, it.shape, it.max_points)
+    link_names = tuple(tracker.robot.link_names) if tracker.robot is not None else ()
+    ahead = None
+    if predict:
+        from ..clearance import predictor
+
+        ahead = predictor(tracker, float(predict))
     state = tracker.init()
     times, stamps, seen = [], [], set()
+    host_times, live_times = [], []
+    wall0 = None
     max_alive = 0
     dropped = {k: 0 for k in _DROP_COUNTS}
     first_step = None
@@ -100,7 +142,14 @@ def track_recording(input, settings=None, robot=None, out=None, csv=None, progre
             for frame, info in it:
                 if tw is None and out is not None:
                     tw = stack.enter_context(TrackWriter(out, it.base_frame, start_ns=it.start_ns,
-                                                         metadata={"source": str(input)}))
+                                                         metadata={"source": str(input)}, format=out_format,
+                                                         link_names=link_names))
+                if rate > 0:
+                    from ..live import pace
+
+                    if wall0 is None:
+                        wall0, first_ns = time.perf_counter(), info.stamp_ns
+                    pace(first_ns, info.stamp_ns, wall0, rate)
                 t0 = time.perf_counter()
                 state, output = tracker.step(state, frame)
                 output = jax.block_until_ready(output)
@@ -110,7 +159,9 @@ def track_recording(input, settings=None, robot=None, out=None, csv=None, progre
                 else:
                     times.append(dt)
                 stamps.append(info.stamp_ns)
-                host = jax.device_get(output)
+                t1 = time.perf_counter()
+                host, host_state = jax.device_get((output, state))
+                records = step_records(host, host_state, link_names, None if ahead is None else ahead(state))
                 tr = host.tracks
                 alive = (tr.id >= 0) & (tr.status != 0)
                 seen.update(int(i) for i in tr.id[alive])
@@ -118,14 +169,18 @@ def track_recording(input, settings=None, robot=None, out=None, csv=None, progre
                 for k in _DROP_COUNTS:
                     dropped[k] += int(getattr(host.counts, k))
                 if tw is not None:
-                    tw.write(host, stamp_ns=info.stamp_ns)
+                    tw.write(host, stamp_ns=info.stamp_ns, records=records)
                 if writer is not None:
                     t_rel = (info.stamp_ns - it.start_ns) * 1e-9
-                    for m in np.flatnonzero(alive):
-                        writer.writerow([info.index, info.stamp_ns, f"{t_rel:.6f}", int(tr.id[m]), int(tr.status[m]),
-                                         *(f"{v:.6f}" for v in tr.position[m]), *(f"{v:.6f}" for v in tr.velocity[m]),
-                                         int(bool(tr.velocity_valid[m])), int(tr.n_points[m]), f"{float(tr.volume[m]):.9g}",
-                                         int(tr.age[m]), f"{float(tr.robot_distance[m]):.6f}"])
+                    for r in records:
+                        writer.writerow(csv_row(info.index, info.stamp_ns, t_rel, r))
+                if on_frame is not None:
+                    on_frame(info, host, records, link_names)
+                t2 = time.perf_counter()
+                if live is not None:
+                    live.publish(info.stamp_ns, frame, host, records)
+                    live_times.append(time.perf_counter() - t2)
+                host_times.append(t2 - t1)
         except KeyboardInterrupt:
             interrupted = True
         finally:
@@ -148,7 +203,11 @@ def track_recording(input, settings=None, robot=None, out=None, csv=None, progre
         "read": it.stats.as_dict(),
         "interrupted": interrupted,
         "out": None if out is None else str(out),
+        "out_files": [] if tw is None else [str(p) for p in tw.paths],
         "csv": None if csv is None else str(csv),
+        "host_ms_median": float(np.median(host_times) * 1e3) if host_times else None,
+        "live_ms_median": float(np.median(live_times) * 1e3) if live_times else None,
+        "live": live.stats() if live is not None else None,
     }
 
 
@@ -163,16 +222,19 @@ def _print_summary(s: dict) -> None:
     print(f"  tracks        {s['tracks_seen']} seen, at most {s['max_alive']} alive at once")
     drops = {k: v for k, v in (s.get("dropped") or {}).items() if v}
     print("  dropped       " + (", ".join(f"{k} {v}" for k, v in drops.items()) if drops else "nothing"))
-    for key in ("out", "csv"):
-        if s.get(key):
-            print(f"  wrote         {s[key]}")
+    for path in (s.get("out_files") or []) + ([s["csv"]] if s.get("csv") else []):
+        print(f"  wrote         {path}")
+    if s.get("live"):
+        lv = s["live"]
+        print(f"  live view     {lv['published']} frames sent, {lv['skipped']} not handed over (no client / rate cap), "
+              f"{lv['dropped']} replaced")
     if s.get("interrupted"):
         print("  interrupted: the outputs hold the frames done")
 
 
 def main(args) -> int:
     """``jaxtrack track INPUT [--config FILE] [--robot NAME | --urdf PATH] [--no-robot] [--out OUT.mcap]
-    [--csv TRACKS.csv] [--json]``."""
+    [--format ros2|json|both] [--csv TRACKS.csv] [--predict SECONDS] [--live [--port N]] [--rate R] [--json]``."""
     import json
 
     from ..config import load_config
@@ -181,8 +243,24 @@ def main(args) -> int:
     settings = load_config(args.config)
     source = None if getattr(args, "no_robot", False) else (args.urdf or args.robot or settings.robot)
     robot = load_robot(source) if source else None
-    summary = track_recording(args.input, (settings.config, settings.params), robot, out=args.out, csv=args.csv,
-                              progress=not args.json)
+    if getattr(args, "rate", 0.0) < 0:
+        raise ValueError(f"--rate must be >= 0 (1.0 = real time, 0 = as fast as possible), got {args.rate}")
+    live = None
+    if getattr(args, "live", False):
+        from ..live import LiveView
+
+        p = settings.params
+        live = LiveView(robot, port=args.port, base_frame=robot.base_link if robot is not None else "base_link",
+                        margin=float(p.get("robot_margin")), scale=np.asarray(p.get("robot_scale")))
+        if not args.json:
+            print(f"live view: connect Foxglove to ws://localhost:{live.port}")
+    try:
+        summary = track_recording(args.input, (settings.config, settings.params), robot, out=args.out, csv=args.csv,
+                                  progress=not args.json, out_format=getattr(args, "format", "ros2"),
+                                  predict=getattr(args, "predict", None), live=live, rate=getattr(args, "rate", 0.0))
+    finally:
+        if live is not None:
+            live.close()
     if args.json:
         print(json.dumps(summary, indent=2, default=str))
     else:

@@ -1,4 +1,5 @@
-"""MCAP writers: recordings as ROS 2 messages, tracker output as JSON + Foxglove scenes.
+"""MCAP writers: recordings as ROS 2 messages; tracker output as ROS 2 messages (CDR) or as
+JSON + Foxglove scenes.
 
 Every writer writes ``PATH.tmp`` and renames it to ``PATH`` when it is closed, so ``PATH``
 is either absent or a complete, indexed MCAP. "Interrupted" covers:
@@ -34,14 +35,15 @@ from typing import Optional, Sequence
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
-from . import ros2
-from .assemble import RECORDING_METADATA, TRUTH_SCHEMA_NAME, TRUTH_TOPIC
+from . import markers, ros2
+from .assemble import RECORDING_METADATA, TRUTH_TOPIC
 from .errors import JaxtrackIOError
 from ..types import STATUS_NAMES, Counts
 
 __all__ = ["McapOut", "RecordingWriter", "write_recording", "TrackWriter", "tracks_message",
-           "scene_update", "TRACKS_SCHEMA", "SCENE_UPDATE_SCHEMA", "TRUTH_SCHEMA",
-           "TRACKS_TOPIC", "SCENE_TOPIC", "CLOUD_TOPIC", "sigterm_as_interrupt"]
+           "scene_update", "TRACKS_SCHEMA", "SCENE_UPDATE_SCHEMA", "SIM_EPOCH_NS", "qos_profile",
+           "TRACKS_TOPIC", "SCENE_TOPIC", "CLOUD_TOPIC", "MARKERS_TOPIC", "FORMATS", "json_sibling",
+           "sigterm_as_interrupt"]
 
 TRACKS_TOPIC = "/jaxtrack/tracks"
 SCENE_TOPIC = "/jaxtrack/scene"
@@ -75,6 +77,21 @@ def sigterm_as_interrupt():
         yield
     finally:
         signal.signal(signal.SIGTERM, old)
+
+
+def qos_profile(latched: bool = False) -> str:
+    """rosbag2's ``offered_qos_profiles`` channel metadata (YAML, numeric rmw enums as
+    rosbag2 writes them): reliable, keep-last; ``latched`` = transient-local durability,
+    depth 1 (a late subscriber still gets the message), else volatile, depth 10."""
+    inf = "\n    sec: 2147483647\n    nsec: 4294967295"
+    return (f"- history: 1\n  depth: {1 if latched else 10}\n  reliability: 1\n  durability: {1 if latched else 2}\n"
+            f"  deadline:{inf}\n  lifespan:{inf}\n  liveliness: 1\n  liveliness_lease_duration:{inf}\n"
+            "  avoid_ros_namespace_conventions: false\n")
+
+
+#: Absolute stamp (ns) of t = 0 for simulated recordings: 2026-01-01T00:00:00Z, so viewers
+#: show a plausible date instead of 1 January 1970.
+SIM_EPOCH_NS = 1_767_225_600 * 1_000_000_000
 
 
 def _json(obj) -> bytes:
@@ -112,7 +129,8 @@ class McapOut:
         _OPEN.add(self)
 
     def channel(self, topic: str, schema_name: str, schema_data: str | bytes,
-                schema_encoding: str = "ros2msg", message_encoding: str = "cdr") -> int:
+                schema_encoding: str = "ros2msg", message_encoding: str = "cdr",
+                metadata: Optional[dict] = None) -> int:
         key = (topic, schema_name)
         cid = self._channels.get(key)
         if cid is None:
@@ -120,11 +138,15 @@ class McapOut:
             sid = self._schemas.get((schema_name, data))
             if sid is None:
                 sid = self._schemas[(schema_name, data)] = self._w.register_schema(schema_name, schema_encoding, data)
-            cid = self._channels[key] = self._w.register_channel(topic, message_encoding, sid)
+            cid = self._channels[key] = self._w.register_channel(topic, message_encoding, sid, metadata or {})
         return cid
 
-    def ros(self, topic: str, type_name: str) -> int:
-        return self.channel(topic, type_name, ros2.MESSAGE_DEFINITIONS[type_name])
+    def ros(self, topic: str, type_name: str, latched: bool = False) -> int:
+        """A CDR channel of a ROS 2 type (jaxtrack's readers' types or ``markers.DEFINITIONS``)
+        with the QoS rosbag2 replays it with (``offered_qos_profiles``): reliable, and
+        transient-local (latched, like ``/tf_static``) when ``latched``."""
+        definition = ros2.MESSAGE_DEFINITIONS.get(type_name) or markers.DEFINITIONS[type_name]
+        return self.channel(topic, type_name, definition, metadata={"offered_qos_profiles": qos_profile(latched)})
 
     def json_channel(self, topic: str, schema_name: str, schema: dict) -> int:
         return self.channel(topic, schema_name, json.dumps(schema), "jsonschema", "json")
@@ -167,38 +189,15 @@ class McapOut:
 # Recordings
 # --------------------------------------------------------------------------------------
 
-_V3 = {"type": "array", "items": {"type": ["number", "null"]}, "minItems": 3, "maxItems": 3}
-
-TRUTH_SCHEMA = {
-    "$schema": "https://json-schema.org/draft/2020-12/schema",
-    "title": TRUTH_SCHEMA_NAME,
-    "description": "Simulator ground truth of one frame: O objects (null = NaN).",
-    "type": "object",
-    "required": ["stamp_ns", "ids", "names", "center", "visible_centroid", "velocity", "n_visible", "present"],
-    "properties": {
-        "stamp_ns": {"type": "integer"},
-        "ids": {"type": "array", "items": {"type": "integer"}},
-        "names": {"type": "array", "items": {"type": "string"}},
-        "center": {"type": "array", "items": _V3},
-        "visible_centroid": {"type": "array", "items": _V3},
-        "velocity": {"type": "array", "items": _V3},
-        "n_visible": {"type": "array", "items": {"type": "integer", "minimum": 0}},
-        "present": {"type": "array", "items": {"type": "boolean"}},
-    },
-}
-
-
-def _rows(a):
-    return [[_num(v) for v in row] for row in np.asarray(a, np.float64)]
-
-
 class RecordingWriter:
     """Stream a recording frame by frame into a ROS 2 MCAP (constant memory).
 
     Topics: ``/camera{i}/depth/image_raw`` (Image) and ``/camera{i}/depth/camera_info`` per
     camera, ``/joint_states``, ``/tf_static`` (base -> camera frames, written once),
     ``/points`` (PointCloud2 in the base frame, if points are given) and
-    ``/jaxtrack/ground_truth`` (JSON with a JSON schema) if truth is given.
+    ``/jaxtrack/ground_truth`` (CDR ``jaxtrack_msgs/msg/GroundTruth``, definition in the
+    schema) if truth is given: every channel is CDR, so rosbag2 accepts the file, and every
+    channel carries rosbag2's ``offered_qos_profiles`` (``/tf_static`` transient-local).
 
     Args:
       path: output ``.mcap``; intrinsics (C, 4); extrinsics (C, 4, 4) camera-to-base;
@@ -240,7 +239,7 @@ class RecordingWriter:
             for i in range(c):
                 t, q = ex[i, :3, 3], ros2.matrix_to_quat(ex[i, :3, :3])
                 tfs.append(ros2.TransformMsg(self.start_ns, base_frame, self.camera_frames[i], t, q))
-            self.out.add(self.out.ros("/tf_static", ros2.TF_MESSAGE), self.start_ns, ros2.encode_tf(tfs))
+            self.out.add(self.out.ros("/tf_static", ros2.TF_MESSAGE, latched=True), self.start_ns, ros2.encode_tf(tfs))
 
     def write_frame(self, stamp_s: float, joints, depth=None, camera_valid=None, points=None, valid=None,
                     truth: Optional[dict] = None, camera_stamps=None):
@@ -251,12 +250,8 @@ class RecordingWriter:
         ns = self.start_ns + int(round(float(stamp_s) * 1e9))
         if truth is not None:
             if self._truth is None:
-                self._truth = self.out.json_channel(TRUTH_TOPIC, TRUTH_SCHEMA_NAME, TRUTH_SCHEMA)
-            self.out.add(self._truth, ns, _json({
-                "stamp_ns": ns, "ids": [int(i) for i in truth["ids"]], "names": [str(n) for n in truth["names"]],
-                "center": _rows(truth["center"]), "visible_centroid": _rows(truth["visible_centroid"]),
-                "velocity": _rows(truth["velocity"]), "n_visible": [int(v) for v in truth["n_visible"]],
-                "present": [bool(v) for v in truth["present"]]}))
+                self._truth = self.out.ros(TRUTH_TOPIC, markers.GROUND_TRUTH)
+            self.out.add(self._truth, ns, markers.encode_ground_truth(ns, truth, self.base_frame))
         self.out.add(self._joint, ns, ros2.encode_joint_state(ns, self.joint_names, np.asarray(joints, np.float64)))
         if depth is not None:
             for i in range(len(self._img)):
@@ -303,10 +298,12 @@ def _truth_frame(truth, i) -> dict:
 
 
 def write_recording(path, recording, *, depth_encoding: str = "16UC1", compression: str = "zstd",
-                    progress: bool = False) -> dict:
+                    progress: bool = False, start_ns: Optional[int] = None) -> dict:
     """Write a host-side ``Recording`` (e.g. from ``jaxtrack.sim``) as a ROS 2 MCAP that
-    ``read_recording`` reads back (ground truth included). Returns a summary dict
-    (path, frames, messages, bytes, depth_clipped). See ``RecordingWriter`` for topics."""
+    ``read_recording`` reads back (ground truth included). ``start_ns``: absolute stamp of
+    t = 0 (default ``recording.start_ns``; ``SIM_EPOCH_NS`` suits simulated recordings,
+    whose ``start_ns`` is 0). Returns a summary dict (path, frames, messages, bytes,
+    depth_clipped). See ``RecordingWriter`` for topics."""
     rec = recording
     it = range(len(rec))
     if progress:
@@ -315,7 +312,8 @@ def write_recording(path, recording, *, depth_encoding: str = "16UC1", compressi
         it = tqdm(it, desc=f"writing {Path(path).name}", unit="frame", leave=False)
     with RecordingWriter(path, intrinsics=rec.intrinsics if rec.depth is not None else None,
                          extrinsics=rec.extrinsics, camera_frames=rec.camera_frames,
-                         joint_names=rec.joint_names, base_frame=rec.base_frame, start_ns=rec.start_ns,
+                         joint_names=rec.joint_names, base_frame=rec.base_frame,
+                         start_ns=rec.start_ns if start_ns is None else start_ns,
                          depth_encoding=depth_encoding, compression=compression, meta=rec.meta) as w:
         for i in it:
             w.write_frame(
@@ -333,7 +331,8 @@ def write_recording(path, recording, *, depth_encoding: str = "16UC1", compressi
 # --------------------------------------------------------------------------------------
 
 _COUNT_FIELDS = list(Counts.field_names())
-_STATUS = dict(enumerate(STATUS_NAMES))
+_V3 = {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3}
+_V3_OR_NULL = {"type": ["array", "null"], "items": {"type": "number"}, "minItems": 3, "maxItems": 3}
 
 TRACKS_SCHEMA = {
     "$schema": "https://json-schema.org/draft/2020-12/schema",
@@ -348,17 +347,32 @@ TRACKS_SCHEMA = {
         "tracks": {"type": "array", "items": {
             "type": "object", "additionalProperties": False,
             "required": ["id", "position", "velocity", "velocity_valid", "n_points", "volume", "age",
-                         "status", "min_robot_distance"],
+                         "status", "min_robot_distance", "position_std", "velocity_std"],
             "properties": {
                 "id": {"type": "integer", "minimum": 0},
-                "position": {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3},
-                "velocity": {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3},
+                "position": _V3,
+                "velocity": _V3,
                 "velocity_valid": {"type": "boolean"},
+                "position_std": _V3,
+                "velocity_std": _V3,
                 "n_points": {"type": "integer", "minimum": 0},
                 "volume": {"type": "number", "minimum": 0},
                 "age": {"type": "integer", "minimum": 0},
-                "status": {"enum": list(STATUS_NAMES[1:])},
-                "min_robot_distance": {"type": ["number", "null"], "description": "m; null = no robot / unknown"},
+                "status": {"enum": list(STATUS_NAMES[1:]),
+                           "description": "coasting: no cluster this frame, position predicted"},
+                "time_since_update": {"type": ["number", "null"], "description": "s since the last matched cluster"},
+                "min_robot_distance": {"type": ["number", "null"],
+                                       "description": "m; a coasting track's from its predicted box; null = no robot"},
+                "nearest_link": {"type": ["string", "null"]},
+                "link_distances": {"type": ["object", "null"], "additionalProperties": {"type": ["number", "null"]},
+                                   "description": "link name -> signed distance (m) of the track's box"},
+                "closest_point_object": _V3_OR_NULL,
+                "closest_point_robot": _V3_OR_NULL,
+                "extent": {"type": "array", "items": _V3, "minItems": 2, "maxItems": 2,
+                           "description": "box [min, max] offsets from position (m)"},
+                "prediction": {"type": "object", "required": ["horizon", "position", "position_std"],
+                               "properties": {"horizon": {"type": "number"}, "position": _V3,
+                                              "position_std": _V3}},
             }}},
         "counts": {"type": "object", "required": _COUNT_FIELDS, "additionalProperties": {"type": "integer"}},
     },
@@ -411,11 +425,6 @@ SCENE_UPDATE_SCHEMA = {
     },
 }
 
-_PALETTE = np.array([[0.12, 0.47, 0.71], [1.0, 0.5, 0.05], [0.17, 0.63, 0.17], [0.84, 0.15, 0.16],
-                     [0.58, 0.4, 0.74], [0.55, 0.34, 0.29], [0.89, 0.47, 0.76], [0.74, 0.74, 0.13],
-                     [0.09, 0.75, 0.81]])
-
-
 def _host(output):
     import jax
 
@@ -426,22 +435,18 @@ def _alive(tracks) -> np.ndarray:
     return np.flatnonzero((np.asarray(tracks.id) >= 0) & (np.asarray(tracks.status) != 0))
 
 
-def tracks_message(output, stamp_ns: int, frame_id: str = "base_link") -> dict:
-    """The ``/jaxtrack/tracks`` JSON object of one ``Output`` (alive tracks only)."""
-    tr = output.tracks
-    items = []
-    for m in _alive(tr):
-        items.append({
-            "id": int(tr.id[m]),
-            "position": [float(v) for v in tr.position[m]],
-            "velocity": [float(v) for v in tr.velocity[m]],
-            "velocity_valid": bool(tr.velocity_valid[m]),
-            "n_points": int(tr.n_points[m]),
-            "volume": max(float(tr.volume[m]), 0.0),
-            "age": int(tr.age[m]),
-            "status": _STATUS.get(int(tr.status[m]), "tentative"),
-            "min_robot_distance": _num(tr.robot_distance[m]),
-        })
+_JSON_TRACK_KEYS = ("id", "position", "velocity", "velocity_valid", "position_std", "velocity_std", "n_points",
+                    "volume", "age", "status", "time_since_update", "min_robot_distance", "nearest_link",
+                    "link_distances", "closest_point_object", "closest_point_robot", "extent", "prediction")
+
+
+def tracks_message(output, stamp_ns: int, frame_id: str = "base_link", records=None, link_names=()) -> dict:
+    """The ``/jaxtrack/tracks`` JSON object of one ``Output`` (alive tracks only);
+    ``records`` from ``markers.track_records`` (computed here when None)."""
+    if records is None:
+        records = markers.track_records(output, link_names)
+    items = [{k: r[k] for k in _JSON_TRACK_KEYS if r.get(k) is not None or k in ("min_robot_distance",)}
+             for r in records]
     return {"stamp_ns": int(stamp_ns), "frame_id": frame_id, "tracks": items,
             "counts": {k: int(np.asarray(getattr(output.counts, k))) for k in _COUNT_FIELDS}}
 
@@ -451,15 +456,8 @@ def _xyz(v):
 
 
 def _quat_x_to(d) -> dict:
-    """Quaternion rotating +x onto direction ``d``."""
-    d = np.asarray(d, np.float64) / np.linalg.norm(d)
-    c = float(d[0])
-    if c < -0.999999:
-        return {"x": 0.0, "y": 0.0, "z": 1.0, "w": 0.0}
-    axis = np.cross([1.0, 0.0, 0.0], d)
-    q = np.array([axis[0], axis[1], axis[2], 1.0 + c])
-    q /= np.linalg.norm(q)
-    return {"x": q[0], "y": q[1], "z": q[2], "w": q[3]}
+    """Quaternion rotating +x onto direction ``d``, as a Foxglove JSON object."""
+    return dict(zip("xyzw", (float(v) for v in markers._quat_x_to(d))))
 
 
 def scene_update(output, stamp_ns: int, frame_id: str = "base_link", arrow_seconds: float = 0.5) -> dict:
@@ -474,14 +472,14 @@ def scene_update(output, stamp_ns: int, frame_id: str = "base_link", arrow_secon
     entities = []
     for m in _alive(tr):
         tid = int(tr.id[m])
-        rgb = _PALETTE[tid % len(_PALETTE)]
+        rgb = markers.PALETTE[tid % len(markers.PALETTE)]
         col = {"r": float(rgb[0]), "g": float(rgb[1]), "b": float(rgb[2]), "a": 0.8}
         p = np.asarray(tr.position[m], np.float64)
         diam = max((6.0 * max(float(tr.volume[m]), 0.0) / math.pi) ** (1 / 3), 0.03)
         ent = {"timestamp": ts, "frame_id": frame_id, "id": f"track/{tid}", "lifetime": {"sec": 0, "nsec": 0},
                "frame_locked": False,
                "metadata": [{"key": "id", "value": str(tid)},
-                            {"key": "status", "value": _STATUS.get(int(tr.status[m]), "tentative")}],
+                            {"key": "status", "value": markers.status_name(int(tr.status[m]))}],
                "arrows": [], "cubes": [], "spheres": [], "cylinders": [], "lines": [], "triangles": [],
                "texts": [], "models": []}
         ent["spheres"].append({"pose": {"position": _xyz(p), "orientation": ident},
@@ -505,54 +503,110 @@ def scene_update(output, stamp_ns: int, frame_id: str = "base_link", arrow_secon
     return {"deletions": [{"timestamp": ts, "type": 1, "id": ""}], "entities": entities}
 
 
-class TrackWriter:
-    """Write tracker output, one frame at a time, to an MCAP that Foxglove opens directly.
+FORMATS = ("ros2", "json", "both")
+MARKERS_TOPIC = "/jaxtrack/markers"
 
-    Topics: ``/jaxtrack/tracks`` (JSON, schema ``TRACKS_SCHEMA``), ``/jaxtrack/scene``
-    (``foxglove.SceneUpdate`` JSON), and with ``cloud=True`` the points passed to ``write``
-    as ``sensor_msgs/msg/PointCloud2`` on ``/jaxtrack/points`` (base frame).
+
+def json_sibling(path) -> Path:
+    """Where ``format="both"`` puts the JSON file: ``tracks.mcap`` -> ``tracks.json.mcap``."""
+    p = Path(path)
+    return p.with_name((p.stem if p.suffix == ".mcap" else p.name) + ".json.mcap")
+
+
+class TrackWriter:
+    """Write tracker output, one frame at a time, to MCAP (atomically, see the module
+    docstring), in one message encoding per file so that rosbag2 accepts it.
+
+    ``format="ros2"`` (what ``jaxtrack track --out`` writes): CDR with ros2msg schemas --
+    ``/jaxtrack/tracks`` (``jaxtrack_msgs/msg/TrackArray``) and ``/jaxtrack/markers``
+    (``visualization_msgs/msg/MarkerArray``), see ``jaxtrack.io.markers``; ``ros2 bag play``
+    and RViz read them. ``format="json"``: ``/jaxtrack/tracks`` (JSON, schema
+    ``TRACKS_SCHEMA``) and ``/jaxtrack/scene`` (``foxglove.SceneUpdate`` JSON) for Foxglove.
+    ``format="both"``: the ROS 2 file at ``path`` and the JSON one at ``json_sibling(path)``.
+    With ``cloud=True`` the points passed to ``write`` go to ``/jaxtrack/points``
+    (``sensor_msgs/msg/PointCloud2``, base frame) in the CDR file (in the JSON file if
+    that is the only one).
 
     Args:
-      path: output ``.mcap`` (written atomically, see the module docstring).
-      base_frame: frame_id of everything written. start_ns: absolute ns of stamp 0.
-      scene, cloud: which optional topics to write. chunk_size: MCAP chunk bytes (small
-        = less lost on SIGKILL).
+      path: output ``.mcap``. base_frame: frame_id of everything written. start_ns: absolute
+        ns of stamp 0. scene: the JSON scene topic. link_names: the robot's link names
+        (``robot.link_names``) for the per-link distances. chunk_size: MCAP chunk bytes
+        (small = less lost on SIGKILL).
     """
 
     def __init__(self, path, base_frame: str = "base_link", *, start_ns: int = 0, scene: bool = True,
                  cloud: bool = False, compression: str = "zstd", chunk_size: int = 64 * 1024,
-                 metadata: Optional[dict] = None):
-        self.out = McapOut(path, compression, chunk_size=chunk_size, profile="")
+                 metadata: Optional[dict] = None, format: str = "json", link_names: Sequence[str] = ()):
+        if format not in FORMATS:
+            raise JaxtrackIOError(f"track output format must be one of {FORMATS}, got {format!r}")
         self.base_frame, self.start_ns = base_frame, int(start_ns)
+        self.format = format
+        self.link_names = tuple(str(n) for n in link_names)
         self.frames = 0
-        self._tracks = self.out.json_channel(TRACKS_TOPIC, "jaxtrack.Tracks", TRACKS_SCHEMA)
-        self._scene = self.out.json_channel(SCENE_TOPIC, "foxglove.SceneUpdate", SCENE_UPDATE_SCHEMA) if scene else None
+        self.ros_out = self.json_out = None
+        self._marker_state = markers.MarkerState()
+        if format in ("ros2", "both"):
+            self.ros_out = McapOut(path, compression, chunk_size=chunk_size, profile="ros2")
+            self._tracks_cdr = self.ros_out.ros(TRACKS_TOPIC, markers.TRACK_ARRAY)
+            self._markers = self.ros_out.ros(MARKERS_TOPIC, markers.MARKER_ARRAY)
+        if format in ("json", "both"):
+            try:
+                self.json_out = McapOut(path if format == "json" else json_sibling(path), compression,
+                                        chunk_size=chunk_size, profile="")
+            except BaseException:
+                if self.ros_out is not None:
+                    self.ros_out.close()
+                raise
+            self._tracks = self.json_out.json_channel(TRACKS_TOPIC, "jaxtrack.Tracks", TRACKS_SCHEMA)
+            self._scene = (self.json_out.json_channel(SCENE_TOPIC, "foxglove.SceneUpdate", SCENE_UPDATE_SCHEMA)
+                           if scene else None)
+        self.out = self.ros_out or self.json_out
         self._cloud = self.out.ros(CLOUD_TOPIC, ros2.POINT_CLOUD2) if cloud else None
         if metadata:
-            self.out.metadata("jaxtrack.tracks", metadata)
+            for o in (self.ros_out, self.json_out):
+                if o is not None:
+                    o.metadata("jaxtrack.tracks", metadata)
 
-    def write(self, output, stamp_ns: Optional[int] = None, points=None, valid=None) -> dict:
+    @property
+    def paths(self) -> list:
+        return [o.path for o in (self.ros_out, self.json_out) if o is not None]
+
+    def write(self, output, stamp_ns: Optional[int] = None, points=None, valid=None, *, prediction=None,
+              extent=None, records=None) -> list:
         """Write one frame's ``Output`` (numpy or jax arrays). ``stamp_ns`` defaults to
         ``start_ns + output.stamp * 1e9``. ``points`` (N, 3) base frame + ``valid`` (N,):
-        the cloud to show (with ``cloud=True``). Returns the tracks message."""
+        the cloud to show (with ``cloud=True``). ``prediction``, ``extent``: see
+        ``markers.track_records`` (or pass ``records``). Returns the track records."""
         output = _host(output)
         if stamp_ns is None:
             stamp_ns = self.start_ns + int(round(float(output.stamp) * 1e9))
-        msg = tracks_message(output, stamp_ns, self.base_frame)
-        self.out.add(self._tracks, stamp_ns, _json(msg))
-        if self._scene is not None:
-            self.out.add(self._scene, stamp_ns, _json(scene_update(output, stamp_ns, self.base_frame)))
+        if records is None:
+            records = markers.track_records(output, self.link_names, prediction=prediction, extent=extent)
+        if self.ros_out is not None:
+            self.ros_out.add(self._tracks_cdr, stamp_ns,
+                             markers.track_array(records, stamp_ns, self.base_frame, self.link_names))
+            self.ros_out.add(self._markers, stamp_ns,
+                             markers.marker_array(records, stamp_ns, self.base_frame, self._marker_state))
+        if self.json_out is not None:
+            msg = tracks_message(output, stamp_ns, self.base_frame, records)
+            self.json_out.add(self._tracks, stamp_ns, _json(msg))
+            if self._scene is not None:
+                self.json_out.add(self._scene, stamp_ns, _json(scene_update(output, stamp_ns, self.base_frame)))
         if self._cloud is not None and points is not None:
             p = np.asarray(points, np.float32).reshape(-1, 3)
             if valid is not None:
                 p = p[np.asarray(valid, bool).reshape(-1)]
             self.out.add(self._cloud, stamp_ns, ros2.encode_pointcloud2(stamp_ns, self.base_frame, p))
         self.frames += 1
-        self.out.flush_os()
-        return msg
+        for o in (self.ros_out, self.json_out):
+            if o is not None:
+                o.flush_os()
+        return records
 
     def close(self):
-        self.out.close()
+        for o in (self.ros_out, self.json_out):
+            if o is not None:
+                o.close()
 
     def __enter__(self):
         return self

@@ -8,10 +8,11 @@ Public interface (see the docstrings for shapes):
 * ``shapes_signed_distance(shapes, points)`` -> (N,)
 * ``robot_signed_distance(robot, transforms, points, margin, scale)`` -> (N,)
 * ``link_distances(robot, transforms, points)`` -> (N, L)
+* ``box_link_distances(robot, transforms, box_min, box_max, scale)`` -> (M, L) + closest points
 * ``self_filter(robot, transforms, points, valid, margin, scale)`` -> (keep, sdf)
 """
 
-from .filter import (CULL_CAPACITY, EXACT_BAND, link_distances, robot_shapes,  # noqa: F401
+from .filter import (CULL_CAPACITY, EXACT_BAND, box_link_distances, link_distances, robot_shapes,  # noqa: F401
                      robot_signed_distance, self_filter)
 from .geometry import shapes_signed_distance  # noqa: F401
 from .kinematics import (JOINT_FIXED, JOINT_PRISMATIC, JOINT_REVOLUTE, LinkGeometry,  # noqa: F401
@@ -30,6 +31,7 @@ __all__ = [
     "shapes_signed_distance",
     "robot_signed_distance",
     "link_distances",
+    "box_link_distances",
     "self_filter",
     "URDFError",
     "URDFWarning",

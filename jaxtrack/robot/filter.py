@@ -34,6 +34,7 @@ __all__ = [
     "robot_shapes",
     "robot_signed_distance",
     "link_distances",
+    "box_link_distances",
     "self_filter",
 ]
 
@@ -228,6 +229,85 @@ def link_distances(robot: Robot, transforms: Float[Array, "L 4 4"], points: Floa
         points = jnp.asarray(points)
         P = _posed(robot, jnp.asarray(transforms), scale)
         return _eval(robot, P, points, exact=True, per_link=True)
+
+
+#: Projection rounds of ``box_link_distances`` after the lattice start.
+BOX_ITERATIONS = 6
+#: Lattice points per box axis used to start ``box_link_distances`` (3 = corners, edge and
+#: face centres and the centre).
+BOX_SAMPLES = 3
+#: Central-difference step (m) of the SDF gradient in ``box_link_distances``.
+GRAD_STEP = 1e-3
+
+
+def box_link_distances(robot: Robot, transforms: Float[Array, "L 4 4"], box_min: Float[Array, "M 3"],
+                       box_max: Float[Array, "M 3"], scale=1.0, *, iterations: int = BOX_ITERATIONS,
+                       samples: int = BOX_SAMPLES):
+    """Signed distance from each of M axis-aligned boxes to each robot link, with the
+    closest points: what collision avoidance needs per tracked object.
+
+    Per (box, link) pair: start at the best of ``samples**3`` lattice points of the box,
+    then ``iterations`` rounds of alternating projection -- step onto the link's surface
+    along the SDF gradient (``x - sdf(x) * grad``, central differences of ``GRAD_STEP``),
+    clip back into the box -- keeping the box point of smallest signed distance. For a
+    convex link part this converges to the closest pair; the value is always the exact
+    SDF at a point of the box, i.e. never below the true minimum. Boxes with
+    ``box_min == box_max`` are points.
+
+    Args:
+      transforms: (L, 4, 4) from ``forward_kinematics``; box_min, box_max: (M, 3) base
+        frame; scale: () or (L,) link scale (the robot surface the self-filter uses).
+    Returns:
+      distance (M, L) signed (negative: the box reaches into the link; +inf for links
+      without geometry), point_object (M, L, 3) the box's closest point, point_robot
+      (M, L, 3) the link's closest point (= point_object where the distance is inf).
+    """
+    box_min = jnp.asarray(box_min)
+    box_max = jnp.maximum(jnp.asarray(box_max, box_min.dtype), box_min)
+    m, nl = box_min.shape[0], robot.num_links
+    dtype = jnp.result_type(box_min.dtype, jnp.float32)
+    if robot.geometry.num_solids == 0 or m == 0:
+        c = jnp.broadcast_to((0.5 * (box_min + box_max))[:, None, :], (m, nl, 3)).astype(dtype)
+        return jnp.full((m, nl), jnp.inf, dtype), c, c
+    with jax.named_scope("box_link_distances"):
+        P = _posed(robot, jnp.asarray(transforms), scale)
+        t = jnp.linspace(0.0, 1.0, samples, dtype=dtype)
+        lattice = jnp.stack(jnp.meshgrid(t, t, t, indexing="ij"), -1).reshape(-1, 3)  # (S, 3)
+        pts = box_min[:, None, :] + lattice[None] * (box_max - box_min)[:, None, :]  # (M, S, 3)
+        d0 = _eval(robot, P, pts.reshape(-1, 3), exact=True, per_link=True).reshape(m, -1, nl)
+        j = jnp.argmin(d0, axis=1)  # (M, L)
+        x = jnp.take_along_axis(pts, j[..., None], axis=1)  # (M, L, 3)
+        lo = jnp.broadcast_to(box_min[:, None, :], (m, nl, 3))
+        hi = jnp.broadcast_to(box_max[:, None, :], (m, nl, 3))
+        link = jnp.broadcast_to(jnp.arange(nl), (m, nl)).reshape(-1)
+        steps = jnp.concatenate([jnp.zeros((1, 3), dtype), GRAD_STEP * jnp.eye(3, dtype=dtype),
+                                 -GRAD_STEP * jnp.eye(3, dtype=dtype)])  # (7, 3)
+
+        def sdf_and_normal(x):
+            q = (x.reshape(-1, 3)[None] + steps[:, None, :]).reshape(-1, 3)  # (7 * M * L, 3)
+            d = _eval(robot, P, q, exact=True, per_link=True).reshape(7, -1, nl)
+            d = jnp.take_along_axis(d, jnp.broadcast_to(link[None, :, None], (7, link.shape[0], 1)), 2)[..., 0]
+            g = (d[1:4] - d[4:7]).T / (2 * GRAD_STEP)  # (M * L, 3)
+            ok = jnp.all(jnp.isfinite(d), axis=0)
+            g = jnp.where(ok[:, None], g, 0.0)
+            n = g / jnp.maximum(jnp.linalg.norm(g, axis=-1, keepdims=True), 1e-12)
+            return d[0].reshape(m, nl), n.reshape(m, nl, 3)
+
+        best_x = x
+        best_d = jnp.take_along_axis(d0, j[:, None, :], axis=1)[:, 0, :]
+        for _ in range(iterations):
+            d, n = sdf_and_normal(x)
+            better = d < best_d
+            best_x = jnp.where(better[..., None], x, best_x)
+            best_d = jnp.where(better, d, best_d)
+            surf = x - jnp.where(jnp.isfinite(d), d, 0.0)[..., None] * n
+            x = jnp.clip(surf, lo, hi)
+        d, n = sdf_and_normal(x)
+        better = d < best_d
+        best_x = jnp.where(better[..., None], x, best_x)
+        best_d, n_best = sdf_and_normal(best_x)
+        robot_pt = best_x - jnp.where(jnp.isfinite(best_d), best_d, 0.0)[..., None] * n_best
+        return best_d, best_x, robot_pt
 
 
 def self_filter(robot: Robot, transforms: Float[Array, "L 4 4"], points: Float[Array, "N 3"],

@@ -1,0 +1,87 @@
+"""What collision avoidance needs per track, computed inside the jitted step.
+
+:func:`add_clearance` (applied by ``pipeline.step`` after the track life cycle) measures
+the box ``position + [box_lo, box_hi]`` of every alive track -- its estimated position and
+the extent of its last measurement, kept in the ``TrackerState`` -- against every robot link
+(``robot.filter.box_link_distances``): per-link signed distance, the nearest link, the closest
+points on the object and on the robot. A coasting track (no cluster this frame) keeps its
+last extent around its *predicted* position, and its ``robot_distance`` becomes its box's
+distance, so an alive track never reports ``inf`` while a robot is present. It also copies
+the state covariance into ``TrackTable.covariance``. :func:`predict_ahead` is the
+``--predict`` horizon: the Kalman prediction of every track some seconds ahead.
+
+Pure and fixed-shape (M track slots, L links): jit, vmap and ``lax.scan`` apply.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax.numpy as jnp
+
+from .types import TrackerState, TrackTable
+
+__all__ = ["add_clearance", "predict_ahead", "predictor"]
+
+
+def add_clearance(robot, joints, state: TrackerState, table: TrackTable, scale=1.0) -> TrackTable:
+    """The table with ``covariance`` and, with a robot, ``link_distance``,
+    ``nearest_link``, ``point_object``, ``point_robot`` filled and the ``robot_distance`` of
+    tracks without a cluster this frame from their box.
+
+    joints: (J,) this frame's joint positions; scale: the self-filter's link scale (the
+    same robot surface ``robot_distance`` is measured to)."""
+    alive = table.id >= 0
+    table = dataclasses.replace(table, covariance=jnp.where(alive[:, None, None], state.P, 0.0))
+    if robot is None:
+        return table
+    from .robot import forward_kinematics
+    from .robot.filter import box_link_distances
+
+    lo = table.position + state.box_lo
+    hi = table.position + state.box_hi
+    d, p_obj, p_rob = box_link_distances(robot, forward_kinematics(robot, joints), lo, hi, scale)
+    d = jnp.where(alive[:, None], d, jnp.inf)
+    nearest = jnp.argmin(d, axis=1)
+    dmin = jnp.take_along_axis(d, nearest[:, None], axis=1)[:, 0]
+    found = jnp.isfinite(dmin)
+    pick = nearest[:, None, None]
+    p_obj = jnp.take_along_axis(p_obj, pick, axis=1)[:, 0]
+    p_rob = jnp.take_along_axis(p_rob, pick, axis=1)[:, 0]
+    unmeasured = alive & (table.cluster < 0)
+    dt = table.position.dtype
+    return dataclasses.replace(
+        table,
+        link_distance=d.astype(dt),
+        nearest_link=jnp.where(found, nearest, -1).astype(jnp.int32),
+        point_object=jnp.where(found[:, None], p_obj, 0.0).astype(dt),
+        point_robot=jnp.where(found[:, None], p_rob, 0.0).astype(dt),
+        robot_distance=jnp.where(unmeasured & found, dmin, table.robot_distance).astype(table.robot_distance.dtype),
+    )
+
+
+def predict_ahead(params, state: TrackerState, horizon, q_model: str = "scaled"):
+    """Every slot's position and its standard deviation ``horizon`` seconds after the
+    state's stamp: the Kalman prediction (``kalman.predict``, process noise included) of
+    the state's mean and full covariance. Returns ((M,3) position, (M,3) std)."""
+    from . import kalman
+
+    x, P = kalman.predict(state.x, state.P, jnp.asarray(horizon, state.x.dtype), params.filter, q_model)
+    std = jnp.sqrt(jnp.maximum(jnp.diagonal(P, axis1=-2, axis2=-1)[:, :3], 0.0))
+    return x[:, :3], std
+
+
+def predictor(tracker, horizon: float):
+    """Host-side ``state -> (horizon, position (M,3), std (M,3))`` (numpy) for a
+    ``Tracker``, compiled once; for ``--predict SECONDS``."""
+    import jax
+
+    if not horizon > 0:
+        raise ValueError(f"--predict must be > 0 seconds, got {horizon}")
+    fn = jax.jit(lambda p, s: predict_ahead(p, s, horizon, tracker.config.q_model))
+
+    def run(state):
+        pos, std = jax.device_get(fn(tracker.params, state))
+        return float(horizon), pos, std
+
+    return run
