@@ -31,8 +31,6 @@ from __future__ import annotations
 
 import threading
 import time
-from typing import Optional
-
 import numpy as np
 
 __all__ = ["LiveView", "TOPICS", "pace", "bench_live"]

@@ -97,25 +97,25 @@ def test_box_link_distances_match_trimesh_oracle(robot):
     d, p_obj, p_rob = map(np.asarray, (d, p_obj, p_rob))
     parts = _link_parts(robot, T)
     meshes = _trimesh_parts(robot, T)
-    for l in range(robot.num_links):
-        if l not in parts:
-            assert np.all(np.isinf(d[:, l])), "links without geometry are infinitely far"
+    for k in range(robot.num_links):
+        if k not in parts:
+            assert np.all(np.isinf(d[:, k])), "links without geometry are infinitely far"
     checked = 0
     for m in range(5):
         surf = _box_surface(lo[m].astype(np.float64), hi[m].astype(np.float64))
-        for l, fs in parts.items():
-            if d[m, l] <= 0.005:
+        for link, fs in parts.items():
+            if d[m, link] <= 0.005:
                 continue  # overlapping: the sampled-surface oracle does not apply
             oracle = _oracle(fs, surf).min()
-            assert -ORACLE_TOL - 1e-6 <= d[m, l] - oracle <= ABOVE_TOL, (m, l, d[m, l], oracle)
+            assert -ORACLE_TOL - 1e-6 <= d[m, link] - oracle <= ABOVE_TOL, (m, link, d[m, link], oracle)
             # closest points: on the box, on the link surface, as far apart as the distance
-            assert np.all(p_obj[m, l] >= lo[m] - 1e-6) and np.all(p_obj[m, l] <= hi[m] + 1e-6)
-            assert abs(_oracle(fs, p_rob[m, l][None].astype(np.float64))[0]) <= SURFACE_TOL
-            np.testing.assert_allclose(np.linalg.norm(p_obj[m, l] - p_rob[m, l]), d[m, l], atol=SURFACE_TOL)
+            assert np.all(p_obj[m, link] >= lo[m] - 1e-6) and np.all(p_obj[m, link] <= hi[m] + 1e-6)
+            assert abs(_oracle(fs, p_rob[m, link][None].astype(np.float64))[0]) <= SURFACE_TOL
+            np.testing.assert_allclose(np.linalg.norm(p_obj[m, link] - p_rob[m, link]), d[m, link], atol=SURFACE_TOL)
             checked += 1
             if checked % 7 == 0:  # trimesh agrees with the numpy solids at the object's closest point
-                near = min(trimesh.proximity.closest_point(mm, p_obj[m, l][None])[1][0] for mm in meshes[l])
-                assert abs(near - d[m, l]) <= ABOVE_TOL + 1e-4
+                near = min(trimesh.proximity.closest_point(mm, p_obj[m, link][None])[1][0] for mm in meshes[link])
+                assert abs(near - d[m, link]) <= ABOVE_TOL + 1e-4
     assert checked >= 20
 
 
