@@ -8,10 +8,19 @@ Public interface (see the docstrings for shapes):
 * ``shapes_signed_distance(shapes, points)`` -> (N,)
 * ``robot_signed_distance(robot, transforms, points, margin, scale)`` -> (N,)
 * ``link_distances(robot, transforms, points)`` -> (N, L)
+* ``box_link_distances(robot, transforms, box_min, box_max, scale)`` -> (M, L) + closest points
 * ``self_filter(robot, transforms, points, valid, margin, scale)`` -> (keep, sdf)
 """
 
-from .filter import CULL_CAPACITY, EXACT_BAND, link_distances, robot_shapes, robot_signed_distance, self_filter  # noqa: F401
+from .filter import (  # noqa: F401
+                     CULL_CAPACITY,
+                     EXACT_BAND,
+                     box_link_distances,
+                     link_distances,
+                     robot_shapes,
+                     robot_signed_distance,
+                     self_filter,
+)
 from .geometry import shapes_signed_distance  # noqa: F401
 from .kinematics import (  # noqa: F401
                      JOINT_FIXED,
@@ -36,6 +45,7 @@ __all__ = [
     "shapes_signed_distance",
     "robot_signed_distance",
     "link_distances",
+    "box_link_distances",
     "self_filter",
     "URDFError",
     "URDFWarning",
