@@ -86,6 +86,21 @@ def stage_functions(config: Config, robot):
     }
 
 
+def _background_stage(config: Config, params: Params, robot, frames):
+    """Static scenery removal (``jaxtrack.background.remove``) jitted alone, with an occupancy
+    grid on the clustering grid learned over the first 45 frames and one floor plane (z = 0,
+    over the grid's extent): the cost of the stage as ``Config.background`` would run it."""
+    import dataclasses
+
+    from . import background as _background
+
+    bg = _background.learn(frames[:45], config=config, params=params, robot=robot)
+    lo, hi = np.asarray(config.grid_origin), np.asarray(config.grid_max)
+    bg = dataclasses.replace(bg, planes=[[0.0, 0.0, 1.0, 0.0]], plane_axes=[[[1.0, 0, 0], [0, 1.0, 0]]],
+                             plane_extent=[[[lo[0], hi[0]], [lo[1], hi[1]]]], plane_inliers=[0])
+    return jax.jit(lambda p, x, k: _background.remove(bg, p, x, k))
+
+
 def _bench_case(name: str, rec: Recording, config: Config, params: Params, robot, n_frames: int,
                 reference: bool, reference_frames: int) -> dict:
     tracker = pipeline.Tracker(config, params, robot)
@@ -123,7 +138,8 @@ def _bench_case(name: str, rec: Recording, config: Config, params: Params, robot
         "step": _stats(ts),
         "memory": mem,
         "content": {
-            "points_reaching_clustering_median": float(np.median(c.points_in - c.invalid - c.out_of_range - c.outside_crop - c.on_robot)),
+            "points_reaching_clustering_median": float(np.median(c.points_in - c.invalid - c.out_of_range - c.outside_crop - c.on_robot
+                                                                    - c.on_background - c.on_plane)),
             "points_on_robot_median": float(np.median(c.on_robot)),
             "clusters_median": float(np.median(c.clusters)),
             "tracks_alive_median": float(np.median(c.tracks_alive)),
@@ -143,6 +159,8 @@ def _bench_case(name: str, rec: Recording, config: Config, params: Params, robot
         sf_out = [(k, jnp.full(k.shape, jnp.inf)) for _, k in cut_out]
     cl_args = [(params, p, k, sdf) for (p, _), (k, sdf) in zip(cut_out, sf_out)]
     stages["cluster"] = time_calls(st["cluster"], cl_args)
+    stages["background"] = time_calls(_background_stage(config, params, robot, sub),
+                                      [(params, p, k) for (p, _), (k, _) in zip(cut_out, sf_out)])
     res = [st["cluster"](*a) for a in cl_args]
     tr_args, s = [], tracker.init()
     for fr, r in zip(sub, res):

@@ -40,6 +40,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--no-robot", action="store_true", help="no self-filter (no robot in view)")
     t.add_argument("--out", default=None, help="output MCAP with tracks and a Foxglove SceneUpdate topic")
     t.add_argument("--csv", default=None, help="tracks as CSV")
+    from .background import add_arguments as add_background_arguments
+
+    add_background_arguments(t)
     _add_common(t)
 
     b = sub.add_parser("bench", help="benchmark the fused step against the reference pipeline")

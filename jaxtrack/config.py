@@ -151,7 +151,8 @@ def _coerce_param(name: str, value: Any, default: jnp.ndarray, where: str):
 
 
 _NONNEG = ("d_th1", "d_th2", "f_V", "f_n", "gate_chi2", "box_pad", "q_diag", "p0_pos", "p0_vel", "view_gain",
-           "range_min", "min_cluster_points", "max_coast", "max_coast_tentative", "min_hits")
+           "range_min", "min_cluster_points", "max_coast", "max_coast_tentative", "min_hits", "background_fraction",
+           "plane_distance")
 _POS = ("dt_nominal", "r_diag", "range_max", "robot_scale")
 
 
@@ -167,6 +168,24 @@ def _check_params(p: Params, where: str) -> None:
         raise ConfigError(f"{where}params.crop_min must be below params.crop_max on every axis")
     if float(pp.range_min) >= float(pp.range_max):
         raise ConfigError(f"{where}params.range_min must be below params.range_max")
+    if float(pp.background_fraction) > 1:
+        raise ConfigError(f"{where}params.background_fraction: a fraction of the learning frames, must be <= 1, "
+                          f"got {float(pp.background_fraction)}")
+
+
+def _background_file(value, base_dir: Path | None, where: str):
+    """``config.background``: a ``.npz`` path relative to the YAML file, loaded here."""
+    from .background import load
+
+    if not isinstance(value, str) or not value.endswith(".npz"):
+        raise ConfigError(f"{where}config.background: expected the path of a .npz background file, got {value!r}")
+    path = Path(value)
+    if base_dir is not None and not path.is_absolute():
+        path = base_dir / path
+    try:
+        return load(path)
+    except (OSError, ValueError) as e:
+        raise ConfigError(f"{where}config.background: {e}") from None
 
 
 def parse_config(data: dict, where: str = "", base_dir: Path | None = None) -> TrackerSettings:
@@ -194,6 +213,8 @@ def parse_config(data: dict, where: str = "", base_dir: Path | None = None) -> T
     if bad:
         raise ConfigError(f"{where}config: unknown key(s) {bad}; known keys: {sorted(fields)}")
     kw = {k: _coerce_static(k, v, getattr(defaults, k), where) for k, v in cfg_in.items()}
+    if kw.get("background") is not None:
+        kw["background"] = _background_file(kw["background"], base_dir, where)
     try:
         config = Config(**kw)
     except ValueError as e:
@@ -243,6 +264,8 @@ def config_to_dict(config: Config) -> dict:
     out = {}
     for f in dataclasses.fields(Config):
         v = getattr(config, f.name)
+        if f.name == "background":  # a model is written as the path of its file (None if never saved)
+            v = None if v is None else v.source
         out[f.name] = list(v) if isinstance(v, tuple) else v
     return out
 

@@ -22,6 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import background as _background
 from . import cluster as _cluster
 from . import tracks as _tracks
 from .cameras import deproject
@@ -134,6 +135,10 @@ def perceive(params: Params, frame: Frame, *, config: Config, robot=None) -> Per
             keep, sdf = self_filter(robot, transforms, points, candidate, pp.robot_margin, pp.robot_scale)
     else:
         keep, sdf = candidate, jnp.full(points.shape[:1], jnp.inf, jnp.float32)
+    robot_kept, on_background, on_plane = keep, jnp.asarray(0, jnp.int32), jnp.asarray(0, jnp.int32)
+    if config.background is not None:  # static scenery removal (jaxtrack.background)
+        with jax.named_scope("background"):
+            keep, on_background, on_plane = _background.remove(config.background, pp, points, keep)
     with jax.named_scope("cluster"):
         res = _cluster.cluster_points(points, keep, pp.min_cluster_points, config, robot_distance=sdf,
                                       source=_cluster.point_sources(config))
@@ -142,7 +147,9 @@ def perceive(params: Params, frame: Frame, *, config: Config, robot=None) -> Per
         invalid=_count(~finite),
         out_of_range=_count(finite & ~in_range),
         outside_crop=_count(in_range & ~in_crop),
-        on_robot=_count(candidate & ~keep),
+        on_robot=_count(candidate & ~robot_kept),
+        on_background=on_background,
+        on_plane=on_plane,
         outside_grid=res.outside_grid,
         clustered=res.clustered,
         noise=res.noise,

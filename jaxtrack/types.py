@@ -19,8 +19,9 @@ Shapes: ``C`` cameras of ``H x W`` pixels, ``N`` points, ``J`` joints, ``L`` lin
 from __future__ import annotations
 
 import dataclasses
+import os
 from dataclasses import dataclass, field
-from typing import Optional
+from typing import Any, Optional
 
 import jax
 import jax.numpy as jnp
@@ -134,6 +135,9 @@ class Config:
         split its voxels between them by their predictions (every track keeps its
         measurement through a merge), and fold unmatched clusters that only one track
         admits into that track's measurement (fragments of one object); see tracks.py.
+      background: static scenery removal (``jaxtrack.background.Background``, or the path of
+        its ``.npz``): a frozen occupancy model and/or support planes applied between the
+        self-filter and the clustering; None = off. A different model recompiles the step.
     """
 
     num_cameras: int = 4
@@ -152,8 +156,17 @@ class Config:
     q_model: str = "scaled"
     gating: str = "fixed"
     split_merges: bool = False
+    background: Optional[Any] = None
 
     def __post_init__(self):
+        if self.background is not None:
+            from .background import Background, load
+
+            if isinstance(self.background, (str, os.PathLike)):
+                object.__setattr__(self, "background", load(self.background))
+            elif not isinstance(self.background, Background):
+                raise ValueError(f"config.background must be a jaxtrack.background.Background or a .npz path, "
+                                 f"got {type(self.background).__name__}")
         if self.gating not in GATING_MODES:
             raise ValueError(f"config.gating must be one of {GATING_MODES}, got {self.gating!r}")
         if self.q_model not in Q_MODELS:
@@ -234,6 +247,12 @@ class PerceptionParams(_ParamGroup):
         ``sdf <= robot_margin`` are removed.
       robot_scale: scale of each link's geometry about its own frame, scalar or (L,).
       min_cluster_points: clusters with fewer points are noise (not tracked).
+      background_fraction: with ``Config.background``, a point is background when its voxel
+        was occupied in at least this fraction of the learning frames (0.5).
+      plane_distance: with ``Config.background`` planes, points within this distance (m) of a
+        support plane (inside its extent) are removed; also the RANSAC inlier distance when
+        planes are fitted (0.03: the depth noise band of a structured-light or ToF camera at
+        1.5-2 m).
     """
 
     range_min: Array = _f(0.1)
@@ -243,6 +262,8 @@ class PerceptionParams(_ParamGroup):
     robot_margin: Array = _f(0.02)
     robot_scale: Array = _f(1.0)
     min_cluster_points: Array = _i(10)
+    background_fraction: Array = _f(0.5)
+    plane_distance: Array = _f(0.03)
 
 
 @pytree_dataclass
@@ -627,7 +648,8 @@ class PerceptionCounts:
     """What perception took and dropped this frame (int32 scalars).
 
     points_in (all pixel + point slots offered), invalid (0/NaN/inf or masked camera/point),
-    out_of_range (outside [range_min, range_max]), outside_crop, on_robot, outside_grid,
+    out_of_range (outside [range_min, range_max]), outside_crop, on_robot, on_background (in a
+    learned background voxel), on_plane (on a support plane, not already background), outside_grid,
     clustered (points in a valid cluster), noise (points in clusters below
     min_cluster_points), voxels_dropped (points whose voxel did not fit max_voxels),
     clusters (valid clusters found), clusters_dropped (valid clusters beyond K).
@@ -638,6 +660,8 @@ class PerceptionCounts:
     out_of_range: Int[Array, ""]
     outside_crop: Int[Array, ""]
     on_robot: Int[Array, ""]
+    on_background: Int[Array, ""]
+    on_plane: Int[Array, ""]
     outside_grid: Int[Array, ""]
     clustered: Int[Array, ""]
     noise: Int[Array, ""]

@@ -54,4 +54,4 @@ def test_notebook_runs(name, tmp_path, monkeypatch):
     elif name.startswith("02"):
         assert {"mota_heatmap.png", "velocity_rmse.png"} <= set(pngs) and (tmp_path / "best.yaml").exists()
     elif (SHARED / "data/real/moveit_perception").exists():
-        assert "moveit_clusters.png" in pngs
+        assert "moveit_tracks.png" in pngs and (tmp_path / "moveit_background.npz").exists()

@@ -26,6 +26,7 @@ CSV_COLUMNS = ["frame", "stamp_ns", "t", "id", "status", "x", "y", "z", "vx", "v
                "n_points", "volume", "age", "min_robot_distance"]
 
 _DROP_COUNTS = ("voxels_dropped", "clusters_dropped", "tracks_dropped", "outside_grid")
+_SCENERY_COUNTS = ("on_background", "on_plane")  # points static scenery removal took (jaxtrack.background)
 
 
 def _make_tracker(settings, robot, it_shape, max_points):
@@ -85,6 +86,7 @@ def track_recording(input, settings=None, robot=None, out=None, csv=None, progre
     times, stamps, seen = [], [], set()
     max_alive = 0
     dropped = {k: 0 for k in _DROP_COUNTS}
+    scenery = {k: 0 for k in _SCENERY_COUNTS}
     first_step = None
     interrupted = False
     with contextlib.ExitStack() as stack:
@@ -117,6 +119,8 @@ def track_recording(input, settings=None, robot=None, out=None, csv=None, progre
                 max_alive = max(max_alive, int(alive.sum()))
                 for k in _DROP_COUNTS:
                     dropped[k] += int(getattr(host.counts, k))
+                for k in _SCENERY_COUNTS:
+                    scenery[k] += int(getattr(host.counts, k))
                 if tw is not None:
                     tw.write(host, stamp_ns=info.stamp_ns)
                 if writer is not None:
@@ -145,6 +149,7 @@ def track_recording(input, settings=None, robot=None, out=None, csv=None, progre
         "frames_over_period": int((ms > period * 1e3).sum()) if ms.size and np.isfinite(period) else 0,
         "wall_s": time.perf_counter() - t_wall,
         "dropped": dropped,
+        "scenery_removed": {"background": repr(tracker.config.background), **scenery},
         "read": it.stats.as_dict(),
         "interrupted": interrupted,
         "out": None if out is None else str(out),
@@ -161,6 +166,10 @@ def _print_summary(s: dict) -> None:
     if s.get("first_step_s") is not None:
         print(f"  first step    {s['first_step_s']:.1f} s (includes compilation)")
     print(f"  tracks        {s['tracks_seen']} seen, at most {s['max_alive']} alive at once")
+    sc = s.get("scenery_removed") or {}
+    if sc.get("background") not in (None, "None") and s["frames"]:
+        print(f"  scenery       {sc['on_background'] / s['frames']:.0f} background + {sc['on_plane'] / s['frames']:.0f} "
+              f"plane points removed per frame ({sc['background']})")
     drops = {k: v for k, v in (s.get("dropped") or {}).items() if v}
     print("  dropped       " + (", ".join(f"{k} {v}" for k, v in drops.items()) if drops else "nothing"))
     for key in ("out", "csv"):
@@ -172,17 +181,23 @@ def _print_summary(s: dict) -> None:
 
 def main(args) -> int:
     """``jaxtrack track INPUT [--config FILE] [--robot NAME | --urdf PATH] [--no-robot] [--out OUT.mcap]
-    [--csv TRACKS.csv] [--json]``."""
+    [--csv TRACKS.csv] [--json]`` and the static-scenery flags of ``jaxtrack.background.add_arguments``."""
     import json
 
+    from ..background import from_args as background_from_args
     from ..config import load_config
     from ..robot import load_robot
 
     settings = load_config(args.config)
     source = None if getattr(args, "no_robot", False) else (args.urdf or args.robot or settings.robot)
     robot = load_robot(source) if source else None
-    summary = track_recording(args.input, (settings.config, settings.params), robot, out=args.out, csv=args.csv,
-                              progress=not args.json)
+    read_kw = {}
+    config = settings.config
+    bg = background_from_args(args, args.input, (config, settings.params), robot, progress=not args.json, **read_kw)
+    if bg is not None:
+        config = config.replace(background=bg)
+    summary = track_recording(args.input, (config, settings.params), robot, out=args.out, csv=args.csv,
+                              progress=not args.json, **read_kw)
     if args.json:
         print(json.dumps(summary, indent=2, default=str))
     else:
