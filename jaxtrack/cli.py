@@ -52,6 +52,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--port", type=int, default=8765, help="--live port (default 8765)")
     t.add_argument("--rate", type=float, default=0.0,
                    help="replay pacing: 1.0 = real time, 0 = as fast as possible (default)")
+    from .background import add_arguments as add_background_arguments
+
+    add_background_arguments(t)
     _add_common(t)
 
     i = sub.add_parser("info", help="what a recording holds and what jaxtrack would read from it")

@@ -30,6 +30,7 @@ CSV_COLUMNS = ["frame", "stamp_ns", "t", "id", "status", "x", "y", "z", "vx", "v
                "predict_s", "predict_x", "predict_y", "predict_z", "predict_x_std", "predict_y_std", "predict_z_std"]
 
 _DROP_COUNTS = ("voxels_dropped", "clusters_dropped", "tracks_dropped", "outside_grid")
+_SCENERY_COUNTS = ("on_background", "on_plane")  # points static scenery removal took (jaxtrack.background)
 
 
 def _make_tracker(settings, robot, it_shape, max_points):
@@ -132,6 +133,7 @@ def track_recording(input, settings=None, robot=None, out=None, csv=None, progre
     wall0 = None
     max_alive = 0
     dropped = {k: 0 for k in _DROP_COUNTS}
+    scenery = {k: 0 for k in _SCENERY_COUNTS}
     first_step = None
     interrupted = False
     with contextlib.ExitStack() as stack:
@@ -173,6 +175,8 @@ def track_recording(input, settings=None, robot=None, out=None, csv=None, progre
                 max_alive = max(max_alive, int(alive.sum()))
                 for k in _DROP_COUNTS:
                     dropped[k] += int(getattr(host.counts, k))
+                for k in _SCENERY_COUNTS:
+                    scenery[k] += int(getattr(host.counts, k))
                 if tw is not None:
                     tw.write(host, stamp_ns=info.stamp_ns, records=records)
                 if writer is not None:
@@ -205,6 +209,7 @@ def track_recording(input, settings=None, robot=None, out=None, csv=None, progre
         "frames_over_period": int((ms > period * 1e3).sum()) if ms.size and np.isfinite(period) else 0,
         "wall_s": time.perf_counter() - t_wall,
         "dropped": dropped,
+        "scenery_removed": {"background": repr(tracker.config.background), **scenery},
         "read": it.stats.as_dict(),
         "interrupted": interrupted,
         "out": None if out is None else str(out),
@@ -225,6 +230,10 @@ def _print_summary(s: dict) -> None:
     if s.get("first_step_s") is not None:
         print(f"  first step    {s['first_step_s']:.1f} s (includes compilation)")
     print(f"  tracks        {s['tracks_seen']} seen, at most {s['max_alive']} alive at once")
+    sc = s.get("scenery_removed") or {}
+    if sc.get("background") not in (None, "None") and s["frames"]:
+        print(f"  scenery       {sc['on_background'] / s['frames']:.0f} background + {sc['on_plane'] / s['frames']:.0f} "
+              f"plane points removed per frame ({sc['background']})")
     drops = {k: v for k, v in (s.get("dropped") or {}).items() if v}
     print("  dropped       " + (", ".join(f"{k} {v}" for k, v in drops.items()) if drops else "nothing"))
     for path in (s.get("out_files") or []) + ([s["csv"]] if s.get("csv") else []):
@@ -337,9 +346,11 @@ def format_sources(read: dict) -> list:
 def main(args) -> int:
     """``jaxtrack track INPUT [--config FILE] [--robot NAME | --urdf PATH] [--no-robot] [--out OUT.mcap]
     [--format ros2|json|both] [--csv TRACKS.csv] [--predict SECONDS] [--live [--port N]] [--rate R] [--json]``
-    plus the reading flags of ``add_arguments``."""
+    plus the reading flags of ``add_arguments`` and the static-scenery flags of
+    ``jaxtrack.background.add_arguments``."""
     import json
 
+    from ..background import from_args as background_from_args
     from ..config import load_config
     from ..robot import load_robot
 
@@ -360,8 +371,12 @@ def main(args) -> int:
     kw = read_options_from_args(args, args.input, settings) if hasattr(args, "topics") else {}
     if robot is None:
         kw.setdefault("joint_topic", False)
+    config = settings.config
+    bg = background_from_args(args, args.input, (config, settings.params), robot, progress=not args.json, **kw)
+    if bg is not None:
+        config = config.replace(background=bg)
     try:
-        summary = track_recording(args.input, (settings.config, settings.params), robot, out=args.out, csv=args.csv,
+        summary = track_recording(args.input, (config, settings.params), robot, out=args.out, csv=args.csv,
                                   progress=not args.json, out_format=getattr(args, "format", "ros2"),
                                   predict=getattr(args, "predict", None), live=live, pace=getattr(args, "rate", 0.0),
                                   **kw)
