@@ -1,7 +1,7 @@
 """``jaxtrack`` command line: demo, track, bench, tune.
 
 Each subcommand lives in the module named after it; this file only parses arguments and
-turns the library's errors into one readable line and a non-zero exit code.
+turns the library's errors into one readable line and an exit code (see ``main``).
 """
 
 from __future__ import annotations
@@ -9,6 +9,9 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+
+from .errors import JaxtrackError, one_line
+from .interrupts import sigint_handler
 
 __all__ = ["main", "build_parser"]
 
@@ -59,19 +62,27 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
-def _friendly_errors():
-    """Exceptions that are a user's input problem: one line, exit code 2, no traceback."""
-    errs = [FileNotFoundError, NotADirectoryError, PermissionError, ValueError, KeyError]
-    try:
-        from .config import ConfigError
-
-        errs.insert(0, ConfigError)
-    except Exception:  # pragma: no cover
-        pass
-    return tuple(errs)
+def _error_line(command: str, e: BaseException) -> str:
+    return f"jaxtrack {command}: error: {one_line(e)}"
 
 
 def main(argv=None) -> int:
+    """Run a subcommand; return its exit code.
+
+    0: done. 2: bad input (a ``JaxtrackError`` or ``OSError``; one line on stderr naming
+    the file and the fix; ``JAXTRACK_DEBUG=1`` shows the traceback). 130: stopped by Ctrl-C
+    or SIGTERM, with every output written so far complete. 1: a bug in jaxtrack (any other
+    exception; its traceback is printed).
+    """
+    with sigint_handler():
+        try:
+            return _main(argv)
+        except KeyboardInterrupt:
+            print("jaxtrack: interrupted", file=sys.stderr)
+            return 130
+
+
+def _main(argv) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
     if args.version:
@@ -92,14 +103,10 @@ def main(argv=None) -> int:
         else:
             from .tune import main as run
         return int(run(args) or 0)
-    except KeyboardInterrupt:
-        print("jaxtrack: interrupted", file=sys.stderr)
-        return 130
-    except _friendly_errors() as e:
+    except (JaxtrackError, OSError) as e:
         if os.environ.get("JAXTRACK_DEBUG"):
             raise
-        msg = str(e) if str(e) else type(e).__name__
-        print(f"jaxtrack {args.command}: error: {msg}", file=sys.stderr)
+        print(_error_line(args.command, e), file=sys.stderr)
         return 2
 
 

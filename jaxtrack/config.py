@@ -15,7 +15,9 @@ Missing keys take the defaults of ``Config`` / ``Params``; ``base:`` names anoth
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
+import re
 from pathlib import Path
 from typing import Any, Union, get_type_hints
 
@@ -23,10 +25,15 @@ import jax.numpy as jnp
 import numpy as np
 import yaml
 
+from .errors import ConfigError, SizeLimitError
 from .types import Config, Params
 
 __all__ = [
     "ConfigError",
+    "ConfigSizeError",
+    "check_memory",
+    "config_files",
+    "read_yaml",
     "TrackerSettings",
     "CONFIG_DIR",
     "config_path",
@@ -52,8 +59,8 @@ CONFIG_DIR = _find_config_dir()
 _SECTIONS = ("config", "params", "robot", "base", "name", "description")
 
 
-class ConfigError(ValueError):
-    """A configuration file or dict is malformed; the message names the key."""
+class ConfigSizeError(ConfigError, SizeLimitError):
+    """A configuration whose step would need more memory than the limit."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -77,17 +84,37 @@ def config_path(name_or_path: Union[str, os.PathLike]) -> Path:
     raise ConfigError(f"config file {str(name_or_path)!r} not found (looked in the working directory and {CONFIG_DIR})")
 
 
-def _read_yaml(path: Path) -> dict:
+def read_yaml(path: Union[str, os.PathLike], error: type = ConfigError) -> dict:
+    """A YAML file whose top level is a mapping (empty file -> ``{}``).
+
+    Raises ``error`` (a ``JaxtrackError`` class) with one line naming the file: for a file
+    that is not UTF-8 text (a binary file given by mistake), a YAML syntax error (with its
+    line and column), or a top level that is not a mapping.
+    """
+    path = Path(path)
+    raw = path.read_bytes()
     try:
-        with open(path) as fh:
-            data = yaml.safe_load(fh)
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise error(f"{path}: not a YAML text file (byte {e.start} is not UTF-8 text); "
+                    "give a tracker YAML file") from None
+    if "\x00" in text:
+        raise error(f"{path}: not a YAML text file (it contains NUL bytes); give a tracker YAML file")
+    try:
+        data = yaml.safe_load(text)
     except yaml.YAMLError as e:
-        raise ConfigError(f"{path}: not valid YAML: {e}") from None
+        mark = getattr(e, "problem_mark", None) or getattr(e, "context_mark", None)
+        where = f"{path}:{mark.line + 1}:{mark.column + 1}" if mark is not None else str(path)
+        problem = getattr(e, "problem", None) or getattr(e, "context", None) or type(e).__name__
+        raise error(f"{where}: not valid YAML ({problem}); fix the syntax at that line") from None
+    except RecursionError:
+        raise error(f"{path}: YAML nested too deeply; flatten the file") from None
     if data is None:
         return {}
     if not isinstance(data, dict):
-        raise ConfigError(f"{path}: the top level must be a mapping, got {type(data).__name__}")
+        raise error(f"{path}: the top level must be a mapping (key: value lines), got {type(data).__name__}")
     return data
+
 
 
 def _merge(base: dict, over: dict) -> dict:
@@ -113,6 +140,8 @@ def _coerce_static(name: str, value: Any, default: Any, where: str):
     if isinstance(default, float):
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{key}: expected a number, got {value!r}")
+        if not math.isfinite(value):
+            raise ConfigError(f"{key}: must be a finite number, got {value!r}")
         return float(value)
     if isinstance(default, str):
         if not isinstance(value, str):
@@ -169,18 +198,134 @@ def _check_params(p: Params, where: str) -> None:
         raise ConfigError(f"{where}params.range_min must be below params.range_max")
 
 
-def parse_config(data: dict, where: str = "", base_dir: Path | None = None) -> TrackerSettings:
+#: the largest grid the clustering can index (cells are int32 linear indices)
+MAX_GRID_CELLS = 2**31 - 1
+#: the share of the memory limit one step may take; the rest is for the JAX runtime, the
+#: recording being read and the outputs
+STEP_MEMORY_SHARE = 0.75
+
+
+def parse_bytes(text: str, name: str) -> int:
+    """``"8GB"`` / ``"512M"`` / ``"2e9"`` -> bytes (decimal units); ``name`` is the
+    setting the text came from, for the error."""
+    m = re.match(r"^\s*([\d.]+(?:[eE][+-]?\d+)?)\s*([kKmMgGtT]?)[bB]?\s*$", str(text))
+    if not m:
+        raise ConfigError(f"{name}={text!r}: expected bytes such as 2e9, 512MB or 8GB")
+    return int(float(m.group(1)) * {"": 1, "k": 1e3, "m": 1e6, "g": 1e9, "t": 1e12}[m.group(2).lower()])
+
+
+def memory_limit() -> tuple[int, str]:
+    """(bytes, where it comes from) that one tracker may use: ``$JAXTRACK_MEMORY_LIMIT``
+    (e.g. ``8GB``) if set, else the smallest of the host RAM, the cgroup's ``memory.max``
+    and the address-space rlimit."""
+    env = os.environ.get("JAXTRACK_MEMORY_LIMIT")
+    if env:
+        return parse_bytes(env, "JAXTRACK_MEMORY_LIMIT"), "JAXTRACK_MEMORY_LIMIT"
+    limits = []
+    try:
+        limits.append((os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"), "host RAM"))
+    except (ValueError, OSError, AttributeError):  # pragma: no cover - exotic platforms
+        pass
+    try:
+        text = Path("/sys/fs/cgroup/memory.max").read_text().strip()
+        if text.isdigit():
+            limits.append((int(text), "cgroup memory.max"))
+    except OSError:
+        pass
+    try:
+        import resource
+
+        soft = resource.getrlimit(resource.RLIMIT_AS)[0]
+        if soft != resource.RLIM_INFINITY and soft > 0:
+            limits.append((int(soft), "ulimit -v"))
+    except (ImportError, OSError, ValueError):  # pragma: no cover
+        pass
+    return min(limits) if limits else (8 * 10**9, "assumed 8 GB")
+
+
+def estimate_step_bytes(config: Config) -> int:
+    """A rough upper estimate of the memory one compiled step needs for ``config``.
+
+    The dense cell grid of the clustering dominates at large grids (one int32 per cell:
+    XLA allocated 6.9 GB for 1200^3 cells); the rest scales with the point capacity
+    (C*H*W + max_points points, ~64 bytes each through deprojection, cuts and the
+    self-filter), the voxel capacity (a 26-neighbour int32 table and per-voxel sums) and
+    the tracks x clusters gate matrices."""
+    cells = math.prod(int(s) for s in config.grid_shape)
+    n = int(config.num_cameras) * int(config.image_height) * int(config.image_width) + int(config.max_points)
+    v, k, m = int(config.max_voxels), int(config.max_clusters), int(config.max_tracks)
+    return 4 * cells + 64 * n + (26 * 4 + 64) * v + 8 * 4 * k * m + 200 * (k + m) + 4 * 6 * 6 * m
+
+
+def _gb(b: float) -> str:
+    return f"{b / 1e9:.3g} GB" if b >= 1e8 else f"{b / 1e6:.3g} MB"
+
+
+def check_memory(config: Config, where: str = "") -> int:
+    """Refuse a ``Config`` whose step would not fit (before anything is allocated or
+    compiled): a grid beyond int32 indexing, or an estimate (``estimate_step_bytes``)
+    above ``STEP_MEMORY_SHARE`` of ``memory_limit()``. Raises ``SizeLimitError`` (a ``ConfigError``) naming the
+    estimate, the limit and the keys to change; returns the estimate."""
+    cells = math.prod(int(s) for s in config.grid_shape)
+    shape = "x".join(str(int(s)) for s in config.grid_shape)
+    if cells > MAX_GRID_CELLS:
+        raise ConfigSizeError(f"{where}config.grid_shape {shape}: {cells:.3g} cells, over the {MAX_GRID_CELLS:.3g} "
+                              "the clustering can index; raise voxel_size or cut grid_shape")
+    need = estimate_step_bytes(config)
+    limit, source = memory_limit()
+    if need > STEP_MEMORY_SHARE * limit:
+        raise ConfigSizeError(f"{where}config.grid_shape {shape}: a step needs ~{_gb(need)}, over {STEP_MEMORY_SHARE:.0%} "
+                              f"of the {_gb(limit)} limit ({source}); raise voxel_size or cut grid_shape/max_*")
+    return need
+
+
+def _base_path(value: Any, base_dir: Path | None, where: str) -> Path:
+    """The file a ``base:`` entry names (relative to the file that names it, else a path or
+    a name in ``configs/``)."""
+    if not isinstance(value, (str, os.PathLike)) or not str(value).strip():
+        raise ConfigError(f"{where}base: expected one file name or path (e.g. base: default), got {value!r}")
+    base_file = Path(value)
+    if base_dir is not None and not base_file.is_absolute() and (base_dir / base_file).exists():
+        base_file = base_dir / base_file
+    return config_path(base_file)
+
+
+def _resolve_base(data: dict, where: str, base_dir: Path | None, chain: tuple = ()) -> tuple[dict, Path | None]:
+    """Merge the ``base:`` chain under ``data``; refuse cycles (a -> b -> a, a file basing on
+    itself) and entries that are not one file name. Returns (merged data, last base dir)."""
+    seen = list(chain)
+    while data.get("base") is not None:
+        bpath = _base_path(data["base"], base_dir, where)
+        key = bpath.resolve()
+        if key in seen:
+            loop = " -> ".join(p.name for p in seen[seen.index(key):] + [key])
+            raise ConfigError(f"{where}base: chain loops ({loop}); remove one of these base: entries")
+        seen.append(key)
+        data = _merge(read_yaml(bpath), {k: v for k, v in data.items() if k != "base"})
+        base_dir = bpath.parent
+    return data, base_dir
+
+
+def config_files(name_or_path: Union[str, os.PathLike, None] = None) -> list[Path]:
+    """The files a tracker config reads: itself, then its ``base:`` chain (resolved paths).
+    Commands use this to refuse outputs that would overwrite one of them."""
+    path = config_path(name_or_path if name_or_path is not None else "default")
+    files = [path.resolve()]
+    data = read_yaml(path)
+    while data.get("base") is not None:
+        bpath = _base_path(data["base"], path.parent, f"{path}: ").resolve()
+        if bpath in files:
+            break
+        files.append(bpath)
+        data, path = read_yaml(bpath), bpath
+    return files
+
+
+def parse_config(data: dict, where: str = "", base_dir: Path | None = None, _chain: tuple = ()) -> TrackerSettings:
     """Build validated settings from a mapping (the parsed YAML)."""
     if not isinstance(data, dict):
         raise ConfigError(f"{where}expected a mapping with 'config' and/or 'params', got {type(data).__name__}")
-    if "base" in data and data["base"] is not None:
-        base_file = Path(data["base"])
-        if base_dir is not None and not base_file.is_absolute() and (base_dir / base_file).exists():
-            base_file = base_dir / base_file
-        bpath = config_path(base_file)
-        data = _merge(_read_yaml(bpath), {k: v for k, v in data.items() if k != "base"})
-        if "base" in data:
-            return parse_config(data, where, bpath.parent)
+    data, base_dir = _resolve_base(data, where, base_dir, _chain)
     unknown = sorted(set(data) - set(_SECTIONS))
     if unknown:
         raise ConfigError(f"{where}unknown top-level key(s) {unknown}; expected some of {list(_SECTIONS)}")
@@ -198,6 +343,7 @@ def parse_config(data: dict, where: str = "", base_dir: Path | None = None) -> T
         config = Config(**kw)
     except ValueError as e:
         raise ConfigError(f"{where}{e}") from None
+    check_memory(config, where)
 
     par_in = data.get("params") or {}
     if not isinstance(par_in, dict):
@@ -223,7 +369,7 @@ def parse_config(data: dict, where: str = "", base_dir: Path | None = None) -> T
 def load_config(name_or_path: Union[str, os.PathLike, None] = None) -> TrackerSettings:
     """Load a tracker YAML (``None`` -> ``configs/default.yaml``)."""
     path = config_path(name_or_path if name_or_path is not None else "default")
-    s = parse_config(_read_yaml(path), where=f"{path}: ", base_dir=path.parent)
+    s = parse_config(read_yaml(path), where=f"{path}: ", base_dir=path.parent, _chain=(path.resolve(),))
     return dataclasses.replace(s, source=str(path))
 
 

@@ -12,9 +12,7 @@ __all__ = [
     "TransformError",
 ]
 
-
-class JaxtrackIOError(ValueError):
-    """Base class of all ``jaxtrack.io`` errors (a ``ValueError``)."""
+from ..errors import JaxtrackIOError  # noqa: F401  (base of all of these: a JaxtrackError and a ValueError)
 
 
 class McapFormatError(JaxtrackIOError):

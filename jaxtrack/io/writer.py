@@ -37,6 +37,7 @@ from mcap.writer import CompressionType, Writer
 from . import ros2
 from .assemble import RECORDING_METADATA, TRUTH_SCHEMA_NAME, TRUTH_TOPIC
 from .errors import JaxtrackIOError
+from ..interrupts import deferred_interrupts, on_interrupt_signal
 from ..types import STATUS_NAMES, Counts
 
 __all__ = ["McapOut", "RecordingWriter", "write_recording", "TrackWriter", "tracks_message",
@@ -67,10 +68,7 @@ def sigterm_as_interrupt():
         yield
         return
 
-    def handler(signum, frame):
-        raise KeyboardInterrupt(f"signal {signum}")
-
-    old = signal.signal(signal.SIGTERM, handler)
+    old = signal.signal(signal.SIGTERM, on_interrupt_signal)
     try:
         yield
     finally:

@@ -19,6 +19,7 @@ from typing import Mapping, Optional, Union
 
 import numpy as np
 
+from ..errors import URDFError  # noqa: F401  (a URDF jaxtrack cannot load; names the file, link or joint)
 from .geometry import MAX_HULL_PLANES, PAD_OFFSET, build_sdf_grid, hull_data
 from .kinematics import (JOINT_FIXED, JOINT_PRISMATIC, JOINT_REVOLUTE, LinkGeometry, Robot)
 
@@ -28,10 +29,6 @@ _BUILTINS = {"robolink_rl_dp5": ("robolink_rl_dp5", "robolink_rl_dp5.urdf")}
 MESH_MODES = ("auto", "hull", "grid")
 #: A watertight mesh counts as convex when its volume is within this fraction of its hull's.
 CONVEX_VOLUME_TOL = 1e-3
-
-
-class URDFError(ValueError):
-    """A URDF that jaxtrack cannot load; the message names the file, link or joint."""
 
 
 class URDFWarning(UserWarning):

@@ -54,6 +54,7 @@ from typing import Any, Union
 import numpy as np
 import yaml
 
+from ..errors import ScenarioError  # noqa: F401  (the message names the file and key path)
 from .noise import NoiseParams, noise_from_dict
 from .render import PLANE_ID_BASE, intrinsics_from_fov
 from .scene import KINDS, Approach, Linear, ObjectShape, Pendulum, SimObject, SplinePath, Static
@@ -81,10 +82,6 @@ def _find_dir() -> Path:
 
 
 SCENARIO_DIR = _find_dir()
-
-
-class ScenarioError(ValueError):
-    """A scenario file or mapping is malformed; the message names the file and key path."""
 
 
 # --------------------------------------------------------------------------------------
