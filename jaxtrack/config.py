@@ -410,5 +410,7 @@ def dump_config(settings_or_params, path: Union[str, os.PathLike, None] = None, 
     if header:
         text = "".join(f"# {line}\n" for line in header.splitlines()) + text
     if path is not None:
-        Path(path).write_text(text)
+        from .io.files import write_text
+
+        write_text(path, text)
     return text

@@ -42,7 +42,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-import os
 import resource
 import sys
 import time
@@ -364,12 +363,13 @@ def speed_sweep_report(rec, ids, counted, params) -> Optional[dict]:
 def write_tracks_csv(path, rec, out, ids_by_object=None) -> int:
     """Alive tracks per frame as CSV (the columns of ``jaxtrack track --csv`` plus
     ``object``: the ground-truth object the track is matched to this frame, or empty)."""
+    from .io.files import AtomicFile
     from .io.replay import CSV_COLUMNS
 
     tr = out.tracks
     names = list(rec.truth.names) if rec.truth is not None else []
     rows = 0
-    with open(path, "w", newline="") as fh:
+    with AtomicFile(path, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(CSV_COLUMNS + ["object"])
         for f in range(tr.id.shape[0]):
@@ -451,9 +451,11 @@ def run_demo(out="demo_out", scenario: str = "paper", config: Optional[str] = No
       volume_stability, timing, files, targets``.
     """
     from . import metrics
-    from .config import load_config
+    from .config import config_files, load_config
+    from .io.files import AtomicFile, check_outputs
     from .io.writer import write_recording
     from .pipeline import Tracker
+    from .plots import DEMO_FIGURES
     from .sim.scenarios import load_scenario
     from .sim.simulate import simulate
 
@@ -463,6 +465,10 @@ def run_demo(out="demo_out", scenario: str = "paper", config: Optional[str] = No
     sc = load_scenario(scenario)
     cfg_name = config if config is not None else default_config_for(sc.name)
     settings = load_config(cfg_name)
+    names = ["tracks.csv", "report.json"] + (["recording.mcap"] if recording else []) + (list(DEMO_FIGURES.values()) if plots else [])
+    check_outputs({"--scenario": sc.source, "--config": config_files(cfg_name),
+                   "robot": settings.robot if settings.robot and settings.robot.endswith(".urdf") else None},
+                  {"--out": [outdir / n for n in names]})
     outdir.mkdir(parents=True, exist_ok=True)
     if robot is None:
         robot_name = settings.robot or sc.robot
@@ -527,9 +533,8 @@ def run_demo(out="demo_out", scenario: str = "paper", config: Optional[str] = No
     report["timing"] = timing
     report["files"] = files
     report["targets"] = _targets(report, sc.name)
-    with open(outdir / "report.json.tmp", "w") as fh:
+    with AtomicFile(outdir / "report.json", "w") as fh:
         json.dump(report, fh, indent=1, allow_nan=False)
-    os.replace(outdir / "report.json.tmp", outdir / "report.json")
     return report
 
 

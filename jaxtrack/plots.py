@@ -36,11 +36,12 @@ def _plt():
 
 
 def _save(fig, path) -> str:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=_DPI, bbox_inches="tight")
-    _plt().close(fig)
-    return str(path)
+    from .io.files import save_figure
+
+    try:
+        return save_figure(fig, path, dpi=_DPI, bbox_inches="tight")
+    finally:
+        _plt().close(fig)
 
 
 # --------------------------------------------------------------------------------------
@@ -273,6 +274,10 @@ def _frame_points(rec, i, step: int = 4):
     return p[np.all(np.isfinite(p), axis=1)]
 
 
+#: the files ``demo_figures`` may write in its output directory
+DEMO_FIGURES = {"fig5": "fig5_scene.png", "fig6": "fig6_pendulum.png", "speed_sweep": "speed_sweep.png"}
+
+
 def demo_figures(outdir, rec, out, slot, report: dict, robot=None, params=None) -> dict:
     """Draw every figure a demo run has data for; returns {name: path}."""
     from .metrics import truth_mask
@@ -296,7 +301,7 @@ def demo_figures(outdir, rec, out, slot, report: dict, robot=None, params=None) 
         vel[np.flatnonzero(ok)[vv]] = out.tracks.velocity[tt[ok], s[ok]][vv]
         first = np.flatnonzero(ok)
         st = rec.stamps[first[0]] + settle if len(first) else None
-        files["fig6"] = fig6_pendulum(outdir / "fig6_pendulum.png", rec.stamps, pos, vel, truth.center[:, o],
+        files["fig6"] = fig6_pendulum(outdir / DEMO_FIGURES["fig6"], rec.stamps, pos, vel, truth.center[:, o],
                                       truth.velocity[:, o], measured=truth.visible_centroid[:, o],
                                       title=f"{names[o]}: tracked position and velocity vs ground truth "
                                             f"(scenario {report['scenario']})", settle=st)
@@ -340,8 +345,8 @@ def demo_figures(outdir, rec, out, slot, report: dict, robot=None, params=None) 
                         "confirmed": bool(tr.status[i, m] == 2)})
         tc = truth.center[i][counted[i]]
         panels.append(scene_frame(rec.stamps[i], robot_pts, skel, cpts, trs, tc))
-    files["fig5"] = fig5_scene(outdir / "fig5_scene.png", panels,
+    files["fig5"] = fig5_scene(outdir / DEMO_FIGURES["fig5"], panels,
                                title=f"Clusters, last {HISTORY} track centres and velocities (scenario {report['scenario']})")
     if report.get("speed_sweep"):
-        files["speed_sweep"] = speed_sweep_plot(outdir / "speed_sweep.png", report["speed_sweep"])
+        files["speed_sweep"] = speed_sweep_plot(outdir / DEMO_FIGURES["speed_sweep"], report["speed_sweep"])
     return files

@@ -76,10 +76,12 @@ from typing import Any, Optional, Sequence
 import jax
 import jax.numpy as jnp
 import numpy as np
-import yaml
 
 from . import metrics, pipeline
-from .config import ConfigError, TrackerSettings, dump_config, load_config, params_to_dict, parse_config
+from .config import (ConfigError, TrackerSettings, config_files, dump_config, load_config, params_to_dict,
+                     parse_bytes, parse_config, read_yaml)
+from .errors import UsageError
+from .io.files import AtomicFile, check_outputs, write_text
 from .types import TRACK_EMPTY, Config, GroundTruth, Params, Recording, TrackerState
 
 __all__ = [
@@ -332,11 +334,7 @@ def load_space(path, base: Params) -> SearchSpace:
                 break
         else:
             raise FileNotFoundError(f"search space {str(path)!r} not found (nor in {CONFIG_DIR / 'spaces'})")
-    try:
-        data = yaml.safe_load(p.read_text())
-    except yaml.YAMLError as e:
-        raise ConfigError(f"{p}: not valid YAML: {e}") from None
-    return parse_space(data or {}, base, where=f"{p}: ")
+    return parse_space(read_yaml(p), base, where=f"{p}: ")
 
 
 def stack_params(plist: Sequence[Params]) -> Params:
@@ -382,7 +380,7 @@ def load_recordings(sources: Sequence, robot=None, seed: int = 0, progress: bool
             rec = simulate(src, robot=robot, seed=seed, progress=progress)
             rec.meta.setdefault("name", str(rec.meta.get("scenario", src)))
         if rec.truth is None:
-            raise ValueError(f"recording {_rec_name(rec, src)!r} has no ground truth: tuning needs it "
+            raise UsageError(f"recording {_rec_name(rec, src)!r} has no ground truth: tuning needs it "
                              "(simulate a scenario or record with jaxtrack.io.write_recording(truth=...))")
         out.append(rec)
     return out
@@ -396,12 +394,12 @@ def _adapt_config(config: Config, recs: Sequence[Recording]) -> Config:
     """The frame shape comes from the data: cameras and point capacity set from the recordings."""
     depth = {None if r.depth is None else tuple(r.depth.shape[1:]) for r in recs}
     if len(depth) > 1:
-        raise ValueError("recordings differ in depth image shape (C, H, W): "
+        raise UsageError("recordings differ in depth image shape (C, H, W): "
                          + ", ".join(f"{_rec_name(r)}: {None if r.depth is None else r.depth.shape[1:]}" for r in recs))
     d = depth.pop()
     npts = max((r.points.shape[1] for r in recs if r.points is not None), default=0)
     if any((r.points is None) != (npts == 0) for r in recs) and npts:
-        raise ValueError("some recordings carry point clouds and some do not: " + ", ".join(_rec_name(r) for r in recs))
+        raise UsageError("some recordings carry point clouds and some do not: " + ", ".join(_rec_name(r) for r in recs))
     kw = dict(num_cameras=0, max_points=npts) if d is None else dict(
         num_cameras=d[0], image_height=d[1], image_width=d[2], max_points=npts)
     return config.replace(**kw)
@@ -639,10 +637,7 @@ def default_memory_budget() -> int:
     of an accelerator's memory limit, else 1/4 of the host RAM capped at 4 GB."""
     env = os.environ.get("JAXTRACK_TUNE_MEMORY")
     if env:
-        m = re.match(r"^\s*([\d.eE+]+)\s*([kKmMgG]?)[bB]?\s*$", env)
-        if not m:
-            raise ValueError(f"JAXTRACK_TUNE_MEMORY={env!r}: expected bytes such as 2e9 or 2GB")
-        return int(float(m.group(1)) * {"": 1, "k": 1e3, "m": 1e6, "g": 1e9}[m.group(2).lower()])
+        return parse_bytes(env, "JAXTRACK_TUNE_MEMORY")
     dev = jax.local_devices()[0]
     if dev.platform != "cpu":
         try:
@@ -803,10 +798,10 @@ def sweep(recordings: Sequence[Recording], space: SearchSpace, *, config: Config
     names = [_rec_name(r, f"rec{i}") for i, r in enumerate(recs)]
     missing = [h for h in holdout if h not in names]
     if missing:
-        raise ValueError(f"held-out recording(s) {missing} not among the recordings {names}")
+        raise UsageError(f"held-out recording(s) {missing} not among the recordings {names}")
     train = np.array([n not in holdout for n in names])
     if not train.any():
-        raise ValueError("every recording is held out: nothing left to tune on")
+        raise UsageError("every recording is held out: nothing left to tune on")
     can_reuse = not touches_perception(space.keys)
     use_track = (space.perception_reuse and can_reuse) if reuse is None else bool(reuse)
     if use_track and not can_reuse:
@@ -1113,9 +1108,12 @@ def plot_heatmap(result: SweepResult, metric: str, path, keys: Optional[Sequence
     ax.set_title(title, fontsize=9)
     fig.colorbar(im, ax=ax, label=metric)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return str(path)
+    from .io.files import save_figure
+
+    try:
+        return save_figure(fig, path, dpi=110)
+    finally:
+        plt.close(fig)
 
 
 # --------------------------------------------------------------------------------------
@@ -1156,6 +1154,10 @@ def main(args) -> int:
     distributed = init_distributed()
     lead = jax.process_index() == 0
     quiet = bool(getattr(args, "json", False))
+    outputs = [Path(args.out) / n for n in ("results.csv", "best.yaml", "results.json", "mota_heatmap.png", "velocity_rmse.png")]
+    check_outputs({"RECORDINGS": [r for r in [*args.recordings, getattr(args, "holdout", None)] if r and Path(r).exists()],
+                   "--space": args.space if Path(args.space).exists() else None, "--config": config_files(args.config)},
+                  {"--out": outputs})
     settings = load_config(args.config)
     space = _with_base(load_space(args.space, settings.params), settings.params)
     robot = None
@@ -1198,8 +1200,8 @@ def main(args) -> int:
     if not lead:
         return 0
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    res.table.to_csv(out / "results.csv", index=False)
+    with AtomicFile(out / "results.csv", "w", newline="") as fh:
+        res.table.to_csv(fh, index=False)
     header = (f"jaxtrack tune: best of {len(space)} settings of {space.source}\n"
               f"recordings: {', '.join(res.names)}" + (f" (held out: {', '.join(holdout)})" if holdout else "")
               + "\n" + ", ".join(f"{k}={v}" for k, v in report["best"]["train"].items()))
@@ -1207,7 +1209,7 @@ def main(args) -> int:
     dump_config(best_settings, out / "best.yaml", header=header)
     plots = [plot_heatmap(res, "mota", out / "mota_heatmap.png"), plot_heatmap(res, "velocity_rmse", out / "velocity_rmse.png")]
     report["files"] = [str(out / "results.csv"), str(out / "best.yaml")] + [p for p in plots if p]
-    (out / "results.json").write_text(json.dumps(report, indent=2))
+    write_text(out / "results.json", json.dumps(report, indent=2))
     if quiet:
         print(json.dumps(report, indent=2))
         return 0

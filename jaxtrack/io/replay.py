@@ -4,20 +4,24 @@
 ``Tracker.step`` on each (blocking on its result, so each frame's time is its latency),
 writes ``/jaxtrack/tracks`` + a Foxglove scene (``TrackWriter``) and a CSV of tracks, and
 returns a summary: frames, tracks seen, per-frame step time (median, p99), dropped counts.
-SIGTERM and Ctrl-C stop the loop cleanly: the outputs hold the frames done.
+SIGTERM and Ctrl-C stop the loop cleanly: the outputs hold the frames done, the same frames
+in each. Outputs are refused when one is an input or the other (``check_outputs``) and are
+written atomically (``jaxtrack.io.files``): an existing file is replaced only by a complete
+one, and on a write error (read-only or full disk) nothing is left behind.
 """
 
 from __future__ import annotations
 
 import contextlib
 import csv as _csv
+import os
 import time
-from pathlib import Path
-from typing import Optional
 
 import numpy as np
 
+from ..interrupts import deferred_interrupts
 from .assemble import iter_frames
+from .files import AtomicFile, check_outputs
 from .writer import TrackWriter, sigterm_as_interrupt
 
 __all__ = ["track_recording", "CSV_COLUMNS"]
@@ -72,6 +76,11 @@ def track_recording(input, settings=None, robot=None, out=None, csv=None, progre
     from ..pipeline import Tracker
 
     t_wall = time.perf_counter()
+    from ..config import config_files
+
+    check_outputs({"INPUT": input, "--config": config_files(settings) if isinstance(settings, (str, os.PathLike)) else None,
+                   "--urdf": robot if isinstance(robot, (str, os.PathLike)) and str(robot).endswith(".urdf") else None},
+                  {"--out": out, "--csv": csv})
     given = settings if isinstance(settings, Tracker) else None
     robot_obj = given.robot if given is not None else robot
     if isinstance(robot_obj, str):
@@ -89,18 +98,19 @@ def track_recording(input, settings=None, robot=None, out=None, csv=None, progre
     interrupted = False
     with contextlib.ExitStack() as stack:
         stack.enter_context(sigterm_as_interrupt())
-        tw = None
-        writer = None
+        stack.callback(it.close)
+        tw = writer = None
+        # both outputs exist from the start, so an interrupt at any frame leaves the same
+        # frames in each; a frame's rows and messages are written with Ctrl-C held back
+        if out is not None:
+            tw = stack.enter_context(TrackWriter(out, it.base_frame, start_ns=it.start_ns or 0,
+                                                 metadata={"source": str(input)}))
         if csv is not None:
-            Path(csv).parent.mkdir(parents=True, exist_ok=True)
-            fh = stack.enter_context(open(csv, "w", newline=""))
+            fh = stack.enter_context(AtomicFile(csv, "w", partial_ok=True, newline=""))
             writer = _csv.writer(fh)
             writer.writerow(CSV_COLUMNS)
         try:
             for frame, info in it:
-                if tw is None and out is not None:
-                    tw = stack.enter_context(TrackWriter(out, it.base_frame, start_ns=it.start_ns,
-                                                         metadata={"source": str(input)}))
                 t0 = time.perf_counter()
                 state, output = tracker.step(state, frame)
                 output = jax.block_until_ready(output)
@@ -117,19 +127,18 @@ def track_recording(input, settings=None, robot=None, out=None, csv=None, progre
                 max_alive = max(max_alive, int(alive.sum()))
                 for k in _DROP_COUNTS:
                     dropped[k] += int(getattr(host.counts, k))
-                if tw is not None:
-                    tw.write(host, stamp_ns=info.stamp_ns)
-                if writer is not None:
-                    t_rel = (info.stamp_ns - it.start_ns) * 1e-9
-                    for m in np.flatnonzero(alive):
-                        writer.writerow([info.index, info.stamp_ns, f"{t_rel:.6f}", int(tr.id[m]), int(tr.status[m]),
-                                         *(f"{v:.6f}" for v in tr.position[m]), *(f"{v:.6f}" for v in tr.velocity[m]),
-                                         int(bool(tr.velocity_valid[m])), int(tr.n_points[m]), f"{float(tr.volume[m]):.9g}",
-                                         int(tr.age[m]), f"{float(tr.robot_distance[m]):.6f}"])
+                with deferred_interrupts():
+                    if tw is not None:
+                        tw.write(host, stamp_ns=info.stamp_ns)
+                    if writer is not None:
+                        t_rel = (info.stamp_ns - it.start_ns) * 1e-9
+                        for m in np.flatnonzero(alive):
+                            writer.writerow([info.index, info.stamp_ns, f"{t_rel:.6f}", int(tr.id[m]), int(tr.status[m]),
+                                             *(f"{v:.6f}" for v in tr.position[m]), *(f"{v:.6f}" for v in tr.velocity[m]),
+                                             int(bool(tr.velocity_valid[m])), int(tr.n_points[m]), f"{float(tr.volume[m]):.9g}",
+                                             int(tr.age[m]), f"{float(tr.robot_distance[m]):.6f}"])
         except KeyboardInterrupt:
             interrupted = True
-        finally:
-            it.close()
     ms = np.asarray(times) * 1e3
     period = float(np.median(np.diff(stamps))) * 1e-9 if len(stamps) > 1 else float("nan")
     return {
@@ -175,11 +184,14 @@ def main(args) -> int:
     [--csv TRACKS.csv] [--json]``."""
     import json
 
-    from ..config import load_config
+    from ..config import config_files, load_config
     from ..robot import load_robot
 
     settings = load_config(args.config)
     source = None if getattr(args, "no_robot", False) else (args.urdf or args.robot or settings.robot)
+    check_outputs({"INPUT": args.input, "--config": config_files(args.config),
+                   "--urdf": source if source and str(source).endswith(".urdf") else None},
+                  {"--out": args.out, "--csv": args.csv})
     robot = load_robot(source) if source else None
     summary = track_recording(args.input, (settings.config, settings.params), robot, out=args.out, csv=args.csv,
                               progress=not args.json)

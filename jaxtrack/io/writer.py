@@ -10,7 +10,11 @@ is either absent or a complete, indexed MCAP. "Interrupted" covers:
   ``KeyboardInterrupt``, which the case above handles;
 * SIGKILL / power loss: nothing can run, ``PATH.tmp`` stays, holding every chunk written so
   far (the file is flushed to the OS after each frame; small chunks bound the loss).
-  ``jaxtrack.io.recover_mcap("PATH.tmp")`` turns it into a finished ``PATH``.
+  ``jaxtrack.io.recover_mcap("PATH.tmp")`` turns it into a finished ``PATH``. (When
+  ``PATH.tmp`` already exists, say from an earlier killed run, the writer leaves it alone
+  and uses ``PATH.1.tmp``, ``PATH.2.tmp``, ...)
+* an ``OSError`` of the writes themselves (read-only file system, disk full): the temporary
+  file is removed, ``PATH`` is untouched, the error is raised.
 
 Depth is written as ``16UC1`` millimetres by default: half the bytes of ``32FC1``
 (and it compresses better), exact to 0.5 mm, the encoding real depth cameras publish;
@@ -24,7 +28,6 @@ import atexit
 import contextlib
 import json
 import math
-import os
 import signal
 import threading
 import weakref
@@ -37,6 +40,7 @@ from mcap.writer import CompressionType, Writer
 from . import ros2
 from .assemble import RECORDING_METADATA, TRUTH_SCHEMA_NAME, TRUTH_TOPIC
 from .errors import JaxtrackIOError
+from .files import AtomicFile
 from ..interrupts import deferred_interrupts, on_interrupt_signal
 from ..types import STATUS_NAMES, Counts
 
@@ -86,9 +90,13 @@ def _num(v):
 
 
 class McapOut:
-    """An MCAP file written atomically (``PATH.tmp`` -> ``PATH`` on ``close``).
+    """An MCAP file written atomically (``PATH.tmp`` -> ``PATH`` on ``close``, see
+    ``jaxtrack.io.files.AtomicFile``).
 
-    Use as a context manager; on any exception it still finishes the file, then re-raises.
+    Use as a context manager. On an exception other than ``OSError`` (Ctrl-C included) it
+    still finishes the file with the messages written, then re-raises; on an ``OSError`` of
+    its own writes (disk full, ...) it removes the temporary file and ``PATH`` is untouched.
+    Each message is added with Ctrl-C held back, so none is cut in half.
     """
 
     def __init__(self, path, compression: Optional[str] = "zstd", chunk_size: int = 1 << 20,
@@ -96,18 +104,33 @@ class McapOut:
         self.path = Path(path)
         if compression not in _COMPRESSION:
             raise JaxtrackIOError(f"compression must be one of {sorted(k for k in _COMPRESSION if k)}, got {compression!r}")
-        if self.path.is_dir():
-            raise JaxtrackIOError(f"{self.path}: output path is a directory")
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self.tmp = self.path.with_name(self.path.name + ".tmp")
-        self._f = open(self.tmp, "wb")
-        self._w = Writer(self._f, chunk_size=chunk_size, compression=_COMPRESSION[compression])
-        self._w.start(profile=profile, library="jaxtrack")
+        self._file = AtomicFile(self.path, "wb", partial_ok=True)
+        self.tmp = self._file.tmp
+        self._f = self._file.file
+        self.closed = False
+        self.messages = 0
+        with self._guard():
+            self._w = Writer(self._f, chunk_size=chunk_size, compression=_COMPRESSION[compression])
+            self._w.start(profile=profile, library="jaxtrack")
         self._schemas: dict = {}
         self._channels: dict = {}
-        self.messages = 0
-        self.closed = False
         _OPEN.add(self)
+
+    @contextlib.contextmanager
+    def _guard(self):
+        """Ctrl-C held back; an OSError of our own writes discards the file."""
+        try:
+            with deferred_interrupts():
+                yield
+        except OSError:
+            self.abort()
+            raise
+
+    def abort(self):
+        """Stop and remove the temporary file (``PATH`` untouched)."""
+        self.closed = True
+        _OPEN.discard(self)
+        self._file.abort()
 
     def channel(self, topic: str, schema_name: str, schema_data: str | bytes,
                 schema_encoding: str = "ros2msg", message_encoding: str = "cdr") -> int:
@@ -115,10 +138,11 @@ class McapOut:
         cid = self._channels.get(key)
         if cid is None:
             data = schema_data.encode() if isinstance(schema_data, str) else schema_data
-            sid = self._schemas.get((schema_name, data))
-            if sid is None:
-                sid = self._schemas[(schema_name, data)] = self._w.register_schema(schema_name, schema_encoding, data)
-            cid = self._channels[key] = self._w.register_channel(topic, message_encoding, sid)
+            with self._guard():
+                sid = self._schemas.get((schema_name, data))
+                if sid is None:
+                    sid = self._schemas[(schema_name, data)] = self._w.register_schema(schema_name, schema_encoding, data)
+                cid = self._channels[key] = self._w.register_channel(topic, message_encoding, sid)
         return cid
 
     def ros(self, topic: str, type_name: str) -> int:
@@ -130,15 +154,18 @@ class McapOut:
     def add(self, channel_id: int, stamp_ns: int, data: bytes):
         if self.closed:
             raise JaxtrackIOError(f"{self.path}: writer is closed")
-        self._w.add_message(channel_id, int(stamp_ns), data, int(stamp_ns))
-        self.messages += 1
+        with self._guard():
+            self._w.add_message(channel_id, int(stamp_ns), data, int(stamp_ns))
+            self.messages += 1
 
     def metadata(self, name: str, data: dict):
-        self._w.add_metadata(name, {k: str(v) for k, v in data.items()})
+        with self._guard():
+            self._w.add_metadata(name, {k: str(v) for k, v in data.items()})
 
     def flush_os(self):
         """Push what the MCAP writer has emitted (complete chunks) to the OS."""
-        self._f.flush()
+        with self._guard():
+            self._f.flush()
 
     def close(self):
         """Finish the MCAP (summary, indexes), fsync, and rename ``PATH.tmp`` -> ``PATH``."""
@@ -146,18 +173,22 @@ class McapOut:
             return
         self.closed = True
         _OPEN.discard(self)
-        self._w.finish()
-        self._f.flush()
-        with contextlib.suppress(OSError):
-            os.fsync(self._f.fileno())
-        self._f.close()
-        os.replace(self.tmp, self.path)
+        try:
+            with deferred_interrupts():
+                self._w.finish()
+        except OSError:
+            self._file.abort()
+            raise
+        self._file.commit()
 
     def __enter__(self):
         return self
 
-    def __exit__(self, *exc):
-        self.close()
+    def __exit__(self, exc_type, exc, tb):
+        if isinstance(exc, OSError):
+            self.abort()
+        else:
+            self.close()
         return False
 
 
@@ -240,6 +271,7 @@ class RecordingWriter:
                 tfs.append(ros2.TransformMsg(self.start_ns, base_frame, self.camera_frames[i], t, q))
             self.out.add(self.out.ros("/tf_static", ros2.TF_MESSAGE), self.start_ns, ros2.encode_tf(tfs))
 
+    @deferred_interrupts()  # Ctrl-C waits for the frame's messages on every topic
     def write_frame(self, stamp_s: float, joints, depth=None, camera_valid=None, points=None, valid=None,
                     truth: Optional[dict] = None, camera_stamps=None):
         """One frame. depth (C, H, W) m; joints (J,); camera_valid (C,) (False: the camera's
@@ -529,6 +561,7 @@ class TrackWriter:
         if metadata:
             self.out.metadata("jaxtrack.tracks", metadata)
 
+    @deferred_interrupts()  # Ctrl-C waits for the frame's messages on every topic
     def write(self, output, stamp_ns: Optional[int] = None, points=None, valid=None) -> dict:
         """Write one frame's ``Output`` (numpy or jax arrays). ``stamp_ns`` defaults to
         ``start_ns + output.stamp * 1e9``. ``points`` (N, 3) base frame + ``valid`` (N,):

@@ -52,7 +52,6 @@ from pathlib import Path
 from typing import Any, Union
 
 import numpy as np
-import yaml
 
 from ..errors import ScenarioError  # noqa: F401  (the message names the file and key path)
 from .noise import NoiseParams, noise_from_dict
@@ -557,13 +556,9 @@ def load_scenario(name_or_path: Union[str, os.PathLike, Scenario]) -> Scenario:
     if isinstance(name_or_path, Scenario):
         return name_or_path
     path = scenario_path(name_or_path)
-    try:
-        with open(path) as fh:
-            data = yaml.safe_load(fh)
-    except yaml.YAMLError as e:
-        raise ScenarioError(f"{path}: not valid YAML: {e}") from None
-    if not isinstance(data, dict):
-        raise ScenarioError(f"{path}: the top level must be a mapping")
+    from ..config import read_yaml
+
+    data = read_yaml(path, ScenarioError)
     sc = parse_scenario(data, where=f"{path}: ", name=path.stem)
     sc.source = str(path)
     return sc
