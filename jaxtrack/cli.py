@@ -10,7 +10,7 @@ import argparse
 import os
 import sys
 
-from .errors import JaxtrackError, one_line
+from .errors import MAX_LINE, JaxtrackError, one_line
 from .interrupts import sigint_handler
 
 __all__ = ["main", "build_parser"]
@@ -63,7 +63,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _error_line(command: str, e: BaseException) -> str:
-    return f"jaxtrack {command}: error: {one_line(e)}"
+    prefix = f"jaxtrack {command}: error: "
+    return prefix + one_line(e, MAX_LINE - len(prefix))
 
 
 def main(argv=None) -> int:

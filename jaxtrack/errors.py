@@ -79,13 +79,17 @@ class UsageError(JaxtrackError, ValueError):
 
 
 def one_line(exc: BaseException, limit: int = MAX_LINE) -> str:
-    """The one-line form of an error: its ``message`` (or first line), whitespace folded,
-    cut to ``limit`` characters."""
+    """The one-line form of an error: its ``message`` (or, for an ``OSError``, the file and
+    what to do), whitespace folded; longer than ``limit`` characters, its middle is cut so
+    the file (at the start) and the fix (at the end) both stay."""
     text = exc.message if isinstance(exc, JaxtrackError) else str(exc)
     if isinstance(exc, OSError) and not isinstance(exc, JaxtrackError):
         text = _os_error_line(exc)
     text = " ".join(text.split()) or type(exc).__name__
-    return text if len(text) <= limit else text[: limit - 3].rstrip() + "..."
+    if len(text) <= limit:
+        return text
+    head = (limit - 5) // 2
+    return text[:head].rstrip() + " ... " + text[len(text) - (limit - 5 - head):].lstrip()
 
 
 _OS_FIXES = {

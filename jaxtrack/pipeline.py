@@ -193,7 +193,32 @@ def run(params: Params, state: TrackerState, frames: Frame, *, config: Config, r
 
 
 def _as_jnp_frame(frame: Frame) -> Frame:
-    return jax.tree_util.tree_map(jnp.asarray, frame)
+    """The frame in the compiled signature: every leaf a float32/bool array (Python or
+    numpy scalars, lists, int or float64 arrays are converted), and a missing mask
+    (``camera_valid`` with depth, ``valid`` with points) filled with True, so that frames
+    that mean the same thing never compile the step again."""
+
+    def arr(x, dtype):
+        return None if x is None else jnp.asarray(x, dtype)
+
+    def mask(m, like, trailing):
+        if m is None and like is not None:
+            return jnp.ones(jnp.shape(like)[: jnp.ndim(like) - trailing], jnp.bool_)
+        return None if m is None else jnp.asarray(m).astype(jnp.bool_)
+
+    f32 = jnp.float32
+    depth, points = arr(frame.depth, f32), arr(frame.points, f32)
+    return Frame(stamp=arr(frame.stamp, f32), joints=arr(frame.joints, f32), depth=depth,
+                 intrinsics=arr(frame.intrinsics, f32), extrinsics=arr(frame.extrinsics, f32),
+                 camera_valid=mask(frame.camera_valid, depth, 2), points=points, valid=mask(frame.valid, points, 1))
+
+
+def _like(tree, ref):
+    """``tree``'s leaves as arrays of ``ref``'s dtypes (same structure), else as arrays."""
+    try:
+        return jax.tree_util.tree_map(lambda x, r: jnp.asarray(x, jnp.asarray(r).dtype), tree, ref)
+    except (ValueError, TypeError):
+        return jax.tree_util.tree_map(jnp.asarray, tree)
 
 
 class Tracker:
@@ -214,12 +239,13 @@ class Tracker:
         if not isinstance(config, Config):
             raise TypeError(f"config must be a jaxtrack.Config, got {type(config).__name__}")
         self.config = config
-        self.params = Params() if params is None else params
+        self.params = _like(Params() if params is None else params, Params() if params is None else params)
         if isinstance(robot, str):
             from .robot import load_robot
 
             robot = load_robot(robot)
         self.robot = robot
+        self._state0 = self.init()  # dtype reference for the state passed to step/run
         cfg = config
         self._step = jax.jit(lambda p, s, f, r: step(p, s, f, config=cfg, robot=r))
         self._run = jax.jit(lambda p, s, f, r, m: run(p, s, f, config=cfg, robot=r, mask=m))
@@ -245,15 +271,15 @@ class Tracker:
 
     def step(self, state: TrackerState, frame: Frame, params: Params | None = None):
         """One frame: ``(state, frame) -> (state, Output)``."""
-        p = self.params if params is None else params
-        return self._step(p, state, _as_jnp_frame(frame), self.robot)
+        p = self.params if params is None else _like(params, self.params)
+        return self._step(p, _like(state, self._state0), _as_jnp_frame(frame), self.robot)
 
     def run(self, state: TrackerState, frames: Frame, params: Params | None = None, mask=None):
         """A stacked recording (leading time axis) through ``lax.scan``."""
-        p = self.params if params is None else params
+        p = self.params if params is None else _like(params, self.params)
         t = np.shape(frames.stamp)[0]
         m = np.ones((t,), bool) if mask is None else np.asarray(mask, bool)
-        return self._run(p, state, _as_jnp_frame(frames), self.robot, m)
+        return self._run(p, _like(state, self._state0), _as_jnp_frame(frames), self.robot, m)
 
     def functional_step(self):
         """``step(params, state, frame)`` with config and robot bound, for ``vmap``."""

@@ -187,8 +187,8 @@ def check_outputs(inputs: Mapping[str, object], outputs: Mapping[str, object]) -
                 continue
             kind, other_label, other = hit
             how = "" if os.path.abspath(other) == os.path.abspath(p) else " (through a link)"
-            what = f"the input {other} ({other_label})" if kind == "input" else f"the {other_label} output"
-            raise OutputConflictError(f"{label} {p}: is the same file as {what}{how}; nothing was written, "
+            what = f"the input {other.name} ({other_label})" if kind == "input" else f"the {other_label} output"
+            raise OutputConflictError(f"{label} {p}: same file as {what}{how}; nothing written, "
                                       f"choose another {label} path")
         for k in file_keys(p):
             seen.setdefault(k, ("output", label, p))
