@@ -11,7 +11,7 @@ import os
 import sys
 
 from .errors import MAX_LINE, JaxtrackError, one_line
-from .interrupts import sigint_handler
+from .interrupts import deferred_interrupts, sigint_handler
 
 __all__ = ["main", "build_parser"]
 
@@ -95,14 +95,19 @@ def _main(argv) -> int:
         ap.print_help()
         return 2
     try:
-        if args.command == "demo":
-            from .demo import main as run
-        elif args.command == "track":
-            from .io.replay import main as run
-        elif args.command == "bench":
-            from .bench import main as run
-        else:
-            from .tune import main as run
+        # Ctrl-C waits for the imports: a KeyboardInterrupt inside JAX's native import
+        # leaves a half-initialised library that crashes the interpreter at exit
+        with deferred_interrupts():
+            import jax  # noqa: F401
+
+            if args.command == "demo":
+                from .demo import main as run
+            elif args.command == "track":
+                from .io.replay import main as run
+            elif args.command == "bench":
+                from .bench import main as run
+            else:
+                from .tune import main as run
         return int(run(args) or 0)
     except (JaxtrackError, OSError) as e:
         if os.environ.get("JAXTRACK_DEBUG"):
