@@ -80,12 +80,21 @@ class UsageError(JaxtrackError, ValueError):
 
 def one_line(exc: BaseException, limit: int = MAX_LINE) -> str:
     """The one-line form of an error: its ``message`` (or, for an ``OSError``, the file and
-    what to do), whitespace folded; longer than ``limit`` characters, its middle is cut so
-    the file (at the start) and the fix (at the end) both stay."""
+    what to do), whitespace folded. Longer than ``limit`` characters, long paths in it lose
+    their middle directories (``/data/.../run3/c.yaml``), then the text its middle, so the
+    file's name (at the start) and the fix (at the end) both stay."""
     text = exc.message if isinstance(exc, JaxtrackError) else str(exc)
     if isinstance(exc, OSError) and not isinstance(exc, JaxtrackError):
         text = _os_error_line(exc)
     text = " ".join(text.split()) or type(exc).__name__
+    words = text.split(" ")
+    for i in sorted(range(len(words)), key=lambda i: -len(words[i])):
+        if len(" ".join(words)) <= limit:
+            break
+        parts = words[i].split("/")
+        if len(parts) > 3:
+            words[i] = "/".join(parts[:2] + ["..."] + parts[-1:])
+    text = " ".join(words)
     if len(text) <= limit:
         return text
     head = (limit - 5) // 2

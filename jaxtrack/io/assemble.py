@@ -169,8 +169,8 @@ class FrameIterator:
         for t in self.cloud_topics:
             src.require(t, ros2.POINT_CLOUD2)
         if not self.camera_topics and not self.cloud_topics:
-            raise TopicError(f"{src.path}: no depth image (sensor_msgs/msg/Image 16UC1/32FC1) or "
-                             f"PointCloud2 topic found; available topics:\n{src.describe()}")
+            raise TopicError(f"{src.path}: no depth Image (16UC1/32FC1) or PointCloud2 topic; {src.info_hint()}",
+                             details=src.describe())
         self.info_topics = src.topics_of_type(ros2.CAMERA_INFO) if self.camera_topics else []
         self.tf_topics = [t for t in tf_topics if t in src.topics]
         for t in self.tf_topics:
@@ -191,7 +191,7 @@ class FrameIterator:
             if needed:
                 raise JointMappingError(
                     f"{src.path}: the robot needs joints {list(needed)} but the recording has no "
-                    f"{ros2.JOINT_STATE} topic; available topics:\n{src.describe()}")
+                    f"{ros2.JOINT_STATE} topic (or pass --no-robot); {src.info_hint()}", details=src.describe())
             self.joint_names = () if needed is None else needed
         else:
             first = self._decode(*src.first_message(self.joint_topic)[::2])

@@ -176,6 +176,10 @@ class McapSource:
         return "\n".join(f"  {t.topic}  [{t.type}, {t.encoding}, {t.count} msgs]"
                          for t in sorted(self.topics.values(), key=lambda t: natural_key(t.topic)))
 
+    def info_hint(self) -> str:
+        """The end of a one-line topic error: where to see the topic list."""
+        return "run `jaxtrack info` on it to list its topics"
+
     def topics_of_type(self, type_name: str) -> list[str]:
         return sorted((t.topic for t in self.topics.values() if t.type == type_name), key=natural_key)
 
@@ -183,10 +187,10 @@ class McapSource:
         """The TopicInfo of ``topic``, checked to exist, have ``type_name`` and messages."""
         info = self.topics.get(topic)
         if info is None:
-            raise TopicError(f"{self.path}: no topic {topic!r}; available topics:\n{self.describe()}")
+            raise TopicError(f"{self.path}: no topic {topic!r}; {self.info_hint()}", details=self.describe())
         if type_name is not None and info.type != type_name:
             raise TopicError(f"{self.path}: topic {topic!r} has type {info.type!r}, expected {type_name!r}; "
-                             f"available topics:\n{self.describe()}")
+                             f"{self.info_hint()}", details=self.describe())
         if info.count == 0:
             raise TopicError(f"{self.path}: topic {topic!r} ({info.type}) has no messages")
         return info
