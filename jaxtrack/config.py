@@ -105,7 +105,9 @@ def read_yaml(path: Union[str, os.PathLike], error: type = ConfigError) -> dict:
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None) or getattr(e, "context_mark", None)
         where = f"{path}:{mark.line + 1}:{mark.column + 1}" if mark is not None else str(path)
-        problem = getattr(e, "problem", None) or getattr(e, "context", None) or type(e).__name__
+        problem = getattr(e, "problem", None) or getattr(e, "context", None)
+        if problem is None and getattr(e, "reason", None):  # a character YAML does not allow
+            problem = f"{e.reason}: #x{int(e.character):04x} at character {e.position}"
         raise error(f"{where}: not valid YAML ({problem}); fix the syntax at that line") from None
     except RecursionError:
         raise error(f"{path}: YAML nested too deeply; flatten the file") from None
