@@ -263,6 +263,135 @@ def run_bench(n_frames: int = 200, quick: bool = False, scaling: bool = True, re
     return report
 
 
+# --------------------------------------------------------------------------------------
+# Soak (`jaxtrack bench --soak MINUTES`)
+# --------------------------------------------------------------------------------------
+
+#: targets of the soak: RSS growth and step-median drift from the first to the last minute
+SOAK_RSS_GROWTH_MAX = 0.05
+SOAK_STEP_DRIFT_MAX = 0.10
+
+
+def _rss_mb() -> float:
+    """The process's current resident memory (not the peak), MB."""
+    try:
+        with open("/proc/self/statm") as fh:
+            return int(fh.read().split()[1]) * resource.getpagesize() / 1e6
+    except OSError:  # pragma: no cover - no /proc: fall back to the peak
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def _soak_frame(rec: Recording, i: int, stamp: float, rng: np.random.Generator) -> Frame:
+    """Frame ``i`` of ``rec`` with varied content: multiplicative depth noise (0.2 %, one
+    factor per image column), each camera dropped for the frame with probability 2 %, and
+    the given stamp."""
+    f = rec.frame(i)
+    depth = f.depth
+    if depth is not None:
+        depth = depth * (1.0 + rng.normal(0.0, 0.002, size=depth.shape[-1]).astype(np.float32))
+    cams = None if f.camera_valid is None else np.asarray(f.camera_valid, bool) & (rng.random(len(f.camera_valid)) > 0.02)
+    return Frame(stamp=np.float32(stamp), joints=f.joints, depth=depth, intrinsics=f.intrinsics,
+                 extrinsics=f.extrinsics, camera_valid=cams, points=f.points, valid=f.valid)
+
+
+def run_soak(minutes: float, cases: dict | None = None, robot=None, config: Config | None = None,
+             params: Params | None = None, seed: int = 0, segment: int = 300, progress: bool = True) -> dict:
+    """The compiled step for ``minutes`` of wall time over simulated frames, in the
+    real-time loop (state carried, each step blocked until ready).
+
+    Content varies all the time: the frames cycle through the cases (``paper``: pendulum
+    and plank; ``heavy``: a person-sized object near the cameras) in segments of
+    ``segment`` frames, each frame with fresh depth noise and a random camera dropout, and
+    one frame in 50 skipped (a longer dt); stamps run on continuously, so tracks are born
+    and die across segments for the whole run.
+
+    Returns a dict: ``minutes`` (per wall-clock minute: frames, step median/p99 ms, RSS MB
+    at its end), ``first``/``last`` (the first and last minutes), ``step_drift`` (last
+    minute's median / first's - 1), ``rss_growth`` (RSS at the end of the last minute / at
+    the end of the first - 1), ``frames``, ``compile_s``, ``targets`` (pass/fail against
+    ``SOAK_STEP_DRIFT_MAX`` and ``SOAK_RSS_GROWTH_MAX``; judged only when at least two
+    minutes ran).
+    """
+    if cases is None:
+        robot, cases = bench_cases(segment)
+    if config is None or params is None:
+        s = load_config("default")
+        config, params = config or s.config, params or s.params
+    first = next(iter(cases.values()))
+    if first.depth is not None:
+        c, h, w = first.depth.shape[1:]
+        config = config.replace(num_cameras=c, image_height=h, image_width=w)
+    tracker = pipeline.Tracker(config, params, robot)
+    rng = np.random.default_rng(seed)
+    pool = list(cases.values())
+    state = tracker.init()
+    t0 = time.perf_counter()
+    state, _ = tracker.step(state, _soak_frame(pool[0], 0, 0.0, rng))
+    jax.block_until_ready(state)
+    compile_s = time.perf_counter() - t0
+    period = 1.0 / 45.0
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=int(minutes * 60), desc="soak", unit="s", leave=False)
+    per_minute, times, k, stamp = [], [], 0, period
+    start = time.perf_counter()
+    minute_end = start + 60.0
+    end = start + minutes * 60.0
+    shown = 0
+    while True:
+        rec = pool[(k // segment) % len(pool)]
+        frame = _soak_frame(rec, k % len(rec), stamp, rng)
+        a = time.perf_counter()
+        state, out = tracker.step(state, frame)
+        jax.block_until_ready(out)
+        now = time.perf_counter()
+        times.append(now - a)
+        k += 1
+        stamp += period * (2 if rng.random() < 0.02 else 1)
+        if now >= minute_end or now >= end:
+            ms = np.asarray(times) * 1e3
+            per_minute.append({"minute": len(per_minute) + 1, "frames": int(ms.size), "median_ms": float(np.median(ms)),
+                               "p99_ms": float(np.percentile(ms, 99)), "rss_mb": _rss_mb()})
+            times = []
+            minute_end += 60.0
+        if bar is not None and int(now - start) > shown:
+            bar.update(int(now - start) - shown)
+            shown = int(now - start)
+        if now >= end:
+            break
+    if bar is not None:
+        bar.close()
+    first_m, last_m = per_minute[0], per_minute[-1]
+    drift = last_m["median_ms"] / first_m["median_ms"] - 1.0
+    growth = last_m["rss_mb"] / first_m["rss_mb"] - 1.0
+    judged = len(per_minute) >= 2
+    return {
+        "backend": jax.default_backend(), "seconds": float(minutes * 60.0), "frames": k + 1, "compile_s": compile_s,
+        "cases": list(cases), "segment_frames": segment, "minutes": per_minute, "first": first_m, "last": last_m,
+        "step_drift": drift, "rss_growth": growth,
+        "targets": {
+            "step_drift": {"value": drift, "target": f"within {SOAK_STEP_DRIFT_MAX:.0%}",
+                           "pass": bool(abs(drift) <= SOAK_STEP_DRIFT_MAX) if judged else None},
+            "rss_growth": {"value": growth, "target": f"<= {SOAK_RSS_GROWTH_MAX:.0%}",
+                           "pass": bool(growth <= SOAK_RSS_GROWTH_MAX) if judged else None},
+        },
+    }
+
+
+def _print_soak(r: dict) -> None:
+    print(f"soak: {r['seconds'] / 60:.1f} min, {r['frames']} frames ({', '.join(r['cases'])}, segments of "
+          f"{r['segment_frames']}), backend {r['backend']}, compile {r['compile_s']:.1f} s")
+    print(f"  {'minute':>6} {'frames':>7} {'median ms':>10} {'p99 ms':>8} {'RSS MB':>8}")
+    for m in r["minutes"]:
+        print(f"  {m['minute']:>6} {m['frames']:>7} {m['median_ms']:>10.2f} {m['p99_ms']:>8.2f} {m['rss_mb']:>8.0f}")
+    for key in ("step_drift", "rss_growth"):
+        t = r["targets"][key]
+        verdict = "n/a (under 2 minutes)" if t["pass"] is None else ("pass" if t["pass"] else "FAIL")
+        print(f"  {key:<11} {100 * t['value']:+.1f} %  (target {t['target']}): {verdict}")
+
+
 def _cpus() -> int:
     import os
 
@@ -294,6 +423,17 @@ def _print_table(r: dict) -> None:
 
 
 def main(args) -> int:
+    if getattr(args, "soak", None) is not None:
+        if not args.soak > 0:
+            from .errors import UsageError
+
+            raise UsageError(f"--soak {args.soak}: give the soak's length in minutes (> 0), e.g. --soak 60")
+        r = run_soak(args.soak, progress=not args.json)
+        if args.json:
+            print(json.dumps(r, indent=2))
+        else:
+            _print_soak(r)
+        return 0
     r = run_bench(n_frames=args.frames, quick=args.quick, scaling=not args.no_scaling,
                   reference=not args.no_reference, progress=not args.json)
     if args.json:

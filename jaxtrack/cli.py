@@ -50,6 +50,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--quick", action="store_true", help="fewer frames and a smaller scaling table")
     b.add_argument("--no-scaling", action="store_true", help="skip the scaling table")
     b.add_argument("--no-reference", action="store_true", help="skip the reference pipeline")
+    b.add_argument("--soak", type=float, default=None, metavar="MINUTES",
+                   help="instead: run the step for MINUTES over varying simulated frames; report RSS and step-time drift")
     _add_common(b)
 
     u = sub.add_parser("tune", help="sweep tracking parameters over recordings with ground truth")

@@ -1,0 +1,32 @@
+"""`jaxtrack bench --soak`: the report's structure on a short run (not a timing test: the
+figures themselves come from `jaxtrack bench --soak 60` on an idle machine)."""
+
+import numpy as np
+
+from jaxtrack.bench import _print_soak, run_soak
+from jaxtrack.cli import main
+from jaxtrack.types import Config, Params
+
+
+def test_soak_reports_per_minute_rows_and_drift(capsys):
+    from test_outputs import box_recording
+
+    cfg = Config(voxel_size=0.05, grid_origin=(-1.0, -1.0, -0.2), grid_shape=(40, 40, 16), max_voxels=512,
+                 max_clusters=8, max_tracks=4)
+    r = run_soak(0.03, cases={"a": box_recording(t=30), "b": box_recording(t=20)}, config=cfg,
+                 params=Params().replace(crop_min=[-1.0, -1.0, 0.0], min_cluster_points=3), segment=25,
+                 progress=False)
+    assert r["frames"] > 1 and len(r["minutes"]) == 1 and r["first"] == r["last"]
+    row = r["minutes"][0]
+    assert row["frames"] == r["frames"] - 1 and row["median_ms"] > 0 and row["p99_ms"] >= row["median_ms"]
+    assert row["rss_mb"] > 0 and r["step_drift"] == 0.0 and r["rss_growth"] == 0.0
+    assert r["targets"]["step_drift"]["pass"] is None  # under two minutes: not judged
+    assert np.isfinite(r["compile_s"])
+    _print_soak(r)
+    assert "minute" in capsys.readouterr().out
+
+
+def test_soak_needs_a_positive_length(capsys):
+    assert main(["bench", "--soak", "0"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--soak" in err[0]
