@@ -67,16 +67,18 @@ def on_interrupt_signal(signum, frame):
 
 
 @contextlib.contextmanager
-def sigint_handler():
-    """Within the block, SIGINT raises ``KeyboardInterrupt`` that no gc callback swallows."""
+def sigint_handler(signum: int = signal.SIGINT):
+    """Within the block, ``signum`` (SIGINT; SIGTERM for ``sigterm_as_interrupt``) raises
+    ``KeyboardInterrupt`` that no gc callback swallows and that waits for the end of a
+    ``deferred_interrupts`` block."""
     if not _main_thread():
         yield
         return
-    old = signal.signal(signal.SIGINT, on_interrupt_signal)
+    old = signal.signal(signum, on_interrupt_signal)
     try:
         yield
     finally:
-        signal.signal(signal.SIGINT, old)
+        signal.signal(signum, old)
 
 
 @contextlib.contextmanager

@@ -29,3 +29,25 @@ def shared_path(*parts) -> Path:
     if not p.exists():
         pytest.skip(f"{p} is absent: this test needs the project's shared data")
     return p
+
+
+def box_recording(t=24, h=24, w=32, speed=0.6, wrap=None):
+    """A host ``Recording``: one camera 2 m above the base looking down at a box (6 x 6 px,
+    1.6 m away) moving along x by ``speed`` px per frame (back to the start every ``wrap``
+    frames); depth rendered analytically, 0 elsewhere (no return)."""
+    import numpy as np
+
+    from jaxtrack.cameras import look_at
+    from jaxtrack.types import Recording
+
+    fx = 20.0
+    intr = np.array([[fx, fx, (w - 1) / 2, (h - 1) / 2]], np.float32)
+    ext = look_at([0.0, 0.0, 2.0], [0.0, 0.0, 0.0], up=(0, 1, 0))[None]
+    v, u = np.mgrid[0:h, 0:w]
+    depth = np.zeros((t, 1, h, w), np.float32)
+    for k in range(t):
+        box = (np.abs(u - (6 + speed * (k % wrap if wrap else k))) < 3) & (np.abs(v - h / 2) < 3)
+        depth[k, 0] = np.where(box, 1.6, 0.0)
+    return Recording(stamps=np.arange(t) / 45.0, joint_names=("j1",), joints=np.zeros((t, 1), np.float32),
+                     depth=depth, intrinsics=intr, extrinsics=ext, camera_frames=("cam",), base_frame="base_link",
+                     start_ns=1_000_000_000)

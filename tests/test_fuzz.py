@@ -166,7 +166,7 @@ def mcap_base(tmp_path_factory):
     from jaxtrack import io as jio
     from jaxtrack.pipeline import Tracker
     from jaxtrack.types import Config, Params
-    from test_outputs import box_recording
+    from conftest import box_recording
 
     d = tmp_path_factory.mktemp("fuzz")
     rec = box_recording(t=6, h=12, w=16)

@@ -10,34 +10,18 @@ import pytest
 pytest.importorskip("jaxtrack.pipeline")
 
 from jaxtrack import io as jio  # noqa: E402
-from jaxtrack.cameras import look_at  # noqa: E402
 from jaxtrack.io.replay import CSV_COLUMNS, track_recording  # noqa: E402
-from jaxtrack.types import Config, Params, Recording  # noqa: E402
+from jaxtrack.types import Config, Params  # noqa: E402
+from conftest import box_recording  # noqa: E402
 
 POS_TOL = 1e-5  # step-by-step vs scan: same float32 ops, tiny reassociation differences
-
-
-def _moving_box_recording(t=24, h=24, w=32):
-    """One camera looking down at a box moving along x (depth rendered analytically)."""
-    fx = 20.0
-    intr = np.array([[fx, fx, (w - 1) / 2, (h - 1) / 2]], np.float32)
-    ext = look_at([0.0, 0.0, 2.0], [0.0, 0.0, 0.0], up=(0, 1, 0))[None]
-    v, u = np.mgrid[0:h, 0:w]
-    depth = np.zeros((t, 1, h, w), np.float32)
-    for k in range(t):
-        cu = 6 + 0.6 * k
-        box = (np.abs(u - cu) < 3) & (np.abs(v - h / 2) < 3)
-        depth[k, 0] = np.where(box, 1.6, 0.0)
-    return Recording(stamps=np.arange(t) / 45.0, joint_names=("j1",), joints=np.zeros((t, 1), np.float32),
-                     depth=depth, intrinsics=intr, extrinsics=ext, camera_frames=("cam",), base_frame="base_link",
-                     start_ns=1_000_000_000)
 
 
 @pytest.mark.slow
 def test_replay_matches_scan(tmp_path):
     from jaxtrack.pipeline import Tracker
 
-    rec = _moving_box_recording()
+    rec = box_recording()  # one camera, a box moving along x
     src = tmp_path / "box.mcap"
     jio.write_recording(src, rec, depth_encoding="32FC1")
     cfg = Config(num_cameras=1, image_height=24, image_width=32, voxel_size=0.05, grid_origin=(-1.0, -1.0, -0.2),

@@ -14,13 +14,13 @@ import hashlib
 import os
 import shutil
 
-import numpy as np
 import pytest
 
 from jaxtrack import io as jio
 from jaxtrack.cli import main
 from jaxtrack.errors import OutputConflictError
 from jaxtrack.io.files import AtomicFile, check_outputs
+from conftest import box_recording
 
 TINY_CONFIG = """\
 config:
@@ -34,24 +34,6 @@ params:
   crop_min: [-1.0, -1.0, 0.0]
   min_cluster_points: 3
 """
-
-
-def box_recording(t=12, h=24, w=32):
-    """One camera looking down at a box moving along x (depth rendered analytically)."""
-    from jaxtrack.cameras import look_at
-    from jaxtrack.types import Recording
-
-    fx = 20.0
-    intr = np.array([[fx, fx, (w - 1) / 2, (h - 1) / 2]], np.float32)
-    ext = look_at([0.0, 0.0, 2.0], [0.0, 0.0, 0.0], up=(0, 1, 0))[None]
-    v, u = np.mgrid[0:h, 0:w]
-    depth = np.zeros((t, 1, h, w), np.float32)
-    for k in range(t):
-        box = (np.abs(u - (6 + 0.3 * (k % 60))) < 3) & (np.abs(v - h / 2) < 3)
-        depth[k, 0] = np.where(box, 1.6, 0.0)
-    return Recording(stamps=np.arange(t) / 45.0, joint_names=("j1",), joints=np.zeros((t, 1), np.float32),
-                     depth=depth, intrinsics=intr, extrinsics=ext, camera_frames=("cam",), base_frame="base_link",
-                     start_ns=1_000_000_000)
 
 
 def digests(root) -> dict:
@@ -71,7 +53,7 @@ def temp_files(root) -> list:
 
 @pytest.fixture
 def work(tmp_path):
-    rec = box_recording()
+    rec = box_recording(t=12)
     jio.write_recording(tmp_path / "v.mcap", rec, depth_encoding="32FC1")
     (tmp_path / "tiny.yaml").write_text(TINY_CONFIG)
     (tmp_path / "old.mcap").write_bytes(b"an earlier output the user keeps")

@@ -91,10 +91,11 @@ def _loaded(pid: int, name: str) -> bool:
 @pytest.fixture(scope="module")
 def long_recording(tmp_path_factory):
     from jaxtrack import io as jio
-    from test_outputs import TINY_CONFIG, box_recording
+    from conftest import box_recording
+    from test_outputs import TINY_CONFIG
 
     d = tmp_path_factory.mktemp("sigint")
-    jio.write_recording(d / "v.mcap", box_recording(t=1500), depth_encoding="32FC1")
+    jio.write_recording(d / "v.mcap", box_recording(t=1500, speed=0.3, wrap=60), depth_encoding="32FC1")
     (d / "tiny.yaml").write_text(TINY_CONFIG)
     return d
 

@@ -9,7 +9,7 @@ from jaxtrack.types import Config, Params
 
 
 def test_soak_reports_per_minute_rows_and_drift(capsys):
-    from test_outputs import box_recording
+    from conftest import box_recording
 
     cfg = Config(voxel_size=0.05, grid_origin=(-1.0, -1.0, -0.2), grid_shape=(40, 40, 16), max_voxels=512,
                  max_clusters=8, max_tracks=4)

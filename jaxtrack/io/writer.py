@@ -29,7 +29,6 @@ import contextlib
 import json
 import math
 import signal
-import threading
 import weakref
 from pathlib import Path
 from typing import Optional, Sequence
@@ -41,7 +40,7 @@ from . import ros2
 from .assemble import RECORDING_METADATA, TRUTH_SCHEMA_NAME, TRUTH_TOPIC
 from .errors import JaxtrackIOError
 from .files import AtomicFile
-from ..interrupts import deferred_interrupts, on_interrupt_signal
+from ..interrupts import deferred_interrupts, sigint_handler
 from ..types import STATUS_NAMES, Counts
 
 __all__ = ["McapOut", "RecordingWriter", "write_recording", "TrackWriter", "tracks_message",
@@ -64,19 +63,10 @@ def _finish_open_writers():
             w.close()
 
 
-@contextlib.contextmanager
 def sigterm_as_interrupt():
     """Within the block, SIGTERM raises ``KeyboardInterrupt`` (main thread only), so
     writers finish their files when a job scheduler or ``kill`` stops the process."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    old = signal.signal(signal.SIGTERM, on_interrupt_signal)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, old)
+    return sigint_handler(signal.SIGTERM)
 
 
 def _json(obj) -> bytes:
