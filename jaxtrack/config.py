@@ -96,10 +96,9 @@ def read_yaml(path: Union[str, os.PathLike], error: type = ConfigError) -> dict:
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as e:
-        raise error(f"{path}: not a YAML text file (byte {e.start} is not UTF-8 text); "
-                    "give a tracker YAML file") from None
+        raise error(f"{path}: not a YAML text file (byte {e.start} is not UTF-8 text); give a YAML file") from None
     if "\x00" in text:
-        raise error(f"{path}: not a YAML text file (it contains NUL bytes); give a tracker YAML file")
+        raise error(f"{path}: not a YAML text file (it contains NUL bytes); give a YAML file")
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as e:

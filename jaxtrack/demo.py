@@ -481,7 +481,10 @@ def run_demo(out="demo_out", scenario: str = "paper", config: Optional[str] = No
     rec = simulate(sc, robot=robot, seed=seed, progress=progress, frames=frames)
     timing["simulate_s"], timing["simulate_cpu_s"] = _now()[0] - w, _now()[1] - c
     if len(rec) < 2:
-        raise ValueError(f"scenario {sc.name!r}: needs at least 2 frames, got {len(rec)}")
+        from .errors import ScenarioError
+
+        raise ScenarioError(f"scenario {sc.name!r} ({sc.source}): needs at least 2 frames, got {len(rec)}; "
+                            "lengthen its duration")
 
     w, c = _now()
     C, H, W = rec.depth.shape[1:]

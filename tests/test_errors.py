@@ -106,6 +106,12 @@ def test_bad_config_files_are_one_line_exit_2(tmp_path, capsys, name, files, nee
     assert needle in line, line
 
 
+def test_binary_urdf_is_one_line(tmp_path, capsys):
+    (tmp_path / "robot.urdf").write_bytes(b"\x7fELF\x02\x01\xff\xfe")
+    line = _line(["track", str(tmp_path / "x.mcap"), "--urdf", str(tmp_path / "robot.urdf")], capsys)
+    assert "robot.urdf: not a URDF text file" in line
+
+
 def test_grid_over_the_memory_limit_names_estimate_and_limit(tmp_path, capsys, monkeypatch):
     """1200^3 cells passed validation and failed in XLA with RESOURCE_EXHAUSTED (6.9 GB)."""
     (tmp_path / "big.yaml").write_text("config:\n  grid_shape: [1200, 1200, 1200]\n")

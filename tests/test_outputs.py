@@ -188,7 +188,12 @@ def test_atomic_file_commits_only_complete_files(tmp_path):
     with AtomicFile(p, "w") as fh:
         fh.write("new")
     assert p.read_text() == "new" and (tmp_path / "a.txt.tmp").read_text().startswith("an unrelated")
-    with pytest.raises(KeyboardInterrupt):
+    with pytest.raises(KeyboardInterrupt):  # Ctrl-C in the middle of report.json: the old one stays
+        with AtomicFile(p, "w") as fh:
+            fh.write('{"half": ')
+            raise KeyboardInterrupt
+    assert p.read_text() == "new" and temp_files(tmp_path) == [str(tmp_path / "a.txt.tmp")]  # only the user's
+    with pytest.raises(KeyboardInterrupt):  # a stream (tracks CSV) keeps the complete rows
         with AtomicFile(p, "w", partial_ok=True) as fh:
             fh.write("rows so far")
             raise KeyboardInterrupt

@@ -417,6 +417,9 @@ def load_robot(source: Union[str, os.PathLike], package_map: Optional[Mapping[st
         if not path.is_file():
             raise FileNotFoundError(f"load_robot: {path} is not a file and not a built-in robot "
                                     f"(built-ins: {list(_BUILTINS)})")
-    text = path.read_text()
+    try:
+        text = path.read_text()
+    except UnicodeDecodeError as e:
+        raise URDFError(f"{path}: not a URDF text file (byte {e.start} is not UTF-8 text); give a .urdf file") from None
     parsed = _parse(path, text, dict(package_map or {}), verbose)
     return _build(parsed, path, label, mesh_mode, grid_cell, grid_pad)
