@@ -192,9 +192,10 @@ def run(params: Params, state: TrackerState, frames: Frame, *, config: Config, r
     return jax.lax.scan(body, state, (frames, m))
 
 
-def _as_jnp_frame(frame: Frame) -> Frame:
+def _as_jnp_frame(frame: Frame, stacked: bool = False) -> Frame:
     """The frame in the compiled signature: every leaf a float32/bool array (Python or
-    numpy scalars, lists, int or float64 arrays are converted), and a missing mask
+    numpy scalars, lists, int or float64 arrays are converted), the stamp of shape ``()``
+    (``(T,)`` when ``stacked``), one frame's joints of shape ``(J,)``, and a missing mask
     (``camera_valid`` with depth, ``valid`` with points) filled with True, so that frames
     that mean the same thing never compile the step again."""
 
@@ -208,7 +209,13 @@ def _as_jnp_frame(frame: Frame) -> Frame:
 
     f32 = jnp.float32
     depth, points = arr(frame.depth, f32), arr(frame.points, f32)
-    return Frame(stamp=arr(frame.stamp, f32), joints=arr(frame.joints, f32), depth=depth,
+    stamp, joints = arr(frame.stamp, f32), arr(frame.joints, f32)
+    if stacked:
+        stamp = stamp.reshape(-1)
+    else:
+        stamp = stamp.reshape(()) if stamp.size == 1 else stamp
+        joints = joints.reshape(-1) if joints.ndim > 1 and joints.shape[0] == 1 else joints
+    return Frame(stamp=stamp, joints=joints, depth=depth,
                  intrinsics=arr(frame.intrinsics, f32), extrinsics=arr(frame.extrinsics, f32),
                  camera_valid=mask(frame.camera_valid, depth, 2), points=points, valid=mask(frame.valid, points, 1))
 
@@ -279,7 +286,7 @@ class Tracker:
         p = self.params if params is None else _like(params, self.params)
         t = np.shape(frames.stamp)[0]
         m = np.ones((t,), bool) if mask is None else np.asarray(mask, bool)
-        return self._run(p, _like(state, self._state0), _as_jnp_frame(frames), self.robot, m)
+        return self._run(p, _like(state, self._state0), _as_jnp_frame(frames, stacked=True), self.robot, m)
 
     def functional_step(self):
         """``step(params, state, frame)`` with config and robot bound, for ``vmap``."""

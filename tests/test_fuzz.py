@@ -188,9 +188,13 @@ def _track_is_finite(tracker, rec):
             assert np.all(np.isfinite(a)), "non-finite tracker state"
     tr = out.tracks
     alive = (np.asarray(tr.id) >= 0) & (np.asarray(tr.status) != 0)
-    for field in ("position", "velocity"):
+    for field in ("position", "velocity", "position_std", "velocity_std", "volume"):
         v = np.asarray(getattr(tr, field))[alive]
         assert np.all(np.isfinite(v)), f"non-finite {field} of an alive track"
+    cl = out.clusters
+    valid = np.asarray(cl.valid)
+    for field in ("centroid", "bbox_min", "bbox_max"):
+        assert np.all(np.isfinite(np.asarray(getattr(cl, field))[valid])), f"non-finite {field} of a cluster"
 
 
 def test_fuzz_mcap_files(mcap_base):

@@ -46,9 +46,9 @@ def test_step_compiles_once_for_equivalent_inputs():
         _, out = tracker.step(s0, f)
         assert tracker._step._cache_size() == 1
         jax.tree_util.tree_map(np.testing.assert_array_equal, out, ref)
-    stamp_int = Frame(**{**canonical.__dict__, "stamp": 1})
-    tracker.step(s0, stamp_int)
-    assert tracker._step._cache_size() == 1
+    for stamp in (1, [1.0], np.array([[1.0]])):  # Python int, (1,) and (1, 1) stamps
+        tracker.step(s0, Frame(**{**canonical.__dict__, "stamp": stamp, "joints": np.zeros((1, 0))}))
+        assert tracker._step._cache_size() == 1
     tracker.step(s0, canonical, params=tracker.params.replace(d_th1=0.1))  # a Python float leaf
     assert tracker._step._cache_size() == 1
 
