@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
 
 from .errors import MAX_LINE, JaxtrackError, one_line
@@ -77,7 +78,7 @@ def main(argv=None) -> int:
     or SIGTERM, with every output written so far complete. 1: a bug in jaxtrack (any other
     exception; its traceback is printed).
     """
-    with sigint_handler():
+    with sigint_handler(), sigint_handler(signal.SIGTERM):
         try:
             return _main(argv)
         except KeyboardInterrupt:
