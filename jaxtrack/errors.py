@@ -110,7 +110,7 @@ _OS_FIXES = {
     "EPERM": "operation not permitted: check the file's permissions or choose another path",
     "ENOENT": "no such file or directory: check the path",
     "ENOTDIR": "a parent of this path is a file, not a directory: choose another path",
-    "EEXIST": "a parent of this path is a file, not a directory: choose another path",
+    "EEXIST": "exists and is not a directory: choose another output path",
     "EISDIR": "is a directory: give a file path",
     "ENAMETOOLONG": "file name too long: choose a shorter path",
 }
