@@ -444,7 +444,6 @@ def cloud_xyz(msg: PointCloud2Msg) -> tuple[np.ndarray, np.ndarray]:
     offs = [by_name[c][1] for c in "xyz"]
     if msg.point_step < max(o + np.dtype(f).itemsize for o, f in zip(offs, fmts)):
         raise MessageDecodeError(f"PointCloud2 point_step {msg.point_step} is smaller than its x/y/z fields")
-    dtype = np.dtype({"names": ["x", "y", "z"], "formats": fmts, "offsets": offs, "itemsize": msg.point_step})
     h, w = msg.height, msg.width
     n = h * w
     need = (h - 1) * msg.row_step + w * msg.point_step if n else 0
@@ -454,6 +453,8 @@ def cloud_xyz(msg: PointCloud2Msg) -> tuple[np.ndarray, np.ndarray]:
             f"{need} bytes of data, has {len(msg.data)}")
     if n == 0:
         return np.zeros((0, 3), np.float32), np.zeros(0, bool)
+    # after the size check: point_step is now bounded by the data (numpy wants a C int)
+    dtype = np.dtype({"names": ["x", "y", "z"], "formats": fmts, "offsets": offs, "itemsize": msg.point_step})
     rec = np.ndarray((h, w), dtype, msg.data, 0, (msg.row_step if h > 1 else w * msg.point_step, msg.point_step))
     xyz = np.empty((n, 3), np.float32)
     for i, c in enumerate("xyz"):
