@@ -14,7 +14,7 @@ import sys
 from .errors import MAX_LINE, JaxtrackError, one_line
 from .interrupts import deferred_interrupts, sigint_handler
 
-__all__ = ["main", "build_parser"]
+__all__ = ["build_parser", "main"]
 
 
 def _add_common(p: argparse.ArgumentParser) -> None:

@@ -17,13 +17,13 @@ This module imports nothing heavy (no JAX), so the command line can use it befor
 from __future__ import annotations
 
 __all__ = [
-    "JaxtrackError",
     "ConfigError",
-    "URDFError",
-    "ScenarioError",
+    "JaxtrackError",
     "JaxtrackIOError",
     "OutputConflictError",
+    "ScenarioError",
     "SizeLimitError",
+    "URDFError",
     "UsageError",
     "one_line",
 ]

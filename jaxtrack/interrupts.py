@@ -23,7 +23,7 @@ import os
 import signal
 import threading
 
-__all__ = ["sigint_handler", "deferred_interrupts", "in_gc_callback", "on_interrupt_signal"]
+__all__ = ["deferred_interrupts", "in_gc_callback", "on_interrupt_signal", "sigint_handler"]
 
 #: seconds after which an interrupt that arrived inside a gc callback is delivered again
 REDELIVER_S = 0.02

@@ -42,7 +42,7 @@ def test_every_user_facing_error_derives_from_jaxtrack_error():
 
 def test_a_bug_is_not_dressed_up_as_a_user_error(monkeypatch, tmp_path):
     """ValueError / KeyError from inside jaxtrack used to print as "one line, exit 2"."""
-    import jaxtrack.io.replay as replay
+    from jaxtrack.io import replay
 
     def bug(args):
         raise KeyError("internal table lookup")
@@ -58,7 +58,7 @@ def test_a_bug_is_not_dressed_up_as_a_user_error(monkeypatch, tmp_path):
     (errors.SizeLimitError("img.mcap: image 100000x100000 exceeds the pixel cap"), "pixel cap"),
 ])
 def test_os_errors_and_size_limits_are_one_line_exit_2(monkeypatch, capsys, tmp_path, exc, needle):
-    import jaxtrack.io.replay as replay
+    from jaxtrack.io import replay
 
     def fail(args):
         raise exc

@@ -100,7 +100,7 @@ def _outcome(fn):
             return fn()
     except TimeoutError:
         raise
-    except BaseException as e:  # noqa: BLE001 - every other exception is judged here
+    except BaseException as e:
         if isinstance(e, KeyboardInterrupt):
             raise
         assert_user_error(e)
@@ -163,10 +163,11 @@ def test_fuzz_cdr_messages(name):
 
 @pytest.fixture(scope="module")
 def mcap_base(tmp_path_factory):
+    from conftest import box_recording
+
     from jaxtrack import io as jio
     from jaxtrack.pipeline import Tracker
     from jaxtrack.types import Config, Params
-    from conftest import box_recording
 
     d = tmp_path_factory.mktemp("fuzz")
     rec = box_recording(t=6, h=12, w=16)
@@ -243,7 +244,7 @@ def test_fuzz_mcap_message_payloads(mcap_base):
 
     from jaxtrack import io as jio
 
-    d, base, tracker = mcap_base
+    d, _, tracker = mcap_base
     with open(d / "base.mcap", "rb") as f:
         records = list(make_reader(f).iter_messages())
     path = d / "payload.mcap"

@@ -15,12 +15,12 @@ import os
 import shutil
 
 import pytest
+from conftest import box_recording
 
 from jaxtrack import io as jio
 from jaxtrack.cli import main
 from jaxtrack.errors import OutputConflictError
 from jaxtrack.io.files import AtomicFile, check_outputs
-from conftest import box_recording
 
 TINY_CONFIG = """\
 config:
@@ -43,7 +43,8 @@ def digests(root) -> dict:
         for f in files:
             p = os.path.join(dirpath, f)
             if os.path.isfile(p):
-                out[os.path.relpath(p, root)] = hashlib.sha256(open(p, "rb").read()).hexdigest()
+                with open(p, "rb") as fh:
+                    out[os.path.relpath(p, root)] = hashlib.sha256(fh.read()).hexdigest()
     return out
 
 
@@ -131,7 +132,7 @@ def test_parent_is_a_file_is_one_line_and_leaves_nothing(work, capsys):
 
 
 def test_read_only_file_system_is_one_line(work, capsys, monkeypatch):
-    import jaxtrack.io.files as files
+    from jaxtrack.io import files
 
     def erofs(path):  # what os.open(O_CREAT) raises on a read-only mount
         raise OSError(errno.EROFS, os.strerror(errno.EROFS), str(path) + ".tmp")
@@ -162,7 +163,7 @@ class _FullDisk:
 
 @pytest.mark.parametrize("target", ["out", "csv"])
 def test_full_disk_removes_the_temp_file_and_keeps_the_old_output(work, monkeypatch, target):
-    import jaxtrack.io.files as files
+    from jaxtrack.io import files
     from jaxtrack.io.replay import track_recording
 
     real = files.os.fdopen
@@ -179,22 +180,21 @@ def test_full_disk_removes_the_temp_file_and_keeps_the_old_output(work, monkeypa
 def test_atomic_file_commits_only_complete_files(tmp_path):
     p = tmp_path / "a.txt"
     p.write_text("old")
-    with pytest.raises(RuntimeError):
-        with AtomicFile(p, "w") as fh:
-            fh.write("new, half")
-            raise RuntimeError("boom")
+    with pytest.raises(RuntimeError), AtomicFile(p, "w") as fh:
+        fh.write("new, half")
+        raise RuntimeError("boom")
     assert p.read_text() == "old" and not temp_files(tmp_path)
     (tmp_path / "a.txt.tmp").write_text("an unrelated file named like our temp")
     with AtomicFile(p, "w") as fh:
         fh.write("new")
     assert p.read_text() == "new" and (tmp_path / "a.txt.tmp").read_text().startswith("an unrelated")
-    with pytest.raises(KeyboardInterrupt):  # Ctrl-C in the middle of report.json: the old one stays
-        with AtomicFile(p, "w") as fh:
-            fh.write('{"half": ')
-            raise KeyboardInterrupt
+    # Ctrl-C in the middle of report.json: the old one stays
+    with pytest.raises(KeyboardInterrupt), AtomicFile(p, "w") as fh:
+        fh.write('{"half": ')
+        raise KeyboardInterrupt
     assert p.read_text() == "new" and temp_files(tmp_path) == [str(tmp_path / "a.txt.tmp")]  # only the user's
-    with pytest.raises(KeyboardInterrupt):  # a stream (tracks CSV) keeps the complete rows
-        with AtomicFile(p, "w", partial_ok=True) as fh:
-            fh.write("rows so far")
-            raise KeyboardInterrupt
+    # a stream (tracks CSV) keeps the complete rows
+    with pytest.raises(KeyboardInterrupt), AtomicFile(p, "w", partial_ok=True) as fh:
+        fh.write("rows so far")
+        raise KeyboardInterrupt
     assert p.read_text() == "rows so far"

@@ -55,14 +55,13 @@ def test_interrupt_inside_a_gc_callback_is_delivered_after_it():
 
 def test_deferred_interrupts_wait_for_the_end_of_the_block():
     done = []
-    with pytest.raises(KeyboardInterrupt):
-        with deferred_interrupts():
-            os.kill(os.getpid(), signal.SIGINT)
-            time.sleep(0.05)
-            done.append("first write")
-            with deferred_interrupts():  # nested: still held
-                time.sleep(0.01)
-            done.append("second write")
+    with pytest.raises(KeyboardInterrupt), deferred_interrupts():
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(0.05)
+        done.append("first write")
+        with deferred_interrupts():  # nested: still held
+            time.sleep(0.01)
+        done.append("second write")
     assert done == ["first write", "second write"]
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
 
@@ -90,9 +89,10 @@ def _loaded(pid: int, name: str) -> bool:
 
 @pytest.fixture(scope="module")
 def long_recording(tmp_path_factory):
-    from jaxtrack import io as jio
     from conftest import box_recording
     from test_outputs import TINY_CONFIG
+
+    from jaxtrack import io as jio
 
     d = tmp_path_factory.mktemp("sigint")
     jio.write_recording(d / "v.mcap", box_recording(t=1500, speed=0.3, wrap=60), depth_encoding="32FC1")
@@ -124,7 +124,7 @@ def test_sigint_at_any_moment_exits_130_with_matching_outputs(long_recording, tm
     else:
         assert _wait_for(lambda: csv_tmp.exists() and csv_tmp.stat().st_size > 4000, proc), proc.communicate()
     proc.send_signal(signal.SIGINT)
-    stdout, stderr = proc.communicate(timeout=300)
+    _, stderr = proc.communicate(timeout=300)
     assert proc.returncode == 130, (proc.returncode, stderr[-2000:])
     assert "Traceback" not in stderr and "Exception ignored" not in stderr, stderr[-2000:]
     assert _sha(src) == digest
@@ -138,7 +138,8 @@ def test_sigint_at_any_moment_exits_130_with_matching_outputs(long_recording, tm
     tracks = [json.loads(m.data) for _, c, m in msgs if c.topic == "/jaxtrack/tracks"]
     scenes = [m for _, c, m in msgs if c.topic == "/jaxtrack/scene"]
     assert len(tracks) == len(scenes)
-    rows = list(csv.DictReader(open(table)))
+    with open(table) as fh:
+        rows = list(csv.DictReader(fh))
     by_frame = {}
     for r in rows:
         by_frame.setdefault(int(r["frame"]), []).append(int(r["id"]))

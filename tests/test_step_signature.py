@@ -55,8 +55,8 @@ def test_step_compiles_once_for_equivalent_inputs():
 
 def test_run_compiles_once_for_equivalent_stacks():
     tracker = Tracker(CFG)
-    canonical, variants = _frames()
-    stack = lambda fs: jax.tree_util.tree_map(lambda *a: np.stack([np.asarray(x) for x in a]), *fs)  # noqa: E731
+    canonical, _ = _frames()
+    stack = lambda fs: jax.tree_util.tree_map(lambda *a: np.stack([np.asarray(x) for x in a]), *fs)
     ref = tracker.run(tracker.init(), stack([canonical] * 3))[1]
     none_masks = Frame(**{**stack([canonical] * 3).__dict__, "camera_valid": None, "valid": None,
                           "stamp": [0.5, 0.5, 0.5]})

@@ -22,17 +22,17 @@ import atexit
 import contextlib
 import os
 import weakref
+from collections.abc import Iterable, Mapping
 from pathlib import Path
-from typing import Iterable, Mapping, Optional, Union
 
 from ..errors import JaxtrackIOError, OutputConflictError
 from ..interrupts import deferred_interrupts
 
-__all__ = ["AtomicFile", "atomic_output", "check_outputs", "file_keys", "write_text", "save_figure"]
+__all__ = ["AtomicFile", "atomic_output", "check_outputs", "file_keys", "save_figure", "write_text"]
 
-PathLike = Union[str, os.PathLike]
+PathLike = str | os.PathLike
 
-_OPEN: "weakref.WeakSet[AtomicFile]" = weakref.WeakSet()
+_OPEN: weakref.WeakSet[AtomicFile] = weakref.WeakSet()
 
 
 @atexit.register
@@ -118,7 +118,7 @@ class AtomicFile:
             self.file.close()
         self._unlink()
 
-    def finish(self, exc: Optional[BaseException]):
+    def finish(self, exc: BaseException | None):
         """End after a block that raised ``exc`` (None: it did not): commit or abort."""
         if exc is None or (self.partial_ok and not isinstance(exc, OSError)):
             self.commit()
