@@ -198,3 +198,19 @@ def test_atomic_file_commits_only_complete_files(tmp_path):
         fh.write("rows so far")
         raise KeyboardInterrupt
     assert p.read_text() == "rows so far"
+
+
+def test_an_earlier_temp_file_is_left_alone_and_recoverable(work):
+    """A PATH.tmp from an earlier killed run holds a user's salvageable data: a new writer
+    uses PATH.1.tmp, and recover_mcap maps PATH.N.tmp back to PATH."""
+    from jaxtrack.io.writer import TrackWriter
+
+    shutil.copy(work / "v.mcap", work / "o.mcap.tmp")
+    before = digests(work)
+    with TrackWriter(work / "o.mcap") as tw:
+        assert tw.out.tmp.name == "o.mcap.1.tmp"
+    assert digests(work)["o.mcap.tmp"] == before["o.mcap.tmp"] and not (work / "o.mcap.1.tmp").exists()
+    (work / "o.mcap").unlink()
+    os.replace(work / "o.mcap.tmp", work / "o.mcap.1.tmp")
+    info = jio.recover_mcap(work / "o.mcap.1.tmp")
+    assert info["path"] == str(work / "o.mcap") and info["messages"] > 0

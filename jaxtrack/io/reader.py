@@ -372,13 +372,15 @@ def recover_mcap(src: Union[str, os.PathLike], dst: Union[str, os.PathLike, None
     copy every message of its complete records into a new, finished file.
 
     Returns {"messages": n, "path": dst}. ``dst`` defaults to ``src`` without ``.tmp``
-    (or with ``.recovered.mcap``).
+    or ``.N.tmp`` (or with ``.recovered.mcap``).
     """
     from mcap.writer import Writer
 
     src = Path(src)
     if dst is None:
-        dst = src.with_suffix("") if src.suffix == ".tmp" else src.with_suffix(".recovered.mcap")
+        # PATH.tmp, or PATH.N.tmp when PATH.tmp existed (jaxtrack.io.files) -> PATH
+        name = re.sub(r"(\.\d+)?\.tmp$", "", src.name)
+        dst = src.with_name(name) if name != src.name else src.with_suffix(".recovered.mcap")
     dst = Path(dst)
     with open(src, "rb") as fh:
         if fh.read(8) != MCAP_MAGIC:
