@@ -246,7 +246,8 @@ class Tracker:
         if not isinstance(config, Config):
             raise TypeError(f"config must be a jaxtrack.Config, got {type(config).__name__}")
         self.config = config
-        self.params = _like(Params() if params is None else params, Params() if params is None else params)
+        params = Params() if params is None else params
+        self.params = _like(params, params)  # strongly typed arrays (a Python float would be weak-typed)
         if isinstance(robot, str):
             from .robot import load_robot
 
