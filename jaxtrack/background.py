@@ -43,6 +43,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .errors import UsageError
+
 __all__ = ["Background", "LearnOptions", "remove", "frame_occupancy", "fit_planes", "learn", "learn_from_recording", "save", "load",
            "add_arguments", "from_args", "EXTENT_PAD", "FORMAT_VERSION"]
 
@@ -94,14 +96,14 @@ class Background:
         set_(self, "shape", tuple(int(v) for v in self.shape))
         set_(self, "voxel_size", float(self.voxel_size))
         if len(self.origin) != 3 or len(self.shape) != 3 or min(self.shape) < 1 or not self.voxel_size > 0:
-            raise ValueError(f"background grid: need 3 origin values, 3 sizes >= 1 and voxel_size > 0, "
+            raise UsageError(f"background grid: need 3 origin values, 3 sizes >= 1 and voxel_size > 0, "
                              f"got {self.origin}, {self.shape}, {self.voxel_size}")
         if int(np.prod(self.shape)) >= 2 ** 24:
-            raise ValueError(f"background grid {self.shape}: at most 2**24 voxels (use a coarser voxel_size)")
+            raise UsageError(f"background grid {self.shape}: at most 2**24 voxels (use a coarser voxel_size)")
         if self.counts is not None:
             c = np.ascontiguousarray(np.asarray(self.counts).reshape(-1), np.uint16)
             if c.size != int(np.prod(self.shape)):
-                raise ValueError(f"background counts: {c.size} voxels, the grid {self.shape} has {int(np.prod(self.shape))}")
+                raise UsageError(f"background counts: {c.size} voxels, the grid {self.shape} has {int(np.prod(self.shape))}")
             set_(self, "counts", c)
         set_(self, "frames", int(self.frames))
         p = np.asarray(self.planes, np.float32).reshape(-1, 4)
@@ -143,7 +145,7 @@ class Background:
         old origin. Use it as camera-to-base extrinsics (composed with the old ones) when a
         recording has no TF, or to plot a table-top scene from above."""
         if not 0 <= plane < self.num_planes:
-            raise ValueError(f"background has {self.num_planes} plane(s), asked for plane {plane}")
+            raise UsageError(f"background has {self.num_planes} plane(s), asked for plane {plane}")
         n, d = self.planes[plane, :3].astype(np.float64), float(self.planes[plane, 3])
         u = self.plane_axes[plane, 0].astype(np.float64)
         v = np.cross(n, u)
@@ -386,7 +388,7 @@ def learn(frames: Iterable, *, config, params, robot=None, progress: bool = Fals
     """
     opt = LearnOptions(**options)
     if not opt.occupancy and opt.planes <= 0:
-        raise ValueError("learn: nothing to learn (occupancy=False and planes=0)")
+        raise UsageError("learn: nothing to learn (occupancy=False and planes=0)")
     g = _geometry(config) if opt.geometry is None else opt.geometry
     geometry = (tuple(g[0]), float(g[1]), tuple(g[2]))
     counts, pool, n = _accumulate(frames, _learn_fn(config, robot is not None, geometry, opt),
@@ -431,7 +433,7 @@ def _accumulate(frames, fn, params, robot, opt: LearnOptions, progress: bool):
         if bar is not None:
             bar.close()
     if n == 0:
-        raise ValueError("learn: no frame in the learning window (empty recording, or --learn-background too short)")
+        raise UsageError("learn: no frame in the learning window (empty recording, or --learn-background too short)")
     return counts, pool, n
 
 
@@ -443,7 +445,7 @@ def _fit(pool, params, opt: LearnOptions) -> dict:
     pl, ax, ext, cnt, ok = jax.device_get(fit(pts, valid, params.get("plane_distance"), jax.random.PRNGKey(opt.seed + 1)))
     ok = np.asarray(ok)
     if not ok[0]:
-        raise ValueError("learn: no plane found in the learning window (no flat surface holds 5 % of the points); "
+        raise UsageError("learn: no plane found in the learning window (no flat surface holds 5 % of the points); "
                          "drop --remove-plane or raise params.plane_distance")
     return dict(planes=pl[ok], plane_axes=ax[ok], plane_extent=ext[ok], plane_inliers=cnt[ok])
 
@@ -477,7 +479,7 @@ def save(background: Background, path) -> Background:
     with ``source`` set to the path. An existing file at ``path`` is replaced only whole."""
     path = Path(path)
     if path.suffix != ".npz":
-        raise ValueError(f"background file {str(path)!r}: the name must end in .npz")
+        raise UsageError(f"background file {str(path)!r}: the name must end in .npz")
     bg = background
     arrays = dict(version=np.int32(FORMAT_VERSION), origin=np.asarray(bg.origin, np.float64),
                   voxel_size=np.float64(bg.voxel_size), shape=np.asarray(bg.shape, np.int64),
@@ -511,13 +513,13 @@ def load(path) -> Background:
         with np.load(path, allow_pickle=False) as z:
             data = {k: z[k] for k in z.files}
     except Exception as e:
-        raise ValueError(f"background file {str(path)!r}: not a readable .npz ({type(e).__name__}: {e})") from None
+        raise UsageError(f"background file {str(path)!r}: not a readable .npz ({type(e).__name__}: {e})") from None
     missing = [k for k in ("version", "origin", "voxel_size", "shape", "frames", "planes") if k not in data]
     if missing:
-        raise ValueError(f"background file {str(path)!r}: not a jaxtrack background (missing {missing}); "
+        raise UsageError(f"background file {str(path)!r}: not a jaxtrack background (missing {missing}); "
                          f"write one with `jaxtrack track ... --save-background FILE.npz`")
     if int(data["version"]) > FORMAT_VERSION:
-        raise ValueError(f"background file {str(path)!r}: format version {int(data['version'])} is newer than "
+        raise UsageError(f"background file {str(path)!r}: format version {int(data['version'])} is newer than "
                          f"this jaxtrack reads ({FORMAT_VERSION}); upgrade jaxtrack")
     p = len(data["planes"])
     try:
@@ -528,7 +530,7 @@ def load(path) -> Background:
                         plane_inliers=data.get("plane_inliers", np.zeros((p,))),
                         source=str(path), meta=json.loads(str(data["meta"])) if "meta" in data else {})
     except ValueError as e:
-        raise ValueError(f"background file {str(path)!r}: {e}") from None
+        raise UsageError(f"background file {str(path)!r}: {e}") from None
     return bg
 
 
@@ -561,21 +563,21 @@ def from_args(args, input, settings, robot=None, progress: bool = False, **read_
     planes = int(getattr(args, "remove_plane", 0) or 0)
     out = getattr(args, "save_background", None)
     if seconds is not None and not seconds > 0:
-        raise ValueError(f"--learn-background: expected seconds > 0, got {seconds}")
+        raise UsageError(f"--learn-background: expected seconds > 0, got {seconds}")
     if planes < 0:
-        raise ValueError(f"--remove-plane: expected a number of planes >= 1, got {planes}")
+        raise UsageError(f"--remove-plane: expected a number of planes >= 1, got {planes}")
     if out is not None and not str(out).endswith(".npz"):
-        raise ValueError(f"--save-background {out!r}: the name must end in .npz")
+        raise UsageError(f"--save-background {out!r}: the name must end in .npz")
     if out is not None and Path(out).resolve() in {Path(x).resolve() for x in (input, src) if x}:
-        raise ValueError(f"--save-background {out!r} names an input; choose another file")
+        raise UsageError(f"--save-background {out!r} names an input; choose another file")
     if src is not None and str(src).endswith(".npz"):
         if seconds is not None or planes:
-            raise ValueError("--background FILE.npz is a learned model: drop --learn-background/--remove-plane, "
+            raise UsageError("--background FILE.npz is a learned model: drop --learn-background/--remove-plane, "
                              "or pass a recording to learn from")
         return load(src)
     if src is None and seconds is None and not planes:
         if out is not None:
-            raise ValueError("--save-background needs something to learn: --learn-background SECONDS, "
+            raise UsageError("--save-background needs something to learn: --learn-background SECONDS, "
                              "--background RECORDING or --remove-plane")
         return None
     learn_from = input if src is None else src

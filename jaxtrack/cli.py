@@ -1,16 +1,20 @@
 """``jaxtrack`` command line: demo, track, info, bench, tune.
 
 Each subcommand lives in the module named after it; this file only parses arguments and
-turns the library's errors into one readable line and a non-zero exit code.
+turns the library's errors into one readable line and an exit code (see ``main``).
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
 
-__all__ = ["main", "build_parser"]
+from .errors import MAX_LINE, JaxtrackError, one_line
+from .interrupts import deferred_interrupts, sigint_handler
+
+__all__ = ["build_parser", "main"]
 
 
 def _add_common(p: argparse.ArgumentParser) -> None:
@@ -68,6 +72,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--no-scaling", action="store_true", help="skip the scaling table")
     b.add_argument("--no-reference", action="store_true", help="skip the reference pipeline")
     b.add_argument("--live", action="store_true", help="also time the --live view's per-frame cost (loopback viewer)")
+    b.add_argument("--soak", type=float, default=None, metavar="MINUTES",
+                   help="instead: run the step for MINUTES over varying simulated frames; report RSS and step-time drift")
     _add_common(b)
 
     u = sub.add_parser("tune", help="sweep tracking parameters over recordings with ground truth")
@@ -82,19 +88,28 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
-def _friendly_errors():
-    """Exceptions that are a user's input problem: one line, exit code 2, no traceback."""
-    errs = [FileNotFoundError, NotADirectoryError, PermissionError, ValueError, KeyError]
-    try:
-        from .config import ConfigError
-
-        errs.insert(0, ConfigError)
-    except Exception:  # pragma: no cover
-        pass
-    return tuple(errs)
+def _error_line(command: str, e: BaseException) -> str:
+    prefix = f"jaxtrack {command}: error: "
+    return prefix + one_line(e, MAX_LINE - len(prefix))
 
 
 def main(argv=None) -> int:
+    """Run a subcommand; return its exit code.
+
+    0: done. 2: bad input (a ``JaxtrackError`` or ``OSError``; one line on stderr naming
+    the file and the fix; ``JAXTRACK_DEBUG=1`` shows the traceback). 130: stopped by Ctrl-C
+    or SIGTERM, with every output written so far complete. 1: a bug in jaxtrack (any other
+    exception; its traceback is printed).
+    """
+    with sigint_handler(), sigint_handler(signal.SIGTERM):
+        try:
+            return _main(argv)
+        except KeyboardInterrupt:
+            print("jaxtrack: interrupted", file=sys.stderr)
+            return 130
+
+
+def _main(argv) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
     if args.version:
@@ -106,25 +121,26 @@ def main(argv=None) -> int:
         ap.print_help()
         return 2
     try:
-        if args.command == "demo":
-            from .demo import main as run
-        elif args.command == "track":
-            from .io.replay import main as run
-        elif args.command == "info":
-            from .io.info import main as run
-        elif args.command == "bench":
-            from .bench import main as run
-        else:
-            from .tune.cli import main as run
+        # Ctrl-C waits for the imports: a KeyboardInterrupt inside JAX's native import
+        # leaves a half-initialised library that crashes the interpreter at exit
+        with deferred_interrupts():
+            import jax  # noqa: F401
+
+            if args.command == "demo":
+                from .demo import main as run
+            elif args.command == "track":
+                from .io.replay import main as run
+            elif args.command == "info":
+                from .io.info import main as run
+            elif args.command == "bench":
+                from .bench import main as run
+            else:
+                from .tune.cli import main as run
         return int(run(args) or 0)
-    except KeyboardInterrupt:
-        print("jaxtrack: interrupted", file=sys.stderr)
-        return 130
-    except _friendly_errors() as e:
+    except (JaxtrackError, OSError) as e:
         if os.environ.get("JAXTRACK_DEBUG"):
             raise
-        msg = str(e) if str(e) else type(e).__name__
-        print(f"jaxtrack {args.command}: error: {msg}", file=sys.stderr)
+        print(_error_line(args.command, e), file=sys.stderr)
         return 2
 
 

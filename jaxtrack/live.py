@@ -34,6 +34,8 @@ import time
 
 import numpy as np
 
+from .errors import UsageError
+
 __all__ = ["LiveView", "TOPICS", "pace", "bench_live"]
 
 TOPICS = ("/jaxtrack/live/points", "/jaxtrack/live/robot", "/jaxtrack/live/tracks")
@@ -113,7 +115,7 @@ class LiveView:
         from foxglove.channels import PointCloudChannel, SceneUpdateChannel
 
         if stride < 1:
-            raise ValueError(f"live view stride must be >= 1, got {stride}")
+            raise UsageError(f"live view stride must be >= 1, got {stride}")
         self.robot, self.base_frame, self.stride = robot, base_frame, int(stride)
         self.margin, self.scale = float(margin), scale
         self.min_period_ns = int(1e9 / max_hz) if max_hz > 0 else 0
@@ -124,7 +126,7 @@ class LiveView:
             self.server = foxglove.start_server(name="jaxtrack", host=host, port=int(port), context=self.ctx,
                                                 server_listener=self.listener)
         except Exception as exc:  # noqa: BLE001 - the SDK raises its own error types
-            raise ValueError(f"--live: cannot serve on {host}:{port} ({exc}); pick another --port") from exc
+            raise UsageError(f"--live: cannot serve on {host}:{port} ({exc}); pick another --port") from exc
         self.port = self.server.port
         self._points = PointCloudChannel(TOPICS[0], context=self.ctx)
         self._robot_ch = SceneUpdateChannel(TOPICS[1], context=self.ctx)

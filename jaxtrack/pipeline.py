@@ -209,8 +209,40 @@ def run(params: Params, state: TrackerState, frames: Frame, *, config: Config, r
     return jax.lax.scan(body, state, (frames, m))
 
 
-def _as_jnp_frame(frame: Frame) -> Frame:
-    return jax.tree_util.tree_map(jnp.asarray, frame)
+def _as_jnp_frame(frame: Frame, stacked: bool = False) -> Frame:
+    """The frame in the compiled signature: every leaf a float32/bool array (Python or
+    numpy scalars, lists, int or float64 arrays are converted), the stamp of shape ``()``
+    (``(T,)`` when ``stacked``), one frame's joints of shape ``(J,)``, and a missing mask
+    (``camera_valid`` with depth, ``valid`` with points) filled with True, so that frames
+    that mean the same thing never compile the step again."""
+
+    def arr(x, dtype):
+        return None if x is None else jnp.asarray(x, dtype)
+
+    def mask(m, like, trailing):
+        if m is None and like is not None:
+            return jnp.ones(jnp.shape(like)[: jnp.ndim(like) - trailing], jnp.bool_)
+        return None if m is None else jnp.asarray(m).astype(jnp.bool_)
+
+    f32 = jnp.float32
+    depth, points = arr(frame.depth, f32), arr(frame.points, f32)
+    stamp, joints = arr(frame.stamp, f32), arr(frame.joints, f32)
+    if stacked:
+        stamp = stamp.reshape(-1)
+    else:
+        stamp = stamp.reshape(()) if stamp.size == 1 else stamp
+        joints = joints.reshape(-1) if joints.ndim > 1 and joints.shape[0] == 1 else joints
+    return Frame(stamp=stamp, joints=joints, depth=depth,
+                 intrinsics=arr(frame.intrinsics, f32), extrinsics=arr(frame.extrinsics, f32),
+                 camera_valid=mask(frame.camera_valid, depth, 2), points=points, valid=mask(frame.valid, points, 1))
+
+
+def _like(tree, ref):
+    """``tree``'s leaves as arrays of ``ref``'s dtypes (same structure), else as arrays."""
+    try:
+        return jax.tree_util.tree_map(lambda x, r: jnp.asarray(x, jnp.asarray(r).dtype), tree, ref)
+    except (ValueError, TypeError):
+        return jax.tree_util.tree_map(jnp.asarray, tree)
 
 
 class Tracker:
@@ -231,12 +263,14 @@ class Tracker:
         if not isinstance(config, Config):
             raise TypeError(f"config must be a jaxtrack.Config, got {type(config).__name__}")
         self.config = config
-        self.params = Params() if params is None else params
+        params = Params() if params is None else params
+        self.params = _like(params, params)  # strongly typed arrays (a Python float would be weak-typed)
         if isinstance(robot, str):
             from .robot import load_robot
 
             robot = load_robot(robot)
         self.robot = robot
+        self._state0 = self.init()  # dtype reference for the state passed to step/run
         cfg = config
         self._step = jax.jit(lambda p, s, f, r: step(p, s, f, config=cfg, robot=r))
         self._run = jax.jit(lambda p, s, f, r, m: run(p, s, f, config=cfg, robot=r, mask=m))
@@ -275,7 +309,8 @@ class Tracker:
         from .frames import check_frame
         from .timebase import shift_state
 
-        p = self.params if params is None else params
+        p = self.params if params is None else _like(params, self.params)
+        state = _like(state, self._state0)
         check_frame(frame, self.config)
         frame, shift = self.timebase.frame(frame)
         if shift is None:  # a stamp that is not a time: perceived for the output, the state is kept
@@ -289,20 +324,21 @@ class Tracker:
         from .frames import check_frame
         from .timebase import restamp_stacked, shift_state
 
-        p = self.params if params is None else params
+        p = self.params if params is None else _like(params, self.params)
+        state = _like(state, self._state0)
         check_frame(frames, self.config)
         t = np.shape(frames.stamp)[0]
         m = np.ones((t,), bool) if mask is None else np.asarray(mask, bool)
         rel, segs = self.timebase.plan(frames.stamp)
         frames = restamp_stacked(frames, rel)
         if len(segs) == 1:
-            return self._run(p, shift_state(state, segs[0][2]), _as_jnp_frame(frames), self.robot, m)
+            return self._run(p, shift_state(state, segs[0][2]), _as_jnp_frame(frames, stacked=True), self.robot, m)
         n = max(b - a for a, b, _ in segs)
         outs = []
         for a, b, shift in segs:
             idx = np.minimum(np.arange(a, a + n), b - 1)
             piece = jax.tree_util.tree_map(lambda x, idx=idx: np.asarray(x)[idx], frames)
-            state, out = self._run(p, shift_state(state, shift), _as_jnp_frame(piece), self.robot,
+            state, out = self._run(p, shift_state(state, shift), _as_jnp_frame(piece, stacked=True), self.robot,
                                    np.where(np.arange(a, a + n) < b, m[idx], False))
             outs.append(jax.tree_util.tree_map(lambda x, n_=b - a: x[:n_], out))
         return state, jax.tree_util.tree_map(lambda *x: jnp.concatenate(x), *outs)

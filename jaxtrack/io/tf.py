@@ -13,6 +13,7 @@ from collections import deque
 
 import numpy as np
 
+from ..errors import UsageError
 from .errors import TransformError
 from .ros2 import matrix_to_quat, quat_to_matrix, transform_matrix
 
@@ -159,17 +160,17 @@ def parse_extrinsics(doc, where: str = "extrinsics") -> dict:
             if isinstance(v, dict) and "matrix" in v:
                 m = np.asarray(v["matrix"], np.float64)
                 if m.shape != (4, 4) or not np.allclose(m[3], [0, 0, 0, 1]):
-                    raise ValueError("matrix must be 4x4 with last row 0 0 0 1")
+                    raise UsageError("matrix must be 4x4 with last row 0 0 0 1")
             elif isinstance(v, dict) and set(v) >= {"translation", "rotation"}:
                 t = np.asarray(v["translation"], np.float64).reshape(3)
                 q = np.asarray(v["rotation"], np.float64).reshape(4)
                 if not np.linalg.norm(q) > 0:
-                    raise ValueError("rotation quaternion is zero")
+                    raise UsageError("rotation quaternion is zero")
                 m = transform_matrix(t, q)
             else:
-                raise ValueError("give translation: [x, y, z] and rotation: [qx, qy, qz, qw], or matrix: (4x4)")
+                raise UsageError("give translation: [x, y, z] and rotation: [qx, qy, qz, qw], or matrix: (4x4)")
             if not np.all(np.isfinite(m)):
-                raise ValueError("non-finite values")
+                raise UsageError("non-finite values")
         except (ValueError, TypeError) as exc:
             raise TransformError(f"{at}: {exc}") from exc
         out[str(key)] = m

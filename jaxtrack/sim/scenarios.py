@@ -62,7 +62,6 @@ from pathlib import Path
 from typing import Union
 
 import numpy as np
-import yaml
 
 from .noise import NoiseParams, noise_from_dict
 from .render import PLANE_ID_BASE, intrinsics_from_fov
@@ -543,11 +542,9 @@ def _read_yaml(path: Path, chain: tuple = ()) -> dict:
     or a path relative to the file); the base's ``name`` is not inherited."""
     if path.resolve() in chain:
         raise ScenarioError(f"{path}: base: cycle {' -> '.join(str(p) for p in chain + (path.resolve(),))}")
-    try:
-        with open(path) as fh:
-            data = yaml.safe_load(fh)
-    except yaml.YAMLError as e:
-        raise ScenarioError(f"{path}: not valid YAML: {e}") from None
+    from ..config import read_yaml
+
+    data = read_yaml(path, ScenarioError)
     if not isinstance(data, dict):
         raise ScenarioError(f"{path}: the top level must be a mapping")
     if "base" not in data:

@@ -7,11 +7,9 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import ScenarioError
+
 __all__ = ["ScenarioError", "Node"]
-
-
-class ScenarioError(ValueError):
-    """A scenario file or mapping is malformed; the message names the file and key path."""
 
 
 # --------------------------------------------------------------------------------------

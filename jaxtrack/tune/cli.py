@@ -20,6 +20,7 @@ import jax
 
 from .. import jsonsafe
 from ..config import load_config
+from ..errors import UsageError
 from .program import single_run
 from .report import score_dict, write_outputs
 from .space import display_value, load_space, with_base
@@ -105,7 +106,15 @@ def main(args) -> int:
     quiet = bool(getattr(args, "json", False))
     rank_by = getattr(args, "rank_by", None) or "mean"
     if rank_by not in RANK_BY:
-        raise ValueError(f"--rank-by: must be one of {list(RANK_BY)}, got {rank_by!r}")
+        raise UsageError(f"--rank-by: must be one of {list(RANK_BY)}, got {rank_by!r}")
+    from ..config import config_files
+    from ..io.files import check_outputs
+
+    outputs = [Path(args.out) / n for n in ("results.csv", "best.yaml", "results.json", "mota_heatmap.png",
+                                            "velocity_rmse.png")] if args.out else []
+    check_outputs({"RECORDINGS": [r for r in [*args.recordings, getattr(args, "holdout", None)] if r and Path(r).exists()],
+                   "--space": args.space if Path(args.space).exists() else None, "--config": config_files(args.config)},
+                  {"--out": outputs})
     settings, space, robot, recs, holdout = _inputs(args, progress=lead and not quiet)
     res = sweep(recs, space, config=settings.config, robot=robot, holdout=holdout,
                 options=SweepOptions(rank_by=rank_by), progress=lead)

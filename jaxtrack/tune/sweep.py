@@ -56,6 +56,7 @@ from jax.sharding import PartitionSpec as P
 
 from .. import metrics
 from ..capacity import fit_config, pad_last, recording_name, stacked_frames
+from ..errors import UsageError
 from ..types import Config, Params, Recording
 from . import program as prog
 from .space import RANK_METRICS, SearchSpace, perception_fields, touches_perception
@@ -140,7 +141,7 @@ class SweepResult:
     def counts(self):
         """MOTCounts (S, R, ...) of the single group (several groups: see ``groups``)."""
         if len(self.groups) != 1:
-            raise ValueError(f"recordings ran in {len(self.groups)} groups; use result.groups")
+            raise UsageError(f"recordings ran in {len(self.groups)} groups; use result.groups")
         return self.groups[0][1]
 
     @property
@@ -175,7 +176,7 @@ def aggregate(per: dict, sel: np.ndarray, how: str = "mean") -> dict:
     scores over the recordings ``sel`` ((R,) bool): ``how="pooled"`` scores the summed totals
     (``metrics.mot_scores``), ``"mean"`` replaces the rates by their per-recording means."""
     if how not in RANK_BY:
-        raise ValueError(f"rank_by must be one of {RANK_BY}, got {how!r}")
+        raise UsageError(f"rank_by must be one of {RANK_BY}, got {how!r}")
     sel = np.asarray(sel, bool)
     pooled = metrics.mot_scores({k: np.asarray(per[k])[:, sel].sum(axis=1) for k in metrics.MOT_TOTALS})
     if how == "mean":
@@ -221,7 +222,7 @@ def load_recordings(sources: Sequence, robot=None, seed: int = 0, progress: bool
             rec = simulate(src, robot=robot, seed=seed, progress=progress)
             rec.meta.setdefault("name", str(rec.meta.get("scenario", src)))
         if rec.truth is None:
-            raise ValueError(f"recording {recording_name(rec, src)!r} has no ground truth: tuning needs it "
+            raise UsageError(f"recording {recording_name(rec, src)!r} has no ground truth: tuning needs it "
                              "(simulate a scenario or record with jaxtrack.io.write_recording(truth=...))")
         out.append(rec)
     return out
@@ -277,7 +278,7 @@ def default_memory_budget() -> int:
     if env:
         m = re.match(r"^\s*([\d.eE+]+)\s*([kKmMgG]?)[bB]?\s*$", env)
         if not m:
-            raise ValueError(f"JAXTRACK_TUNE_MEMORY={env!r}: expected bytes such as 2e9 or 2GB")
+            raise UsageError(f"JAXTRACK_TUNE_MEMORY={env!r}: expected bytes such as 2e9 or 2GB")
         return int(float(m.group(1)) * {"": 1, "k": 1e3, "m": 1e6, "g": 1e9}[m.group(2).lower()])
     dev = jax.local_devices()[0]
     if dev.platform != "cpu":
@@ -421,7 +422,7 @@ def _use_track(space: SearchSpace, reuse: Optional[bool]) -> bool:
     can_reuse = not touches_perception(space.keys)
     use = (space.perception_reuse and can_reuse) if reuse is None else bool(reuse)
     if use and not can_reuse:
-        raise ValueError(f"perception reuse requested but the space sweeps perception fields "
+        raise UsageError(f"perception reuse requested but the space sweeps perception fields "
                          f"{perception_fields(space.fields)}")
     return use
 
@@ -429,10 +430,10 @@ def _use_track(space: SearchSpace, reuse: Optional[bool]) -> bool:
 def _train_mask(names: list, holdout: Sequence[str]) -> np.ndarray:
     missing = [h for h in holdout if h not in names]
     if missing:
-        raise ValueError(f"held-out recording(s) {missing} not among the recordings {names}")
+        raise UsageError(f"held-out recording(s) {missing} not among the recordings {names}")
     train = np.array([n not in holdout for n in names])
     if not train.any():
-        raise ValueError("every recording is held out: nothing left to tune on")
+        raise UsageError("every recording is held out: nothing left to tune on")
     return train
 
 
@@ -465,9 +466,9 @@ def sweep(recordings: Sequence[Recording], space: SearchSpace, *, config: Config
     t0 = time.perf_counter()
     recs = list(recordings)
     if not recs:
-        raise ValueError("sweep needs at least one recording")
+        raise UsageError("sweep needs at least one recording")
     if opts.rank_by not in RANK_BY:
-        raise ValueError(f"rank_by must be one of {RANK_BY}, got {opts.rank_by!r}")
+        raise UsageError(f"rank_by must be one of {RANK_BY}, got {opts.rank_by!r}")
     config = fit_config(config, recs)
     names = [recording_name(r, f"rec{i}") for i, r in enumerate(recs)]
     train = _train_mask(names, holdout)
