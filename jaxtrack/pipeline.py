@@ -270,13 +270,13 @@ class Tracker:
 
             robot = load_robot(robot)
         self.robot = robot
+        from .timebase import TimeBase
+
+        self.timebase = TimeBase()  # host int64-ns anchor: the step sees small float32 seconds
         self._state0 = self.init()  # dtype reference for the state passed to step/run
         cfg = config
         self._step = jax.jit(lambda p, s, f, r: step(p, s, f, config=cfg, robot=r))
         self._run = jax.jit(lambda p, s, f, r, m: run(p, s, f, config=cfg, robot=r, mask=m))
-        from .timebase import TimeBase
-
-        self.timebase = TimeBase()  # host int64-ns anchor: the step sees small float32 seconds
 
     @classmethod
     def from_config(cls, name_or_path=None, robot: Any = "from-config", **config_overrides) -> "Tracker":
