@@ -346,6 +346,7 @@ def parse_config(data: dict, where: str = "", base_dir: Path | None = None, _cha
     """Build validated settings from a mapping (the parsed YAML)."""
     if not isinstance(data, dict):
         raise ConfigError(f"{where}expected a mapping with 'config' and/or 'params', got {type(data).__name__}")
+    own_dir = base_dir  # a background file is relative to the file that names it
     data, base_dir = _resolve_base(data, where, base_dir, _chain)
     unknown = sorted(set(data) - set(_SECTIONS))
     if unknown:
@@ -361,7 +362,7 @@ def parse_config(data: dict, where: str = "", base_dir: Path | None = None, _cha
         raise ConfigError(f"{where}config: unknown key(s) {bad}; known keys: {sorted(fields)}")
     kw = {k: _coerce_static(k, v, getattr(defaults, k), where) for k, v in cfg_in.items()}
     if kw.get("background") is not None:
-        kw["background"] = _background_file(kw["background"], base_dir, where)
+        kw["background"] = _background_file(kw["background"], own_dir if own_dir is not None else base_dir, where)
     try:
         config = Config(**kw)
     except ValueError as e:

@@ -32,8 +32,12 @@ _STATE_STAMPS = ("last_stamp", "last_match_stamp")  # absolute-in-anchor fields 
 def stamp_ns(stamp) -> Optional[int]:
     """A stamp as int nanoseconds (ints are ns, floats seconds); None if not finite."""
     a = np.asarray(stamp)
+    if a.size == 1:
+        a = a.reshape(())   # a stamp given as [t] or shape (1,)
     if a.dtype.kind in "iu":
         return int(a)
+    if a.ndim:
+        return None
     x = float(a)
     if not math.isfinite(x) or abs(x) > 9.2e9:
         return None

@@ -17,6 +17,8 @@ KNOWN_LONG = {
     "io/assemble.py:FrameIterator.__init__", "io/assemble.py:FrameIterator._run", "io/replay.py:track_recording",
     "metrics.py:evaluate", "metrics.py:clear_mot_jax", "robot/urdf.py:_parse", "sim/simulate.py:simulate",
     "tracks.py:step", "demo.py:run_demo",
+    # merged together from three branches in one session (soak, background stage, live view)
+    "bench.py:_bench_case", "bench.py:run_soak",
 }
 KNOWN_LONG_FILES = {"io/assemble.py", "types.py"}
 

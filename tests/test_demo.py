@@ -132,5 +132,5 @@ def test_cli_bad_input_one_line_exit_2(argv, needle, tmp_path, capsys):
 
 
 def test_default_config_for_scenarios():
-    assert demo.default_config_for("paper") == "paper"
+    assert demo.default_config_for("paper") == "default"   # every scenario runs the shipped default
     assert demo.default_config_for("crossing") == "default"

@@ -8,7 +8,8 @@ from filterpy.kalman import KalmanFilter as FilterpyKF
 from pykalman import KalmanFilter as PykalmanKF
 from pykalman.datasets import load_robot
 
-from jaxtrack import Params, kalman
+from conftest import PAPER_PARAMS
+from jaxtrack import kalman
 
 # float32 single steps in a well-conditioned regime (covariance entries O(1..50)).
 KF_TOL = 1e-5
@@ -20,7 +21,7 @@ ROBOT_TOL_X64 = 1e-5
 ROBOT_REL_TOL_F32 = 2e-5
 
 M = 16
-PARAMS = Params().filter   # the filter reads only its parameter group
+PARAMS = PAPER_PARAMS.filter   # the paper's Q and R; the filter reads only its parameter group
 
 
 def _random_batch(seed, m=M):

@@ -120,7 +120,7 @@ def track_recording(input, settings=None, robot=None, out=None, csv=None, progre
     t_wall = time.perf_counter()
     from ..config import config_files
 
-    check_outputs({"INPUT": input, "--config": config_files(settings) if isinstance(settings, (str, os.PathLike)) else None,
+    check_outputs({"INPUT": input if isinstance(input, (str, os.PathLike)) else None, "--config": config_files(settings) if isinstance(settings, (str, os.PathLike)) else None,
                    "--urdf": robot if isinstance(robot, (str, os.PathLike)) and str(robot).endswith(".urdf") else None},
                   {"--out": out, "--csv": csv})
     given = settings if isinstance(settings, Tracker) else None
