@@ -329,7 +329,7 @@ def voxel_centres(cells: Int[Array, "V"], grid_origin, grid_shape, voxel_size) -
     return jnp.asarray(grid_origin, jnp.float32) + (ijk + 0.5) * jnp.float32(voxel_size)
 
 
-MAX_SHARING = 4  # tracks that can split clusters in one frame (static work size)
+MAX_SHARING = 4  # tracks that can split clusters in one frame (static work size; further ones coast, uncounted)
 
 
 def split_voxels(voxels: VoxelTable, share: Int[Array, "M"], pred_pos: Float[Array, "M 3"],
