@@ -55,13 +55,17 @@ class LiveSource(McapSource):
 
     ``put(topic, data)`` (from the subscription callbacks) queues raw CDR; ``iter_messages``
     yields the queued messages in arrival order and blocks for more until ``close()``;
-    ``first_message`` waits up to ``first_timeout`` s for a topic's first message; the
-    latched ``/tf_static`` is read as everything received so far. When the queue holds
+    ``first_messages(topic, n)`` waits up to ``first_timeout`` s for a topic's first ``n``
+    messages (kept aside as they arrive, so the assembly's pre-scan of shapes and periods
+    consumes nothing from the queue); the latched ``/tf_static`` is read as everything
+    received so far. When the queue holds
     ``max_queue`` messages (the tracker fell behind), the oldest are dropped and counted.
 
     Args:
       topics: {topic: ROS 2 type name}.
     """
+
+    KEEP_FIRST = 64  # first messages kept per topic for first_messages
 
     def __init__(self, topics: dict, *, first_timeout: float = 30.0, max_queue: int = 4096):
         self.path = Path("ros2-live")
@@ -72,7 +76,7 @@ class LiveSource(McapSource):
                        for t, ty in topics.items()}
         self.first_timeout = float(first_timeout)
         self._q: queue.Queue = queue.Queue(maxsize=int(max_queue))
-        self._first: dict = {}
+        self._first: dict = {}  # topic -> its first KEEP_FIRST messages
         self._static: list = []
         self._cv = threading.Condition()
         self.closed = False
@@ -86,7 +90,9 @@ class LiveSource(McapSource):
         item = (info, time.time_ns() if log_time_ns is None else int(log_time_ns), memoryview(bytes(data)))
         with self._cv:
             self.received += 1
-            self._first.setdefault(topic, item)
+            firsts = self._first.setdefault(topic, [])
+            if len(firsts) < self.KEEP_FIRST:
+                firsts.append(item)
             if topic in STATIC_TOPICS:
                 self._static.append(item)
             self._cv.notify_all()
@@ -109,16 +115,22 @@ class LiveSource(McapSource):
             self.closed = True
             self._cv.notify_all()
 
-    def first_message(self, topic: str):
+    def first_messages(self, topic: str, n: int = 1) -> list:
+        """The first ``n`` messages of ``topic``, waiting up to ``first_timeout`` s for them;
+        fewer if the stream closes or the wait ends after at least one arrived."""
+        n = min(int(n), self.KEEP_FIRST)
         end = time.monotonic() + self.first_timeout
         with self._cv:
-            while topic not in self._first:
+            while len(self._first.get(topic, ())) < n:
                 left = end - time.monotonic()
                 if left <= 0 or self.closed:
-                    raise TopicError(f"{self.path}: no message on {topic!r} within {self.first_timeout:g} s "
-                                     f"(is its publisher running?)")
+                    break
                 self._cv.wait(left)
-            return self._first[topic]
+            got = list(self._first.get(topic, ()))[:n]
+        if not got:
+            raise TopicError(f"{self.path}: no message on {topic!r} within {self.first_timeout:g} s "
+                             f"(is its publisher running?)")
+        return got
 
     def iter_messages(self, topics=None, progress=None, desc: str = "reading"):
         want = None if topics is None else set(topics)
