@@ -374,7 +374,11 @@ def _cluster_compact(pts, ok, rd, src, min_points, config: Config, voxel_buckets
         centre = jnp.asarray(config.grid_origin, jnp.float32) + 0.5 * config.voxel_size * jnp.asarray(
             config.grid_shape, jnp.float32)
         rel = pts - centre
-        sums = jnp.zeros((k, 3), jnp.float32).at[lab_i].add(rel, mode="drop")
+        n_src = config.num_sources
+        is_edge = (src >= n_src).astype(jnp.float32)
+        sums7 = jnp.zeros((k, 7), jnp.float32).at[lab_i].add(
+            jnp.concatenate([rel, rel * is_edge[:, None], is_edge[:, None]], axis=-1), mode="drop")
+        sums, edge_n = sums7[:, :3], sums7[:, 6]
         ext = jnp.concatenate([rel, -rel, -rd[:, None]], axis=-1)
         mx = jnp.full((k, 7), -jnp.inf, jnp.float32).at[lab_i].max(ext, mode="drop")
         valid = n_points > 0
@@ -389,8 +393,7 @@ def _cluster_compact(pts, ok, rd, src, min_points, config: Config, voxel_buckets
             volume = _moments_volume(rel, lab_i, mean_rel, n_f, k)
         else:
             volume = n_voxels.astype(jnp.float32) * jnp.float32(config.voxel_size) ** 3
-        n_src = config.num_sources
-        cam = jnp.zeros((k, n_src), jnp.int32).at[lab_i, jnp.clip(src, 0, n_src - 1)].add(1, mode="drop")
+        cam = jnp.zeros((k, n_src), jnp.int32).at[lab_i, jnp.clip(src % n_src, 0, n_src - 1)].add(1, mode="drop")
         table = ClusterTable(
             centroid=jnp.where(v3, centre + mean_rel, 0.0),
             n_points=n_points.astype(jnp.int32),
@@ -401,6 +404,8 @@ def _cluster_compact(pts, ok, rd, src, min_points, config: Config, voxel_buckets
             robot_distance=jnp.where(valid, -mx[:, 6], jnp.inf),
             camera_points=cam,
             valid=valid,
+            edge_points=jnp.round(edge_n).astype(jnp.int32),
+            edge_centroid=jnp.where((edge_n > 0)[:, None], centre + sums7[:, 3:6] / jnp.maximum(edge_n, 1.0)[:, None], 0.0),
         )
         clustered = jnp.sum(n_points)
         pad = int(config.max_voxels) - vmax
@@ -449,9 +454,10 @@ def _block_size(n: int) -> int:
     return 32
 
 
-def cluster_points(points: Float[Array, "N 3"], valid: Bool[Array, "N"], min_points,
+def cluster_points(points: Float[Array, "N 3"], valid: Bool[Array, "N"], min_points,  # noqa: PLR0913
                    config: Config, robot_distance: Optional[Float[Array, "N"]] = None,
-                   source: Optional[Int[Array, "N"]] = None, *, point_buckets: Sequence[int] = POINT_BUCKETS,
+                   source: Optional[Int[Array, "N"]] = None, *, edge: Optional[Bool[Array, "N"]] = None,
+                   point_buckets: Sequence[int] = POINT_BUCKETS,
                    voxel_buckets: Sequence[int] = VOXEL_BUCKETS) -> ClusterResult:
     """Cluster a padded point cloud into K cluster slots (jittable; ``config`` static).
 
@@ -465,6 +471,9 @@ def cluster_points(points: Float[Array, "N 3"], valid: Bool[Array, "N"], min_poi
       source: optional (N,) int32 source (camera) index of each point, ``0 ..
         config.num_sources - 1``; the table counts each cluster's points per source
         (``camera_points``; all in source 0 when None). See :func:`point_sources`.
+      edge: optional (N,) bool, points on an edge of their view
+        (:func:`jaxtrack.pipeline.view_edges`); the table counts them per cluster and
+        averages them (``edge_points``, ``edge_centroid``; zero when None).
       point_buckets, voxel_buckets: static work sizes (see module docstring).
     Returns:
       ``ClusterResult`` (table of K = config.max_clusters slots, largest first; labels (N,);
@@ -477,6 +486,8 @@ def cluster_points(points: Float[Array, "N 3"], valid: Bool[Array, "N"], min_poi
     has_rd = robot_distance is not None
     rd = jnp.asarray(robot_distance, jnp.float32) if has_rd else jnp.zeros((n,), jnp.float32)
     source = jnp.zeros((n,), jnp.int32) if source is None else jnp.asarray(source, jnp.int32)
+    if edge is not None:  # carried through compaction in the source code: source + S * edge
+        source = source + int(config.num_sources) * jnp.asarray(edge, bool).astype(jnp.int32)
     block = _block_size(n)
     total = -(-n // block)
     with jax.named_scope("cluster"):

@@ -105,19 +105,46 @@ def flatten_points(frame: Frame, config: Config):
     return jnp.concatenate(pts), jnp.concatenate(finite), jnp.concatenate(rng)
 
 
-def cut_points(pp: PerceptionParams, frame: Frame, *, config: Config):
+def cut_points(pp: PerceptionParams, frame: Frame, *, config: Config, edges: bool = False):
     """Deprojection and the cheap cuts.
 
     Returns ``(points (N,3), finite (N,), in_range (N,), in_crop (N,))``: ``in_range`` is
     finite and inside ``[range_min, range_max]`` along the optical axis (point-cloud input
-    has no range cut), ``in_crop`` inside the workspace box ``[crop_min, crop_max]``.
+    has no range cut), ``in_crop`` inside the workspace box ``[crop_min, crop_max]``. With
+    ``edges``, also ``edge (N,)`` (:func:`view_edges`) as a fifth element.
     """
     with jax.named_scope("deproject"):
         points, finite, z = flatten_points(frame, config)
     with jax.named_scope("cuts"):
         z_ok = jnp.isnan(z) | ((z >= pp.range_min) & (z <= pp.range_max))
         in_crop = jnp.all((points >= pp.crop_min) & (points <= pp.crop_max), axis=-1)
+        if edges:
+            return points, finite, finite & z_ok, in_crop, view_edges(z, finite, config)
     return points, finite, finite & z_ok, in_crop
+
+
+def view_edges(z, finite, config: Config) -> jax.Array:
+    """(N_total,) bool: depth pixels on an edge of their camera's view, where the surface
+    seen may continue unseen: on the image border, or next to (4-neighbourhood) a pixel
+    nearer to the camera by more than two voxels -- farther than the clustering's
+    26-neighbourhood reaches, so the nearer surface is not this object's own (a steep rim
+    of the object itself jumps less) but something in front of it: the arm, another
+    object. A silhouette against a farther background is not an edge: there the object
+    really ends. Point-cloud input has no image structure and no edges.
+    """
+    c, h, w = config.num_cameras, config.image_height, config.image_width
+    out = []
+    if c:
+        d = jnp.where(finite[: c * h * w], z[: c * h * w], jnp.inf).reshape(c, h, w)
+        pad = jnp.pad(d, ((0, 0), (1, 1), (1, 1)), constant_values=jnp.inf)
+        nearest = jnp.minimum(jnp.minimum(pad[:, :-2, 1:-1], pad[:, 2:, 1:-1]),
+                              jnp.minimum(pad[:, 1:-1, :-2], pad[:, 1:-1, 2:]))
+        rows, cols = jnp.arange(h), jnp.arange(w)
+        border = (rows[:, None] == 0) | (rows[:, None] == h - 1) | (cols[None, :] == 0) | (cols[None, :] == w - 1)
+        out.append(((nearest < d - jnp.float32(2.0 * config.voxel_size)) | border[None]).reshape(-1))
+    if config.max_points:
+        out.append(jnp.zeros((config.max_points,), bool))
+    return jnp.concatenate(out)
 
 
 def _count(mask) -> jax.Array:
@@ -127,7 +154,7 @@ def _count(mask) -> jax.Array:
 def perceive(params: Params, frame: Frame, *, config: Config, robot=None) -> Perception:
     """Frame -> cluster table. Reads only ``params.perception``."""
     pp = params.perception
-    points, finite, in_range, in_crop = cut_points(pp, frame, config=config)
+    points, finite, in_range, in_crop, edge = cut_points(pp, frame, config=config, edges=True)
     candidate = in_range & in_crop
     if robot is not None:
         from .robot import forward_kinematics, self_filter
@@ -150,7 +177,7 @@ def perceive(params: Params, frame: Frame, *, config: Config, robot=None) -> Per
             keep, on_background, on_plane = _background.remove(config.background, pp, points, keep)
     with jax.named_scope("cluster"):
         res = _cluster.cluster_points(points, keep, pp.min_cluster_points, config, robot_distance=sdf,
-                                      source=_cluster.point_sources(config))
+                                      source=_cluster.point_sources(config), edge=edge)
     counts = PerceptionCounts(
         points_in=jnp.asarray(points.shape[0], jnp.int32),
         invalid=_count(~finite),

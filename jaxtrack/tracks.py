@@ -94,7 +94,8 @@ class Measurement:
     Attributes:
       has (M,) bool; centroid (M,3); n_points (M,) int32; volume (M,); bbox_min,
       bbox_max (M,3); camera_points (M,S) int32; cluster (M,) int32 the cluster slot that
-      carries it (-1 none).
+      carries it (-1 none); edge_points (M,) float, edge_centroid (M,3): its points on an
+      edge of the view and their mean (``ClusterTable.edge_points``; 0 where unknown).
     """
 
     has: Bool[Array, "M"]
@@ -105,14 +106,25 @@ class Measurement:
     bbox_max: Float[Array, "M 3"]
     camera_points: Int[Array, "M S"]
     cluster: Int[Array, "M"]
+    edge_points: Float[Array, "M"]
+    edge_centroid: Float[Array, "M 3"]
+
+
+def _edges(clusters: ClusterTable, dtype):
+    """(K,), (K,3): the table's edge points and their mean (zeros when it has none)."""
+    if clusters.edge_points is None:
+        return jnp.zeros(clusters.n_points.shape, dtype), jnp.zeros(clusters.centroid.shape, dtype)
+    return clusters.edge_points.astype(dtype), clusters.edge_centroid.astype(dtype)
 
 
 def _direct(track_cluster, clusters: ClusterTable, dtype) -> Measurement:
     c = jnp.clip(track_cluster, 0)
+    en, ec = _edges(clusters, dtype)
     return Measurement(has=track_cluster >= 0, centroid=clusters.centroid[c].astype(dtype),
                        n_points=clusters.n_points[c], volume=clusters.volume[c].astype(dtype),
                        bbox_min=clusters.bbox_min[c].astype(dtype), bbox_max=clusters.bbox_max[c].astype(dtype),
-                       camera_points=clusters.camera_points[c], cluster=track_cluster)
+                       camera_points=clusters.camera_points[c], cluster=track_cluster,
+                       edge_points=jnp.where(track_cluster >= 0, en[c], 0.0), edge_centroid=ec[c])
 
 
 def _with_split(meas: Measurement, share, split: associate.SplitMeasurement, clusters: ClusterTable,
@@ -132,6 +144,9 @@ def _with_split(meas: Measurement, share, split: associate.SplitMeasurement, clu
         bbox_max=jnp.where(s3, split.bbox_max, meas.bbox_max),
         camera_points=jnp.where(s3, cam, meas.camera_points),
         cluster=jnp.where(sh, jnp.where(split.n_points > 0, share, -1), meas.cluster),
+        # the part of a split cluster carries no edge of its own: measured by its centroid
+        edge_points=jnp.where(sh, 0.0, meas.edge_points),
+        edge_centroid=meas.edge_centroid,
     )
 
 
@@ -150,6 +165,8 @@ def _with_fragments(meas: Measurement, owner, clusters: ClusterTable) -> Measure
     cen = (n_b[:, None] * meas.centroid + sum_f) / jnp.maximum(n, 1.0)[:, None]
     fmin = jnp.min(jnp.where(one[:, :, None], clusters.bbox_min[:, None, :], jnp.inf), axis=0)
     fmax = jnp.max(jnp.where(one[:, :, None], clusters.bbox_max[:, None, :], -jnp.inf), axis=0)
+    en, ec = _edges(clusters, meas.edge_points.dtype)
+    e_f = w.T @ en
     return Measurement(
         has=meas.has,
         centroid=jnp.where(f3, cen, meas.centroid),
@@ -159,20 +176,63 @@ def _with_fragments(meas: Measurement, owner, clusters: ClusterTable) -> Measure
         bbox_max=jnp.where(f3, jnp.maximum(meas.bbox_max, fmax), meas.bbox_max),
         camera_points=meas.camera_points + (one.astype(jnp.int32).T @ clusters.camera_points),
         cluster=meas.cluster,
+        edge_points=meas.edge_points + e_f,
+        edge_centroid=(meas.edge_points[:, None] * meas.edge_centroid + w.T @ (en[:, None] * ec))
+        / jnp.maximum(meas.edge_points + e_f, 1.0)[:, None],
     )
 
 
-def _half_size(meas: Measurement):
-    """(M,3) per-axis half-size of each measurement's box about its centroid."""
-    return jnp.maximum(jnp.maximum(meas.centroid - meas.bbox_min, meas.bbox_max - meas.centroid), 0.0)
+def _box_offsets(meas: Measurement):
+    """(M,3), (M,3): each measurement's box about its centroid, ``bbox_min - centroid <= 0``
+    and ``bbox_max - centroid >= 0``."""
+    return (jnp.minimum(meas.bbox_min - meas.centroid, 0.0), jnp.maximum(meas.bbox_max - meas.centroid, 0.0))
 
 
-def _remembered_half(state: TrackerState, meas: Measurement, dt, memory):
-    """The track's half-extent: the measured one or the remembered one decayed over the
-    time since the last measurement, whichever is larger (per axis)."""
+def _remembered_box(state: TrackerState, meas: Measurement, dt, memory):
+    """The track's box about its position: per side and axis the measured one or the
+    remembered one decayed over the time since the last measurement, whichever is larger."""
     since = (state.since_update + dt)[:, None]
     decay = jnp.exp(-since / jnp.maximum(jnp.asarray(memory, state.x.dtype), 1e-6))
-    return jnp.maximum(_half_size(meas), decay * state.box_hi)
+    lo, hi = _box_offsets(meas)
+    return jnp.minimum(lo, decay * state.box_lo), jnp.maximum(hi, decay * state.box_hi)
+
+
+def face_anchored(meas: Measurement, box_lo: Float[Array, "M 3"], box_hi: Float[Array, "M 3"],
+                  gain, r_diag) -> tuple[Float[Array, "M 3"], Float[Array, "M 3"]]:
+    """The position measured from a view cut off on one side, per axis, and the weight
+    ``w`` (M,3) given to that measurement over the centroid.
+
+    An object leaving a camera's field of view, entering it, or partly hidden by the arm
+    shows only part of itself: its visible centroid lags behind (leaving) or runs ahead
+    (entering) of the object, and a constant-velocity filter reads that drift as velocity.
+    The perception marks the points where the view is cut off (``edge_points``: the image
+    border, or a nearer surface in front); on the side away from them the visible box
+    ends where the object does. So each axis is also measured from that intact face, with
+    the extent the track remembers from fuller views (``box_lo``/``box_hi`` about its
+    position): ``bbox_max - box_hi`` when the edge lies on the low side of the centroid,
+    ``bbox_min - box_lo`` when on the high side. Lidar trackers anchor partly seen vehicles
+    on a visible corner for the same reason.
+
+    Weights: the face estimate is taken as unbiased with the centroid's noise ``s^2 =
+    r_diag``; the centroid as biased by the unknown amount ``D = face - centroid``; the cut
+    runs across each axis by ``u``, the component of the unit vector from the centroid to
+    the edge points; the view is narrower than the remembered extent by ``2 b`` along the
+    axis. The face gets ``w = gain * u * D^2 / (D^2 + s^2) * b^2 / (b^2 + s^2)``: near 0
+    where the two estimates agree or the view is as wide as the object (a full view: its
+    faces are noisier than its mean), 0 for a view with no edge (an object that turned or
+    shrank), near 1 along the cut of a sliver.
+    """
+    dtype = meas.centroid.dtype
+    d = meas.edge_centroid - meas.centroid
+    u = jnp.abs(d) / jnp.maximum(jnp.linalg.norm(d, axis=-1, keepdims=True), 1e-9)
+    u = jnp.where((meas.edge_points > 0)[:, None], u, 0.0)
+    face = jnp.where(d < 0, meas.bbox_max - box_hi, meas.bbox_min - box_lo)
+    s2 = jnp.broadcast_to(jnp.asarray(r_diag, dtype), face.shape)
+    d2 = (face - meas.centroid) ** 2
+    b2 = (0.5 * jnp.maximum((box_hi - box_lo) - (meas.bbox_max - meas.bbox_min), 0.0)) ** 2
+    w = (jnp.clip(jnp.asarray(gain, dtype), 0.0, 1.0) * u * d2 / jnp.maximum(d2 + s2, 1e-12)
+         * b2 / jnp.maximum(b2 + s2, 1e-12))
+    return meas.centroid + w * (face - meas.centroid), w
 
 
 def view_change(view: Float[Array, "M S"], n_track: Int[Array, "M"], camera_points: Int[Array, "M S"],
@@ -255,7 +315,7 @@ def _measure(params: Params, state: TrackerState, pred, cost, gate, track_cluste
         return _direct(track_cluster, clusters, dtype), cluster_used, jnp.zeros_like(state.alive), zero, zero
     confirmed = state.alive & (state.hits >= params.life.min_hits)
     track_cluster, duplicate = associate.duplicate_tracks(cost, gate, track_cluster, confirmed, state.hits,
-                                                          pred, state.box_hi)
+                                                          pred, jnp.maximum(-state.box_lo, state.box_hi))
     gate = gate & ~duplicate[:, None]
     meas = _direct(track_cluster, clusters, dtype)
     share, shared = associate.shared_clusters(cost, gate, track_cluster, confirmed & ~duplicate)
@@ -283,22 +343,25 @@ def _update(params: Params, state: TrackerState, xp, Pp, meas: Measurement, meas
     memory = jnp.maximum(params.association.extent_memory, 1e-6)
     gain = jnp.asarray(fp.view_gain, dtype)
     anchor = gain * view_change(state.view, state.n_points, meas.camera_points, meas.n_points)
-    half = _remembered_half(state, meas, dt, params.association.extent_memory)
+    box_lo, box_hi = _remembered_box(state, meas, dt, params.association.extent_memory)
+    half = jnp.maximum(-box_lo, box_hi)
     n_ref = jnp.maximum(meas.n_points.astype(dtype), jnp.exp(-(state.since_update + dt) / memory) * state.n_ref)
     partial = jnp.clip(1.0 - meas.n_points.astype(dtype) / jnp.maximum(n_ref, 1.0), 0.0, 1.0)
-    r_extra = (gain * partial[:, None] * half) ** 2
-    xu, Pu = kalman.update(xp, Pp, meas.centroid, measured, fp, anchor=anchor, r_extra=r_extra)
+    z, w = face_anchored(meas, box_lo, box_hi, fp.face_gain, fp.r_diag)
+    # what the face measurement leaves of the partial view's bias, plus its own noise
+    r_extra = ((1.0 - w) * gain * partial[:, None] * half) ** 2 + w**2 * jnp.asarray(fp.r_diag, dtype)
+    xu, Pu = kalman.update(xp, Pp, z, measured, fp, anchor=anchor, r_extra=r_extra)
     m3 = measured[:, None]
     n_m = jnp.maximum(meas.n_points, 1).astype(dtype)[:, None]
     return dataclasses.replace(
         state, x=xu, P=Pu,
-        z_last=jnp.where(m3, meas.centroid, state.z_last),
+        z_last=jnp.where(m3, z, state.z_last),
         since_update=jnp.where(measured, 0.0, since),
         volume=jnp.where(measured, meas.volume, state.volume),
         n_points=jnp.where(measured, meas.n_points, state.n_points),
         n_ref=jnp.where(measured, n_ref, state.n_ref),
-        box_lo=jnp.where(m3, -half, state.box_lo),
-        box_hi=jnp.where(m3, half, state.box_hi),
+        box_lo=jnp.where(m3, box_lo, state.box_lo),
+        box_hi=jnp.where(m3, box_hi, state.box_hi),
         view=jnp.where(m3, meas.camera_points.astype(dtype) / n_m, state.view),
         has_velocity=state.has_velocity | (measured & (state.hits >= 1)),
         hits=state.hits + measured.astype(jnp.int32),
@@ -368,8 +431,8 @@ def step(params: Params, state: TrackerState, clusters: ClusterTable, stamp, con
             volume=jnp.where(born, bm.volume, u.volume),
             n_points=jnp.where(born, bm.n_points, u.n_points),
             n_ref=jnp.where(born, bm.n_points.astype(dtype), u.n_ref),
-            box_lo=jnp.where(b3, -_half_size(bm), u.box_lo),
-            box_hi=jnp.where(b3, _half_size(bm), u.box_hi),
+            box_lo=jnp.where(b3, _box_offsets(bm)[0], u.box_lo),
+            box_hi=jnp.where(b3, _box_offsets(bm)[1], u.box_hi),
             view=jnp.where(b3, bm.camera_points.astype(dtype) / nb, u.view),
             id=jnp.where(born, state.next_id + birth_rank, jnp.where(alive_after, state.id, -1)).astype(jnp.int32),
             age=jnp.where(born, 0, u.age).astype(jnp.int32),

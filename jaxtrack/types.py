@@ -315,6 +315,8 @@ class FilterParams(_ParamGroup):
         (:func:`jaxtrack.tracks.view_change`), and the scale of the extra measurement noise
         ``(view_gain * partial * half-size)^2`` of a partial view (``partial = 1 - n /
         n_ref``), whose visible-surface centroid is biased towards the visible side.
+      face_gain: how much a truncated view is measured from its intact face instead of its
+        centroid (0 = centroid only, the paper; see :func:`jaxtrack.tracks.face_anchored`).
     """
 
     dt_nominal: Array = _f(1.0 / 45.0)
@@ -323,6 +325,7 @@ class FilterParams(_ParamGroup):
     p0_pos: Array = _f(1e-4)
     p0_vel: Array = _f(9.0)
     view_gain: Array = _f(1.0)
+    face_gain: Array = _f(1.0)
 
 
 @pytree_dataclass
@@ -549,6 +552,10 @@ class ClusterTable:
       camera_points (K,S) int32: the cluster's points per source (camera c is source c;
         the point input is source ``num_cameras``), ``S = Config.num_sources``.
       valid (K,) bool.
+      edge_points (K,) int32, optional: the cluster's points on an edge of its view -- on
+        the image border, or next to a pixel nearer to the camera by more than a voxel
+        (something in front hides the rest): where the object is cut off, not where it ends.
+      edge_centroid (K,3), optional: the mean of those points (0 where none).
     """
 
     centroid: Float[Array, "K 3"]
@@ -560,6 +567,8 @@ class ClusterTable:
     robot_distance: Float[Array, "K"]
     camera_points: Int[Array, "K S"]
     valid: Bool[Array, "K"]
+    edge_points: Optional[Int[Array, "K"]] = None
+    edge_centroid: Optional[Float[Array, "K 3"]] = None
 
 
 @pytree_dataclass

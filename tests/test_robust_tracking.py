@@ -306,3 +306,105 @@ def test_coasting_status_and_life_in_seconds():
         tsu = [float(out[k][0].time_since_update[0]) for k in hid]
         assert tsu == sorted(tsu) and abs(tsu[-1] - len(hid) * dt) < 1e-4
         assert int(out[hid[-1] + 1][0].status[0]) == TRACK_CONFIRMED
+
+
+# ------------------------------------------------------------------ views cut off at an edge
+
+
+def _edges_oracle(depth, finite, voxel):
+    """Plain loops: image border, or a 4-neighbour nearer than this pixel by > 2 voxels."""
+    c, h, w = depth.shape
+    out = np.zeros((c, h, w), bool)
+    for k in range(c):
+        for i in range(h):
+            for j in range(w):
+                if i in (0, h - 1) or j in (0, w - 1):
+                    out[k, i, j] = True
+                    continue
+                d = depth[k, i, j] if finite[k, i, j] else np.inf
+                for a, b in ((i - 1, j), (i + 1, j), (i, j - 1), (i, j + 1)):
+                    if finite[k, a, b] and depth[k, a, b] < d - 2 * voxel:
+                        out[k, i, j] = True
+    return out.reshape(-1)
+
+
+@SETTINGS
+@given(seed=st.integers(0, 10_000))
+def test_view_edges_match_loops(seed):
+    from jaxtrack.pipeline import view_edges
+
+    rng = np.random.default_rng(seed)
+    cfg = Config(num_cameras=2, image_height=7, image_width=9, voxel_size=0.05)
+    depth = rng.choice([0.8, 0.93, 1.0, 1.06, 1.5], size=(2, 7, 9)).astype(np.float32)
+    finite = rng.random((2, 7, 9)) > 0.15
+    got = jax.jit(lambda z, f: view_edges(z, f, cfg))(jnp.asarray(depth.reshape(-1)), jnp.asarray(finite.reshape(-1)))
+    np.testing.assert_array_equal(np.asarray(got), _edges_oracle(depth, finite, 0.05))
+
+
+def test_cluster_table_counts_and_averages_edge_points():
+    """Oracle: numpy mean of the flagged points of each cluster, matched by centroid."""
+    rng = np.random.default_rng(3)
+    cfg = Config(num_cameras=0, max_points=512, grid_origin=(-1.0, -1.0, 0.0), grid_shape=(40, 40, 40),
+                 voxel_size=0.05, max_clusters=8)
+    a = rng.uniform(-0.05, 0.05, (200, 3)) + [-0.4, 0.0, 0.5]
+    b = rng.uniform(-0.05, 0.05, (150, 3)) + [0.4, 0.2, 0.8]
+    pts = np.zeros((512, 3), np.float32)
+    pts[:350] = np.concatenate([a, b])
+    valid = np.arange(512) < 350
+    edge = valid & (pts[:, 0] > np.where(np.arange(512) < 200, -0.42, 0.43))
+    res = jax.jit(lambda p, v, e: cluster.cluster_points(p, v, 5, cfg, edge=e))(pts, valid, edge)
+    t = res.table
+    for blob in (slice(0, 200), slice(200, 350)):
+        k = int(np.argmin(np.linalg.norm(np.asarray(t.centroid) - pts[blob].mean(0), axis=1)))
+        e = edge[blob]
+        assert int(t.edge_points[k]) == int(e.sum())
+        np.testing.assert_allclose(np.asarray(t.edge_centroid[k]), pts[blob][e].mean(0), atol=1e-5)  # float32 sums
+
+
+def _meas(c, lo, hi, edge_c, n_edge):
+    m = c.shape[0]
+    return tracks.Measurement(has=jnp.ones(m, bool), centroid=jnp.asarray(c, jnp.float32), n_points=jnp.full(m, 50),
+                              volume=jnp.zeros(m), bbox_min=jnp.asarray(lo, jnp.float32),
+                              bbox_max=jnp.asarray(hi, jnp.float32), camera_points=jnp.full((m, 1), 50),
+                              cluster=jnp.zeros(m, jnp.int32), edge_points=jnp.asarray(n_edge, jnp.float32),
+                              edge_centroid=jnp.asarray(edge_c, jnp.float32))
+
+
+@SETTINGS
+@given(seed=st.integers(0, 10_000), gain=st.floats(0.0, 1.0))
+def test_face_anchored_matches_rule(seed, gain):
+    rng = np.random.default_rng(seed)
+    m = 5
+    c = rng.uniform(-1, 1, (m, 3))
+    lo, hi = c - rng.uniform(0.0, 0.1, (m, 3)), c + rng.uniform(0.0, 0.1, (m, 3))
+    ec = c + rng.normal(0, 0.05, (m, 3))
+    ne = rng.integers(0, 3, m)
+    blo, bhi = -rng.uniform(0.01, 0.1, (m, 3)), rng.uniform(0.01, 0.1, (m, 3))
+    r = np.array([1e-4, 2e-4, 3e-4])
+    z, w = jax.jit(tracks.face_anchored)(_meas(c, lo, hi, ec, ne), jnp.asarray(blo, jnp.float32),
+                                         jnp.asarray(bhi, jnp.float32), gain, jnp.asarray(r, jnp.float32))
+    for i in range(m):
+        d = ec[i] - c[i]
+        for a in range(3):
+            u = abs(d[a]) / np.linalg.norm(d) if ne[i] > 0 else 0.0
+            face = hi[i, a] - bhi[i, a] if d[a] < 0 else lo[i, a] - blo[i, a]
+            D2 = (face - c[i, a]) ** 2
+            b2 = (0.5 * max((bhi[i, a] - blo[i, a]) - (hi[i, a] - lo[i, a]), 0.0)) ** 2
+            ww = gain * u * D2 / (D2 + r[a]) * b2 / (b2 + r[a])
+            assert abs(float(w[i, a]) - ww) < 1e-4
+            assert abs(float(z[i, a]) - (c[i, a] + ww * (face - c[i, a]))) < 1e-5   # float32 of O(1) values
+
+
+def test_a_sliver_is_measured_from_its_intact_face():
+    """A 0.16 m box leaving the view along -x: 3 cm of it visible, cut off at x = 0.
+    Oracle: the true centre; the centroid is 6.5 cm off, the face measurement within 1 cm
+    (the r_diag scale)."""
+    true_c, half = np.array([-0.065, 0.0, 1.0]), 0.08
+    lo, hi = np.array([[0.0, -half, 1.0 - half]]), np.array([[true_c[0] + half, half, 1.0 + half]])
+    cen = 0.5 * (lo + hi)
+    edge = np.array([[0.0, 0.0, 1.0]])                      # the cut points sit on the x = 0 border
+    z, _ = tracks.face_anchored(_meas(cen, lo, hi, edge, [20]), jnp.full((1, 3), -half), jnp.full((1, 3), half),
+                                1.0, jnp.full((3,), 1e-4))
+    assert abs(float(cen[0, 0]) - true_c[0]) > 0.06
+    assert abs(float(z[0, 0]) - true_c[0]) < 0.01
+    np.testing.assert_allclose(np.asarray(z[0, 1:]), cen[0, 1:], atol=1e-6)  # y, z not cut: centroid kept
