@@ -110,7 +110,11 @@ def main(argv=None) -> int:
 
 
 def _main(argv) -> int:
-    ap = build_parser()
+    # Ctrl-C waits for every import that loads JAX (the parser's flags come from modules
+    # that import it, the subcommand's module more): a KeyboardInterrupt inside JAX's
+    # native import leaves a half-initialised library that crashes the interpreter (SIGSEGV)
+    with deferred_interrupts():
+        ap = build_parser()
     args = ap.parse_args(argv)
     if args.version:
         from . import __version__
@@ -121,9 +125,7 @@ def _main(argv) -> int:
         ap.print_help()
         return 2
     try:
-        # Ctrl-C waits for the imports: a KeyboardInterrupt inside JAX's native import
-        # leaves a half-initialised library that crashes the interpreter at exit
-        with deferred_interrupts():
+        with deferred_interrupts():  # the subcommand's imports: see above
             import jax  # noqa: F401
 
             if args.command == "demo":

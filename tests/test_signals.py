@@ -1,15 +1,18 @@
 """Ctrl-C at any moment stops a run with exit code 130 and complete, matching outputs.
 
-* In process: an interrupt that arrives while a garbage-collector callback runs (JAX
-  registers one; Python drops exceptions raised there as "Exception ignored in ...") is
-  delivered after the callback; an interrupt inside ``deferred_interrupts`` waits for the
-  end of the block.
-* Subprocess: ``python -m jaxtrack.cli track`` receives SIGINT while importing, while JAX
-  starts, once its outputs are open (compiling) and in the middle of the frame loop.
-  Oracle: exit code 130, no traceback or "Exception ignored" on stderr, the input's SHA-256
-  unchanged, no temporary file left, and the outputs either both absent or both complete:
-  the MCAP reads back with as many ``/jaxtrack/scene`` as ``/jaxtrack/tracks`` messages,
-  and the CSV holds, frame by frame, exactly the tracks of those messages.
+* In process: an interrupt that arrives where Python drops exceptions (prints them as
+  "Exception ignored in ...") -- a garbage-collector callback (JAX registers one), a weakref
+  callback run by a collection, a finaliser -- is delivered after it, within 2 s, and
+  nothing reaches ``sys.unraisablehook``; an interrupt inside ``deferred_interrupts`` waits
+  for the end of the block.
+* Subprocess: ``python -m jaxtrack.cli track --format both`` receives SIGINT while
+  importing, while JAX starts, once its outputs are open (compiling) and in the middle of
+  the frame loop. Oracle: exit code 130, no traceback or "Exception ignored" on stderr, the
+  input's SHA-256 unchanged, no temporary file left, and the outputs either all absent or all
+  complete: the ROS 2 MCAP reads back with as many ``/jaxtrack/markers`` as (CDR)
+  ``/jaxtrack/tracks`` messages, the JSON MCAP with as many ``/jaxtrack/scene`` as
+  ``/jaxtrack/tracks``, both hold the same tracks frame by frame, and the CSV holds, frame
+  by frame, exactly those tracks.
 """
 
 import csv
@@ -21,6 +24,7 @@ import signal
 import subprocess
 import sys
 import time
+import weakref
 from pathlib import Path
 
 import pytest
@@ -30,28 +34,68 @@ from jaxtrack.interrupts import deferred_interrupts, sigint_handler
 REPO = Path(__file__).resolve().parents[1]
 
 
-@pytest.mark.xfail(reason="regressed when the hardened CLI was merged with the io/out/bg branches; known, to fix", strict=False)
-def test_interrupt_inside_a_gc_callback_is_delivered_after_it():
-    fired = []
+def _interrupt_once(fired: list) -> None:
+    """Send SIGINT (the first time) and run bytecodes, during which Python runs the handler."""
+    if not fired:
+        fired.append(1)
+        os.kill(os.getpid(), signal.SIGINT)
+        for _ in range(10000):
+            pass
 
-    def callback(phase, info):
-        if phase == "start" and not fired:
-            fired.append(1)
-            os.kill(os.getpid(), signal.SIGINT)
-            for _ in range(10000):  # bytecodes during which Python runs the signal handler
-                pass
 
-    gc.callbacks.append(callback)
+class _Finalised:
+    def __init__(self, fired):
+        self.fired = fired
+
+    def __del__(self):
+        _interrupt_once(self.fired)
+
+
+class _Node:
+    pass
+
+
+def _drop_interrupt_in(where: str, fired: list) -> None:
+    """Run code whose exceptions Python drops ("Exception ignored in ...") and send SIGINT
+    from inside it: a gc callback, a weakref callback run by a collection, a finaliser run
+    when the last reference goes (no collection)."""
+    if where == "gc_callback":
+        def callback(phase, info):
+            if phase == "start":
+                _interrupt_once(fired)
+
+        gc.callbacks.append(callback)
+        try:
+            gc.collect()
+        finally:
+            gc.callbacks.remove(callback)
+    elif where == "weakref_callback_in_a_collection":
+        node = _Node()
+        node.cycle = node  # only the collector frees it
+        ref = weakref.ref(node, lambda r: _interrupt_once(fired))
+        del node
+        gc.collect()
+        assert ref() is None
+    else:
+        _Finalised(fired)  # freed at once
+
+
+@pytest.mark.parametrize("where", ["gc_callback", "weakref_callback_in_a_collection", "finaliser"])
+def test_interrupt_where_python_drops_exceptions_is_delivered_after_it(where):
+    fired, dropped = [], []
+    previous = sys.unraisablehook
+    sys.unraisablehook = dropped.append  # what Python would print as "Exception ignored in ..."
     try:
         with sigint_handler():
             t0 = time.monotonic()
             with pytest.raises(KeyboardInterrupt):
-                gc.collect()
+                _drop_interrupt_in(where, fired)
                 while time.monotonic() - t0 < 5:
                     time.sleep(0.001)
             assert fired and time.monotonic() - t0 < 2
     finally:
-        gc.callbacks.remove(callback)
+        sys.unraisablehook = previous
+    assert dropped == []
 
 
 def test_deferred_interrupts_wait_for_the_end_of_the_block():
@@ -100,21 +144,41 @@ def long_recording(tmp_path_factory):
     return d
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("moment", ["import", "startup", "outputs_open", "frames"])
-@pytest.mark.xfail(reason="SIGINT during import and mid-loop regressed in the merge (exit -11 / no JSON); known, to fix", strict=False)
-def test_sigint_at_any_moment_exits_130_with_matching_outputs(long_recording, tmp_path, moment):
+def _tracks_per_frame(path, companion: str) -> list:
+    """The track ids of each ``/jaxtrack/tracks`` message of an output MCAP (CDR
+    ``TrackArray`` or JSON, by the channel's encoding), after checking that the file holds
+    as many ``companion`` messages (markers / scene) as tracks messages."""
     from mcap.reader import make_reader
 
+    from ros_decoders import decode_mcap_ros2
+
+    with open(path, "rb") as f:
+        msgs = list(make_reader(f).iter_messages())
+    frames = []
+    for s, c, m in msgs:
+        if c.topic != "/jaxtrack/tracks":
+            continue
+        if c.message_encoding == "cdr":
+            frames.append([t.id for t in decode_mcap_ros2(s.name, s.data.decode(), m.data).tracks])
+        else:
+            frames.append([t["id"] for t in json.loads(m.data)["tracks"]])
+    assert sum(c.topic == companion for _, c, _ in msgs) == len(frames), (path, companion)
+    return frames
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("moment", ["import", "startup", "outputs_open", "frames"])
+def test_sigint_at_any_moment_exits_130_with_matching_outputs(long_recording, tmp_path, moment):
     if not Path("/proc/self/maps").exists():
         pytest.skip("needs /proc to see when the child process imports JAX")
     src = long_recording / "v.mcap"
     digest = _sha(src)
-    out, table = tmp_path / "o.mcap", tmp_path / "o.csv"
+    out, out_json, table = tmp_path / "o.mcap", tmp_path / "o.json.mcap", tmp_path / "o.csv"
     env = dict(os.environ, PYTHONPATH=str(REPO), JAX_PLATFORMS="cpu")
     env.pop("JAXTRACK_DEBUG", None)
     proc = subprocess.Popen([sys.executable, "-m", "jaxtrack.cli", "track", str(src), "--no-robot",
-                             "--config", str(long_recording / "tiny.yaml"), "--out", str(out), "--csv", str(table)],
+                             "--config", str(long_recording / "tiny.yaml"), "--out", str(out), "--format", "both",
+                             "--csv", str(table)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, text=True)
     csv_tmp = tmp_path / "o.csv.tmp"
     if moment in ("import", "startup"):  # JAX's native library is being loaded: mid-import
@@ -130,22 +194,19 @@ def test_sigint_at_any_moment_exits_130_with_matching_outputs(long_recording, tm
     assert "Traceback" not in stderr and "Exception ignored" not in stderr, stderr[-2000:]
     assert _sha(src) == digest
     assert not list(tmp_path.glob("*.tmp"))
-    assert out.exists() == table.exists()
+    assert out.exists() == out_json.exists() == table.exists()
     if not out.exists():
         assert moment in ("import", "startup"), stderr[-2000:]
         return
-    with open(out, "rb") as f:
-        msgs = list(make_reader(f).iter_messages())
-    tracks = [json.loads(m.data) for _, c, m in msgs if c.topic == "/jaxtrack/tracks"]
-    scenes = [m for _, c, m in msgs if c.topic == "/jaxtrack/scene"]
-    assert len(tracks) == len(scenes)
+    tracks = _tracks_per_frame(out, "/jaxtrack/markers")
+    assert _tracks_per_frame(out_json, "/jaxtrack/scene") == tracks
     with open(table) as fh:
         rows = list(csv.DictReader(fh))
     by_frame = {}
     for r in rows:
         by_frame.setdefault(int(r["frame"]), []).append(int(r["id"]))
     assert set(by_frame) <= set(range(len(tracks)))
-    for k, msg in enumerate(tracks):
-        assert by_frame.get(k, []) == [t["id"] for t in msg["tracks"]]
+    for k, ids in enumerate(tracks):
+        assert by_frame.get(k, []) == ids
     if moment == "frames":
         assert len(tracks) > 0 and rows
