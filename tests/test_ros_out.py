@@ -200,7 +200,6 @@ def test_marker_round_trip_delete_and_coasting():
 # --------------------------------------------------------------------------------------
 
 
-@pytest.mark.xfail(reason="after merging the io assembly and the hardened track_recording the node's LiveSource yields no frames; known, to fix", strict=False)
 def test_node_core_assembles_a_live_stream_like_the_reader(tiny_run):
     from jaxtrack.config import load_config
     from jaxtrack.io.reader import McapSource
