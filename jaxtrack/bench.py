@@ -1,5 +1,5 @@
 """``jaxtrack bench``: the fused step at the paper's size, its stages, the reference
-pipeline on the same frames, a scaling table and peak memory.
+pipeline on the same frames, a scaling table, reading throughput and peak memory.
 
 Timing rules (:mod:`jaxtrack.timing`): compile is timed separately (``lower().compile()``);
 every timed call ends in ``jax.block_until_ready``; we report medians and p99 over many
@@ -25,7 +25,7 @@ from .config import load_config
 from .timing import stats_ms, time_calls
 from .types import Config, Frame, Params, Recording, TrackerState
 
-__all__ = ["main", "time_calls", "bench_cases", "stage_functions"]
+__all__ = ["main", "time_calls", "bench_cases", "bench_read", "stage_functions"]
 
 
 def _device_frames(rec: Recording, n: int) -> list[Frame]:
@@ -255,6 +255,9 @@ def run_bench(n_frames: int = 200, quick: bool = False, scaling: bool = True, re
     if scaling:
         log("bench: scaling table ...")
         report["scaling"] = _scaling(config, params, robot, cases["paper"], quick)
+    log("bench: reading a recording ...")
+    report["read"] = bench_read(config.num_cameras, config.image_height, config.image_width,
+                                seconds=2.0 if quick else 4.0)
     if live:
         from .live import bench_live
 
@@ -262,6 +265,24 @@ def run_bench(n_frames: int = 200, quick: bool = False, scaling: bool = True, re
         report["live"] = bench_live(cases["paper"], config, params, robot, n_frames)
     report["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     return report
+
+
+def bench_read(cameras: int, height: int, width: int, seconds: float = 4.0, repeats: int = 2) -> dict:
+    """Reading throughput of ``iter_frames`` (what ``jaxtrack track`` reads with): a synthetic
+    zstd MCAP of ``seconds`` at 45 Hz from ``cameras`` depth cameras of ``height`` x ``width``
+    (16UC1 depth, jittered camera stamps, joints, TF), read ``repeats`` times; the fastest
+    read's figures."""
+    import os
+    import tempfile
+
+    from .io.synthetic import measure_read, write_synthetic
+
+    with tempfile.TemporaryDirectory(prefix="jaxtrack-bench-") as d:
+        path = os.path.join(d, "read.mcap")
+        write_synthetic(path, seconds, cameras=cameras, height=height, width=width)
+        r = max((measure_read(path) for _ in range(repeats)), key=lambda m: m["frames_per_s"])
+    keys = ("frames", "frames_per_s", "cpu_ms_per_frame", "main_thread_ms_per_frame")
+    return {k: r[k] for k in keys} | {"repeats": repeats}
 
 
 # --------------------------------------------------------------------------------------
@@ -425,6 +446,10 @@ def _print_table(r: dict) -> None:
         print(f"\nlive view (paper, {lv['frames']} frames, loop = step + host copy + records [+ publish]):")
         print(f"  plain {lv['plain_ms']:.2f} ms   no client {lv['no_client_ms']:.2f} ms (+{lv['overhead_no_client_ms']:.2f})"
               f"   client {lv['client_ms']:.2f} ms (+{lv['overhead_client_ms']:.2f})   worker {lv['worker_send_ms'] or 0:.2f} ms/sent frame")
+    if "read" in r:
+        rd = r["read"]
+        print(f"\nreading (iter_frames, {rd['frames']} synthetic frames): {rd['frames_per_s']:.0f} frames/s, "
+              f"{rd['cpu_ms_per_frame']:.2f} ms CPU/frame ({rd['main_thread_ms_per_frame']:.2f} ms main thread)")
     print(f"\npeak RSS {r['peak_rss_mb']:.0f} MB")
 
 

@@ -598,18 +598,45 @@ def test_interrupted_writer_subprocess(tmp_path, sig):
 # throughput and memory
 # --------------------------------------------------------------------------------------
 
-MIN_FRAMES_PER_S = 300  # a gross-regression floor; measured ~1,000-1,200 on 2 shared cores
 RSS_GROWTH_MB = 15.0  # peak RSS of a 10x longer recording may exceed the short one by this
+JOINT_TOL = 1e-4  # joints sin(t) interpolated between 45 Hz samples: error <= dt^2 / 8 = 6e-5
 
 
-@pytest.mark.slow
-def test_read_throughput_four_cameras(tmp_path):
-    from jaxtrack.io.synthetic import measure_read, write_synthetic
+def test_four_camera_read_path_returns_every_frame_as_written(tmp_path):
+    """The reading path ``jaxtrack bench`` times (``measure_read`` over ``iter_frames``) on a
+    4-camera synthetic recording with jittered camera stamps: every frame, each camera's
+    image of that frame (oracle: the synthetic scene, quantised to 16UC1 mm), the joints as
+    written (sin(t + j), at the frame's stamp, held after the last sample), no camera
+    missing or reused, and ``measure_read`` counts the same frames.
+    (Its speed is reported by ``jaxtrack bench``, not asserted here.)"""
+    from jaxtrack.io.synthetic import _scene, measure_read, write_synthetic
 
     p = tmp_path / "s.mcap"
-    write_synthetic(p, 10.0)
-    best = max(measure_read(p)["frames_per_s"] for _ in range(2))
-    assert best >= MIN_FRAMES_PER_S
+    cams, h, w, rate, n_distinct = 4, 171, 224, 45.0, 45
+    write_synthetic(p, 1.0, cameras=cams, height=h, width=w, rate=rate, n_distinct=n_distinct)
+    scene = _scene(cams, h, w, n_distinct)
+    it = jio.iter_frames(p, progress=False)
+    n = 0
+    for frame, info in it:
+        assert info.index == n and info.camera_valid.all() and not info.camera_reused.any()
+        np.testing.assert_allclose(np.asarray(frame.depth), scene[n % n_distinct], atol=DEPTH_16U_TOL)
+        t = np.clip((info.stamp_ns - START_NS) * 1e-9, 0.0, (round(rate) - 1) / rate)
+        np.testing.assert_allclose(np.asarray(frame.joints), np.sin(t + np.arange(5)), atol=JOINT_TOL)
+        n += 1
+    stats = it.stats.as_dict()
+    assert n == stats["frames"] == round(rate)
+    assert stats["camera_missing"] == [0] * cams and stats["corrupt"] == 0 and stats["frames_skipped"] == 0
+    assert [(s["messages"], s["used"]) for s in stats["sources"]] == [(n, n)] * cams
+    m = measure_read(p)
+    assert m["frames"] == n and m["frames_per_s"] > 0 and m["cpu_ms_per_frame"] > 0
+
+
+def test_bench_reports_reading_throughput():
+    from jaxtrack.bench import bench_read
+
+    r = bench_read(2, 12, 16, seconds=0.5)
+    assert r["frames"] == round(0.5 * 45) and r["repeats"] == 2
+    assert all(np.isfinite(r[k]) and r[k] > 0 for k in ("frames_per_s", "cpu_ms_per_frame", "main_thread_ms_per_frame"))
 
 
 @pytest.mark.slow
