@@ -79,9 +79,41 @@ def _background_stage(config: Config, params: Params, robot, frames):
     return jax.jit(lambda p, x, k: _background.remove(bg, p, x, k))
 
 
+def _stages(config: Config, params: Params, robot, tracker, sub: list) -> tuple[dict, list]:
+    """Each stage alone, fed with the fused step's own intermediates on the frames ``sub``.
+    Returns the stage statistics and the points the clustering stage received per frame
+    (host arrays: the input of the clustering peers)."""
+    from .peers import kept_points
+
+    st = stage_functions(config, robot)
+    cut_out = [st["deproject_and_cuts"](params, fr) for fr in sub]
+    stages = {"deproject_and_cuts": time_calls(st["deproject_and_cuts"], [(params, fr) for fr in sub])}
+    if robot is not None:
+        sf_args = [(params, fr, p, k, robot) for fr, (p, k) in zip(sub, cut_out)]
+        stages["self_filter"] = time_calls(st["self_filter"], sf_args)
+        sf_out = [st["self_filter"](*a) for a in sf_args]
+    else:
+        sf_out = [(k, jnp.full(k.shape, jnp.inf)) for _, k in cut_out]
+    cl_args = [(params, p, k, sdf) for (p, _), (k, sdf) in zip(cut_out, sf_out)]
+    stages["cluster"] = time_calls(st["cluster"], cl_args)
+    stages["background"] = time_calls(_background_stage(config, params, robot, sub),
+                                      [(params, p, k) for (p, _), (k, _) in zip(cut_out, sf_out)])
+    res = [st["cluster"](*a) for a in cl_args]
+    tr_args, s = [], tracker.init()
+    for fr, r in zip(sub, res):
+        vx = r.voxels if config.split_merges else None
+        tr_args.append((params, s, r.table, fr.stamp, vx))
+        s = st["track"](params, s, r.table, fr.stamp, vx)[0]
+    stages["track"] = time_calls(st["track"], tr_args)
+    return stages, [kept_points(p, k) for (p, _), (k, _) in zip(cut_out, sf_out)]
+
+
 def _bench_case(name: str, rec: Recording, config: Config, params: Params, robot, n_frames: int,
-                reference: bool, reference_frames: int) -> dict:
+                reference: bool, reference_frames: int) -> tuple[dict, list]:
+    """One case: the compiled step in the real-time loop, its stages, the reference.
+    Returns the case's report and the points its clustering stage received per frame."""
     tracker = pipeline.Tracker(config, params, robot)
+    robot = None if robot is None else jax.device_put(robot)  # as Tracker.step: no upload per call
     frames = _device_frames(rec, n_frames + 5)
     state = tracker.init()
     t0 = time.perf_counter()
@@ -124,34 +156,12 @@ def _bench_case(name: str, rec: Recording, config: Config, params: Params, robot
         },
     }
 
-    # stages alone, fed with the fused step's own intermediates
-    st = stage_functions(config, robot)
-    sub = frames[: min(len(frames), max(50, n_frames // 2))]
-    cut_out = [st["deproject_and_cuts"](params, fr) for fr in sub]
-    stages = {"deproject_and_cuts": time_calls(st["deproject_and_cuts"], [(params, fr) for fr in sub])}
-    if robot is not None:
-        sf_args = [(params, fr, p, k, robot) for fr, (p, k) in zip(sub, cut_out)]
-        stages["self_filter"] = time_calls(st["self_filter"], sf_args)
-        sf_out = [st["self_filter"](*a) for a in sf_args]
-    else:
-        sf_out = [(k, jnp.full(k.shape, jnp.inf)) for _, k in cut_out]
-    cl_args = [(params, p, k, sdf) for (p, _), (k, sdf) in zip(cut_out, sf_out)]
-    stages["cluster"] = time_calls(st["cluster"], cl_args)
-    stages["background"] = time_calls(_background_stage(config, params, robot, sub),
-                                      [(params, p, k) for (p, _), (k, _) in zip(cut_out, sf_out)])
-    res = [st["cluster"](*a) for a in cl_args]
-    tr_args, s = [], tracker.init()
-    for fr, r in zip(sub, res):
-        vx = r.voxels if config.split_merges else None
-        tr_args.append((params, s, r.table, fr.stamp, vx))
-        s = st["track"](params, s, r.table, fr.stamp, vx)[0]
-    stages["track"] = time_calls(st["track"], tr_args)
-    result["stages"] = stages
+    result["stages"], kept = _stages(config, params, robot, tracker, frames[: min(len(frames), max(50, n_frames // 2))])
 
     if reference:
         from .reference import ReferenceTracker
 
-        ref = ReferenceTracker(config, params, robot)
+        ref = ReferenceTracker(config, params, tracker.robot)
         rts = []
         for i in range(min(reference_frames, len(rec))):
             fr = rec.frame(i)
@@ -160,7 +170,7 @@ def _bench_case(name: str, rec: Recording, config: Config, params: Params, robot
             rts.append(time.perf_counter() - a)
         result["reference"] = stats_ms(rts)
         result["speedup_vs_reference"] = result["reference"]["median_ms"] / result["step"]["median_ms"]
-    return result
+    return result, kept
 
 
 def _scaling(config: Config, params: Params, robot, rec: Recording, quick: bool) -> dict:
@@ -225,17 +235,40 @@ def _tail(rec: Recording, start: int) -> Recording:
         camera_valid=None if rec.camera_valid is None else rec.camera_valid[sl], truth=None)
 
 
-def run_bench(n_frames: int = 200, quick: bool = False, scaling: bool = True, reference: bool = True,
-              progress: bool = True, live: bool = False) -> dict:
-    if quick:
-        n_frames = min(n_frames, 60)
-    s = load_config("default")
-    config, params = s.config, s.params
-    log = (lambda m: print(m, file=sys.stderr, flush=True)) if progress else (lambda m: None)
-    log("bench: simulating frames ...")
-    robot, cases = bench_cases(n_frames)
-    report = {
+#: the real RL-DP5's URDF with its collision meshes in the project's shared data
+WORKCELL_FILTER_URDF = "shared:robots/igus_robolink_rl_dp_5/igus_robolink_rl_dp_5.urdf"
+
+
+def workcell_case(n_frames: int, config: Config, seed: int = 0):
+    """The ``workcell`` scenario (walls and a ceiling in view, a walking person near the wall
+    cameras, two thrown balls, the arm moving fast; 3 cameras of 212 x 160 at 30 fps) as a
+    bench case. Returns ``(recording, config for its cameras, filter robot, robot info)``:
+    the tracker filters with the real RL-DP5 collision meshes when the shared data are
+    present (``$JAXTRACK_SHARED`` or ``../shared``), else with the built-in model."""
+    from . import sim
+    from .robot import load_robot
+    from .sim.visual import resolve_candidate
+
+    builtin = load_robot("robolink_rl_dp5")
+    scenario = sim.load_scenario("workcell")
+    rec = sim.simulate(scenario, robot=builtin, seed=seed, progress=False, frames=min(n_frames + 10, scenario.num_frames))
+    path = resolve_candidate(WORKCELL_FILTER_URDF, None)
+    meshes = path.is_file()
+    robot = load_robot(str(path)) if meshes else builtin
+    info = {"filter_robot": "real RL-DP5 collision meshes" if meshes else "built-in robolink_rl_dp5 (primitives)",
+            "filter_urdf": str(path) if meshes else "robolink_rl_dp5",
+            "real_meshes": meshes,
+            "why": None if meshes else f"{path} is absent (set JAXTRACK_SHARED to the shared data)",
+            "render_robot": (rec.meta or {}).get("render_robot", {}).get("kind")}
+    c, h, w = rec.depth.shape[1:]
+    return rec, config.replace(num_cameras=c, image_height=h, image_width=w), robot, info
+
+
+def _where(config: Config) -> dict:
+    dev = jax.devices()[0]
+    return {
         "backend": jax.default_backend(),
+        "device_kind": dev.device_kind,
         "devices": [str(d) for d in jax.devices()],
         "jax_version": jax.__version__,
         "machine": {"platform": platform.platform(), "processor": platform.processor(), "cpus": _cpus()},
@@ -246,12 +279,41 @@ def run_bench(n_frames: int = 200, quick: bool = False, scaling: bool = True, re
         "camera_period_ms": 1000.0 / 45.0,
         "cases": {},
     }
-    for name, rec in cases.items():
+
+
+def run_bench(n_frames: int = 200, quick: bool = False, scaling: bool = True, reference: bool = True,
+              progress: bool = True, live: bool = False, peers: bool = True, workcell: bool = True) -> dict:
+    if quick:
+        n_frames = min(n_frames, 60)
+    s = load_config("default")
+    config, params = s.config, s.params
+    log = (lambda m: print(m, file=sys.stderr, flush=True)) if progress else (lambda m: None)
+    log("bench: simulating frames ...")
+    robot, cases = bench_cases(n_frames)
+    runs = {name: (rec, config, robot) for name, rec in cases.items()}
+    report = _where(config)
+    if workcell:
+        log("bench: simulating the workcell case ...")
+        rec, wc_config, wc_robot, info = workcell_case(n_frames, config)
+        runs["workcell"] = (rec, wc_config, wc_robot)
+    if peers:
+        report["peers"] = {}
+    for name, (rec, cfg, rb) in runs.items():
         log(f"bench: case {name} ...")
-        # the reference takes ~0.3 s per paper frame and ~7 s per heavy frame (sklearn single linkage)
-        ref_frames = {"paper": 5 if quick else 20, "heavy": 2 if quick else 5}[name]
-        report["cases"][name] = _bench_case(name, rec, config, params, robot, n_frames, reference,
-                                            reference_frames=ref_frames)
+        # the reference takes ~0.3 s per paper frame and ~7 s per heavy frame (sklearn single
+        # linkage); it mirrors the primitive robot only, so it does not run on the mesh-filtered workcell
+        ref_frames = {"paper": 5 if quick else 20, "heavy": 2 if quick else 5}.get(name, 0)
+        case, kept = _bench_case(name, rec, cfg, params, rb, n_frames, reference and ref_frames > 0,
+                                 reference_frames=ref_frames)
+        if name == "workcell":
+            case.update(robot=info, camera_period_ms=1000.0 / float(rec.meta.get("fps", 30.0)))
+        report["cases"][name] = case
+        if peers and name in ("paper", "heavy"):
+            from .peers import time_peers
+
+            log(f"bench: peers on {name} ...")
+            ours = {"cluster": case["stages"]["cluster"], "step": case["step"], "reference": case.get("reference")}
+            report["peers"][name] = time_peers(kept, cfg, params, rb, rec, ours, pipeline_frames=10 if quick else 30)
     if scaling:
         log("bench: scaling table ...")
         report["scaling"] = _scaling(config, params, robot, cases["paper"], quick)
@@ -407,12 +469,17 @@ def _print_table(r: dict) -> None:
     for name, c in r["cases"].items():
         st = c["step"]
         print(f"\n[{name}] {c['points_per_frame']} px/frame, ~{c['content']['points_reaching_clustering_median']:.0f} points reach clustering")
-        print(f"  fused step   median {st['median_ms']:7.2f} ms   p99 {st['p99_ms']:7.2f} ms   ({c['frames']} frames)")
+        if "robot" in c:
+            print(f"  filter robot: {c['robot']['filter_robot']}; camera period {c['camera_period_ms']:.1f} ms")
+        print(f"  fused step   median {st['median_ms']:7.2f} ms   p99 {st['p99_ms']:7.2f} ms   max {st['max_ms']:7.2f} ms"
+              f"   ({c['frames']} frames)")
         print(f"  compile      {c['compile_s']['total']:7.2f} s")
         for k, v in c["stages"].items():
-            print(f"  {k:<18} median {v['median_ms']:7.2f} ms   p99 {v['p99_ms']:7.2f} ms")
+            print(f"  {k:<18} median {v['median_ms']:7.2f} ms   p99 {v['p99_ms']:7.2f} ms   max {v['max_ms']:7.2f} ms")
         if "reference" in c:
             print(f"  reference    median {c['reference']['median_ms']:7.1f} ms  -> fused step is {c['speedup_vs_reference']:.0f}x faster")
+    for name, pr in r.get("peers", {}).items():
+        _print_peers(name, pr)
     if "scaling" in r:
         print("\nscaling: points -> median ms")
         for row in r["scaling"]["points"]:
@@ -428,6 +495,18 @@ def _print_table(r: dict) -> None:
     print(f"\npeak RSS {r['peak_rss_mb']:.0f} MB")
 
 
+def _print_peers(name: str, pr: dict) -> None:
+    print(f"\npeers [{name}], ratio = peer median / jaxtrack median "
+          f"(clustering: {pr['frames']['cluster']} frames of ~{pr['input_points_median']:.0f} kept points each)")
+    for stage in ("cluster", "pipeline"):
+        for peer, v in pr[stage].items():
+            if "skipped" in v:
+                print(f"  {stage:<8} {peer:<20} skipped: {v['skipped']}")
+            else:
+                ratio = f"   ratio {v['ratio']:6.2f}" if "ratio" in v else ""
+                print(f"  {stage:<8} {peer:<20} median {v['median_ms']:8.2f} ms   p99 {v['p99_ms']:8.2f} ms{ratio}")
+
+
 def main(args) -> int:
     if getattr(args, "soak", None) is not None:
         if not args.soak > 0:
@@ -441,7 +520,8 @@ def main(args) -> int:
             _print_soak(r)
         return 0
     r = run_bench(n_frames=args.frames, quick=args.quick, scaling=not args.no_scaling,
-                  reference=not args.no_reference, progress=not args.json, live=getattr(args, "live", False))
+                  reference=not args.no_reference, progress=not args.json, live=getattr(args, "live", False),
+                  peers=not getattr(args, "no_peers", False), workcell=not getattr(args, "no_workcell", False))
     if args.json:
         print(json.dumps(r, indent=2))
     else:

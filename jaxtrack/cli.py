@@ -71,6 +71,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--quick", action="store_true", help="fewer frames and a smaller scaling table")
     b.add_argument("--no-scaling", action="store_true", help="skip the scaling table")
     b.add_argument("--no-reference", action="store_true", help="skip the reference pipeline")
+    b.add_argument("--no-peers", action="store_true",
+                   help="skip the peers (scipy / cc3d / scikit-learn / Open3D clustering, a plain numpy tracker)")
+    b.add_argument("--no-workcell", action="store_true", help="skip the workcell case (walls, a person, real meshes)")
     b.add_argument("--live", action="store_true", help="also time the --live view's per-frame cost (loopback viewer)")
     b.add_argument("--soak", type=float, default=None, metavar="MINUTES",
                    help="instead: run the step for MINUTES over varying simulated frames; report RSS and step-time drift")

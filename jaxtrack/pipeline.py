@@ -214,17 +214,23 @@ def _as_jnp_frame(frame: Frame, stacked: bool = False) -> Frame:
     numpy scalars, lists, int or float64 arrays are converted), the stamp of shape ``()``
     (``(T,)`` when ``stacked``), one frame's joints of shape ``(J,)``, and a missing mask
     (``camera_valid`` with depth, ``valid`` with points) filled with True, so that frames
-    that mean the same thing never compile the step again."""
+    that mean the same thing never compile the step again.
+
+    Leaves already on a device stay there (a dtype change runs on the device); host leaves
+    go over in one explicit ``jax.device_put``, so the step runs under
+    ``jax.transfer_guard("disallow")`` (no implicit transfer anywhere in ``Tracker.step``)."""
 
     def arr(x, dtype):
-        return None if x is None else jnp.asarray(x, dtype)
+        if x is None:
+            return None
+        return jnp.asarray(x, dtype) if isinstance(x, jax.Array) else np.asarray(x, dtype)
 
     def mask(m, like, trailing):
         if m is None and like is not None:
-            return jnp.ones(jnp.shape(like)[: jnp.ndim(like) - trailing], jnp.bool_)
-        return None if m is None else jnp.asarray(m).astype(jnp.bool_)
+            return np.ones(np.shape(like)[: np.ndim(like) - trailing], np.bool_)
+        return None if m is None else arr(m, np.bool_)
 
-    f32 = jnp.float32
+    f32 = np.float32
     depth, points = arr(frame.depth, f32), arr(frame.points, f32)
     stamp, joints = arr(frame.stamp, f32), arr(frame.joints, f32)
     if stacked:
@@ -232,9 +238,14 @@ def _as_jnp_frame(frame: Frame, stacked: bool = False) -> Frame:
     else:
         stamp = stamp.reshape(()) if stamp.size == 1 else stamp
         joints = joints.reshape(-1) if joints.ndim > 1 and joints.shape[0] == 1 else joints
-    return Frame(stamp=stamp, joints=joints, depth=depth,
-                 intrinsics=arr(frame.intrinsics, f32), extrinsics=arr(frame.extrinsics, f32),
-                 camera_valid=mask(frame.camera_valid, depth, 2), points=points, valid=mask(frame.valid, points, 1))
+    out = Frame(stamp=stamp, joints=joints, depth=depth,
+                intrinsics=arr(frame.intrinsics, f32), extrinsics=arr(frame.extrinsics, f32),
+                camera_valid=mask(frame.camera_valid, depth, 2), points=points, valid=mask(frame.valid, points, 1))
+    leaves, tree = jax.tree_util.tree_flatten(out)
+    host = [i for i, x in enumerate(leaves) if not isinstance(x, jax.Array)]
+    for i, x in zip(host, jax.device_put([leaves[i] for i in host])):
+        leaves[i] = x
+    return jax.tree_util.tree_unflatten(tree, leaves)
 
 
 def _like(tree, ref):
@@ -314,8 +325,8 @@ class Tracker:
         check_frame(frame, self.config)
         frame, shift = self.timebase.frame(frame)
         if shift is None:  # a stamp that is not a time: perceived for the output, the state is kept
-            return state, self._step(p, state, _as_jnp_frame(frame), self.robot)[1]
-        return self._step(p, shift_state(state, shift), _as_jnp_frame(frame), self.robot)
+            return state, self._step(p, state, _as_jnp_frame(frame), self._robot_device)[1]
+        return self._step(p, shift_state(state, shift), _as_jnp_frame(frame), self._robot_device)
 
     def run(self, state: TrackerState, frames: Frame, params: Params | None = None, mask=None):
         """A stacked recording (leading time axis) through ``lax.scan``; stamps as in
@@ -332,14 +343,15 @@ class Tracker:
         rel, segs = self.timebase.plan(frames.stamp)
         frames = restamp_stacked(frames, rel)
         if len(segs) == 1:
-            return self._run(p, shift_state(state, segs[0][2]), _as_jnp_frame(frames, stacked=True), self.robot, m)
+            return self._run(p, shift_state(state, segs[0][2]), _as_jnp_frame(frames, stacked=True), self._robot_device,
+                             jax.device_put(m))
         n = max(b - a for a, b, _ in segs)
         outs = []
         for a, b, shift in segs:
             idx = np.minimum(np.arange(a, a + n), b - 1)
             piece = jax.tree_util.tree_map(lambda x, idx=idx: np.asarray(x)[idx], frames)
-            state, out = self._run(p, shift_state(state, shift), _as_jnp_frame(piece, stacked=True), self.robot,
-                                   np.where(np.arange(a, a + n) < b, m[idx], False))
+            state, out = self._run(p, shift_state(state, shift), _as_jnp_frame(piece, stacked=True),
+                                   self._robot_device, jax.device_put(np.where(np.arange(a, a + n) < b, m[idx], False)))
             outs.append(jax.tree_util.tree_map(lambda x, n_=b - a: x[:n_], out))
         return state, jax.tree_util.tree_map(lambda *x: jnp.concatenate(x), *outs)
 
@@ -351,4 +363,16 @@ class Tracker:
         """``jax.jit(...).lower`` of the step (for compile timing and cost analysis)."""
         p = self.params if params is None else params
         frame = dataclasses.replace(frame, stamp=np.float32(np.asarray(frame.stamp, np.float64)))
-        return self._step.lower(p, state, _as_jnp_frame(frame), self.robot)
+        return self._step.lower(p, state, _as_jnp_frame(frame), self._robot_device)
+
+    @property
+    def robot(self):
+        """The robot the self-filter removes (None: no self-filter). Its arrays are kept on
+        the default device too (``jax.device_put`` once, when set), so that a step uploads
+        only the frame, not the robot model."""
+        return self._robot
+
+    @robot.setter
+    def robot(self, robot) -> None:
+        self._robot = robot
+        self._robot_device = None if robot is None else jax.device_put(robot)

@@ -59,10 +59,11 @@ def shift_state(state, seconds: float):
     """``state`` with its stamp fields moved back by ``seconds`` (a whole number)."""
     if not seconds:
         return state
-    import jax.numpy as jnp
+    import jax
 
     names = {f.name for f in dataclasses.fields(state)}
-    kw = {n: getattr(state, n) - jnp.float32(seconds) for n in _STATE_STAMPS if n in names}
+    step = jax.device_put(np.float32(seconds))  # explicit: no implicit transfer in Tracker.step
+    kw = {n: getattr(state, n) - step for n in _STATE_STAMPS if n in names}
     return dataclasses.replace(state, **kw)
 
 

@@ -19,13 +19,15 @@ __all__ = ["stats_ms", "time_calls", "time_compiled"]
 
 
 def stats_ms(samples_s) -> dict:
-    """Seconds per call -> ``median_ms``, ``p99_ms``, ``mean_ms``, ``min_ms`` and ``n``."""
+    """Seconds per call -> ``median_ms``, ``p99_ms``, ``mean_ms``, ``min_ms``, ``max_ms`` and ``n``
+    (``max_ms``: the worst call, what a real-time loop must hold under its frame period)."""
     a = np.asarray(samples_s, np.float64) * 1e3
     return {
         "median_ms": float(np.median(a)),
         "p99_ms": float(np.percentile(a, 99)),
         "mean_ms": float(a.mean()),
         "min_ms": float(a.min()),
+        "max_ms": float(a.max()),
         "n": int(a.size),
     }
 

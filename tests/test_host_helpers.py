@@ -53,10 +53,10 @@ def test_pad_frames_repeats_the_last_frame_and_masks_it():
 def test_timing_statistics_and_compiled_calls():
     st = timing.stats_ms([0.004, 0.001, 0.002, 0.003])
     assert st["median_ms"] == pytest.approx(2.5) and st["min_ms"] == pytest.approx(1.0)
-    assert st["mean_ms"] == pytest.approx(2.5) and st["n"] == 4
+    assert st["mean_ms"] == pytest.approx(2.5) and st["n"] == 4 and st["max_ms"] == pytest.approx(4.0)
     assert st["p99_ms"] == pytest.approx(float(np.percentile([4.0, 1.0, 2.0, 3.0], 99)))
     r = timing.time_compiled(lambda x: jnp.sum(x * x), (jnp.arange(8.0),), repeats=5)
-    assert r["n"] == 5 and r["compile_s"] > 0 and 0 < r["min_ms"] <= r["median_ms"] <= r["p99_ms"]
+    assert r["n"] == 5 and r["compile_s"] > 0 and 0 < r["min_ms"] <= r["median_ms"] <= r["p99_ms"] <= r["max_ms"]
     calls = []
     out = timing.time_calls(lambda x: calls.append(1) or jax.numpy.asarray(x), [(1.0,)] * 3, warmup=2)
     assert out["n"] == 3 and len(calls) == 5  # 2 warm-up calls are not counted
