@@ -6,6 +6,8 @@ Oracle: JAX's transfer guard (an implicit transfer is an error) and the lowered 
 text (no ``custom_call`` to a Python callback). Small frames (2,048-point clouds, built-in
 robot) so the test is quick; the same code runs at the paper's size in ``jaxtrack bench``."""
 
+import dataclasses
+
 import jax
 import numpy as np
 import pytest
@@ -41,7 +43,7 @@ def test_step_runs_under_transfer_guard_disallow(tracker):
     for i in range(2):  # warm-up: compiles, and the first frame anchors the time base
         state, out = tracker.step(state, _frame(i))
     jax.block_until_ready(out)
-    ref_state, ref = state, None
+    ref_state = state
     # the jitted step itself, every input already on the device, state carried
     params, robot = jax.device_put(tracker.params), jax.device_put(tracker.robot)
     frames = [jax.device_put(pipeline._as_jnp_frame(_frame(i))) for i in range(2, 5)]
@@ -57,8 +59,8 @@ def test_step_runs_under_transfer_guard_disallow(tracker):
         for i in range(2, 5):
             ref_state, ref = tracker.step(ref_state, _frame(i))
         jax.block_until_ready(ref)
-        dev = jax.device_put(_frame(5))
-        ref_state, ref = tracker.step(ref_state, dataclasses_replace_stamp(dev, 5 / 45))
+        dev = dataclasses.replace(jax.device_put(_frame(5)), stamp=np.float64(5 / 45))  # stamp: host value
+        ref_state, ref = tracker.step(ref_state, dev)
         jax.block_until_ready(ref)
         # a stamp 100 s on moves the anchor (state stamps shifted on the device)
         ref_state, ref = tracker.step(ref_state, _frame(6, stamp=100.0))
@@ -66,9 +68,3 @@ def test_step_runs_under_transfer_guard_disallow(tracker):
     assert alive_jit == 2
     assert int((np.asarray(ref.tracks.id) >= 0).sum()) >= 2
 
-
-def dataclasses_replace_stamp(frame: Frame, stamp: float) -> Frame:
-    """A device-resident frame with a host stamp (the stamp is read by the host's time base)."""
-    import dataclasses
-
-    return dataclasses.replace(frame, stamp=np.float64(stamp))
