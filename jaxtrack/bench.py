@@ -177,6 +177,7 @@ def _scaling(config: Config, params: Params, robot, rec: Recording, quick: bool)
     """Step time vs number of input points (point-cloud input) and vs track slots."""
     rng = np.random.default_rng(0)
     out = {"points": [], "tracks": []}
+    dev_robot = None if robot is None else jax.device_put(robot)  # as Tracker.step: no upload per call
     base_pts = None
     if rec.depth is not None:
         fr = rec.frame(min(10, len(rec) - 1))
@@ -197,7 +198,7 @@ def _scaling(config: Config, params: Params, robot, rec: Recording, quick: bool)
                         points=jnp.asarray(pts), valid=jnp.ones((n,), bool)) for i in range(20 if quick else 40)]
         s = TrackerState.init(cfg.max_tracks, cfg.num_sources)
         fn = jax.jit(lambda p, s, f, r, cfg=cfg: pipeline.step(p, s, f, config=cfg, robot=r))
-        st = time_calls(fn, [(params, s, f, robot) for f in frames])
+        st = time_calls(fn, [(params, s, f, dev_robot) for f in frames])
         out["points"].append({"points": n, **st})
     ms = [8, 32, 128] if quick else [8, 32, 64, 128, 256]
     frames = _device_frames(rec, 20 if quick else 40)
@@ -205,7 +206,7 @@ def _scaling(config: Config, params: Params, robot, rec: Recording, quick: bool)
         cfg = config.replace(max_tracks=m, max_clusters=max(config.max_clusters, m))
         s = TrackerState.init(cfg.max_tracks, cfg.num_sources)
         fn = jax.jit(lambda p, s, f, r, cfg=cfg: pipeline.step(p, s, f, config=cfg, robot=r))
-        st = time_calls(fn, [(params, s, f, robot) for f in frames])
+        st = time_calls(fn, [(params, s, f, dev_robot) for f in frames])
         out["tracks"].append({"tracks": m, "clusters": cfg.max_clusters, **st})
     return out
 
