@@ -45,7 +45,7 @@ import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 from jaxtyping import Array, Bool, Float
 
-from .types import Q_MODELS, FilterParams
+from .types import Q_MODELS, FilterParams, pytree_dataclass
 
 __all__ = [
     "Q_MODELS",
@@ -55,8 +55,17 @@ __all__ = [
     "predict",
     "update",
     "innovation_inverse",
+    "measurement_noise",
+    "innovation_stats",
+    "InnovationStats",
+    "NIS_BAND",
     "init_state",
 ]
+
+#: the two-sided 95 % band of a chi-square variable with 3 degrees of freedom (the NIS of a
+#: consistent filter's 3-D innovation): its 2.5 % and 97.5 % quantiles.
+NIS_BAND = (0.2157952826238981, 9.348403604496148)
+_LOG_2PI = 1.8378770664093453
 
 
 # --------------------------------------------------------------------------------------
@@ -167,6 +176,69 @@ def innovation_inverse(P: Float[Array, "M 6 6"], fp: FilterParams
     return Sinv, jnp.log(jnp.maximum(det, jnp.finfo(P.dtype).tiny))
 
 
+def measurement_noise(fp: FilterParams, m: int, dtype=jnp.float32,
+                      r_extra: Float[Array, "M 3"] | None = None) -> Float[Array, "M 3"]:
+    """The measurement variance of every slot and axis: ``r_diag`` plus ``r_extra`` (M, 3)
+    clipped at 0 (what :func:`update` and :func:`innovation_stats` use)."""
+    r = jnp.broadcast_to(jnp.asarray(fp.r_diag, dtype), (m, 3))
+    if r_extra is not None:
+        r = r + jnp.maximum(jnp.asarray(r_extra, dtype), 0.0)
+    return r
+
+
+@pytree_dataclass
+class InnovationStats:
+    """Innovation statistics of the measured slots (zero where not measured).
+
+    Attributes:
+      mask: (M,) the slots the statistics are for.
+      y: (M, 3) innovation ``z - H x_pred`` (m).
+      S: (M, 3, 3) its covariance ``H P_pred H^T + R`` (+ ``r_extra``).
+      nis: (M,) normalised innovation squared ``y^T S^-1 y`` (chi-square(3) for a
+        consistent filter).
+      nll: (M,) Gaussian negative log-likelihood ``0.5 (nis + ln det S + 3 ln 2 pi)``.
+      error: (M,) ``|y|``, the one-step prediction error (m).
+      in_band: (M,) NIS inside the 95 % two-sided chi-square(3) band (:data:`NIS_BAND`).
+    """
+
+    mask: Bool[Array, "M"]
+    y: Float[Array, "M 3"]
+    S: Float[Array, "M 3 3"]
+    nis: Float[Array, "M"]
+    nll: Float[Array, "M"]
+    error: Float[Array, "M"]
+    in_band: Bool[Array, "M"]
+
+
+def innovation_stats(x: Float[Array, "M 6"], P: Float[Array, "M 6 6"], z: Float[Array, "M 3"],
+                     mask: Bool[Array, "M"], fp: FilterParams,
+                     r_extra: Float[Array, "M 3"] | None = None) -> InnovationStats:
+    """Innovation statistics of the predicted slots ``x``/``P`` against measurements ``z``
+    where ``mask`` is true (see :class:`InnovationStats`); pure, jittable, vmappable and
+    differentiable in ``fp`` (unmeasured slots, even with NaN ``z``, give zeros and zero
+    gradients). ``r_extra`` as in :func:`update` (the innovation is taken before any
+    re-anchoring: ``z - H x_pred``)."""
+    m = jnp.shape(x)[0]
+    dtype = x.dtype
+    r = measurement_noise(fp, m, dtype, r_extra)
+    eye6 = jnp.eye(6, dtype=dtype)
+    P_safe = jnp.where(mask[:, None, None], P, eye6)  # keep unmeasured slots' maths finite
+    Sl = _innovation_entries(P_safe, [r[:, i] for i in range(3)])
+    g, det = _inv3(Sl)
+    y = jnp.where(mask[:, None], z - x[:, :3], 0.0)
+    yl = [y[:, i] for i in range(3)]
+    nis = sum(yl[i] * g[i][j] * yl[j] for i in range(3) for j in range(3))
+    logdet = jnp.log(jnp.maximum(det, jnp.finfo(dtype).tiny))
+    nll = 0.5 * (nis + logdet + 3.0 * _LOG_2PI)
+    err = jnp.sqrt(jnp.where(mask, jnp.sum(y * y, axis=-1), 1.0))
+    S = jnp.stack([jnp.stack(row, axis=-1) for row in Sl], axis=-2)
+    zero = jnp.zeros((), dtype)
+    return InnovationStats(
+        mask=mask, y=y, S=jnp.where(mask[:, None, None], S, zero),
+        nis=jnp.where(mask, nis, zero), nll=jnp.where(mask, nll, zero), error=jnp.where(mask, err, zero),
+        in_band=mask & (nis >= NIS_BAND[0]) & (nis <= NIS_BAND[1]))
+
+
 def update(x: Float[Array, "M 6"], P: Float[Array, "M 6 6"], z: Float[Array, "M 3"],
            mask: Bool[Array, "M"], fp: FilterParams,
            anchor: Float[Array, "M"] | None = None,
@@ -193,9 +265,7 @@ def update(x: Float[Array, "M 6"], P: Float[Array, "M 6 6"], z: Float[Array, "M 
         # Joseph form for the optimal gain. Every entry is an (M,) array, so XLA:CPU runs
         # plain vector loops instead of tiny (6,6) contractions: 5.9 -> 1.1 ms for 256 vmapped
         # settings x 32 tracks on the 2-core CPU (the same maths as batched 6x6 products).
-        r = jnp.broadcast_to(jnp.asarray(fp.r_diag, x.dtype), (m, 3))
-        if r_extra is not None:
-            r = r + jnp.maximum(jnp.asarray(r_extra, x.dtype), 0.0)
+        r = measurement_noise(fp, m, x.dtype, r_extra)
         r = [r[:, i] for i in range(3)]
         z_safe = jnp.where(mask[:, None], z, x[:, :3])  # keep NaNs of unused rows out of the maths
         x_in = x

@@ -274,10 +274,12 @@ def _measure(params: Params, state: TrackerState, pred, cost, gate, track_cluste
     return (meas, used, duplicate, jnp.sum(shared.astype(jnp.int32)), jnp.sum((owner >= 0).astype(jnp.int32)))
 
 
-def _update(params: Params, state: TrackerState, xp, Pp, meas: Measurement, measured, dt, since) -> TrackerState:
+def _update(params: Params, state: TrackerState, xp, Pp, meas: Measurement, measured, dt, since):
     """The Kalman update and the per-track bookkeeping of measured and coasting tracks
     (before deaths and births): view-change re-anchoring, partial-view noise, remembered
-    extent and point count, hits, misses, age."""
+    extent and point count, hits, misses, age. Returns (TrackerState, the
+    ``kalman.InnovationStats`` of the tracks confirmed before this frame and measured in it,
+    from the same measurement and noise as the update)."""
     dtype = state.x.dtype
     fp, alive = params.filter, state.alive
     memory = jnp.maximum(params.association.extent_memory, 1e-6)
@@ -288,6 +290,8 @@ def _update(params: Params, state: TrackerState, xp, Pp, meas: Measurement, meas
     partial = jnp.clip(1.0 - meas.n_points.astype(dtype) / jnp.maximum(n_ref, 1.0), 0.0, 1.0)
     r_extra = (gain * partial[:, None] * half) ** 2
     xu, Pu = kalman.update(xp, Pp, meas.centroid, measured, fp, anchor=anchor, r_extra=r_extra)
+    stats = kalman.innovation_stats(xp, Pp, meas.centroid, measured & (state.hits >= params.life.min_hits), fp,
+                                    r_extra=r_extra)
     m3 = measured[:, None]
     n_m = jnp.maximum(meas.n_points, 1).astype(dtype)[:, None]
     return dataclasses.replace(
@@ -304,7 +308,7 @@ def _update(params: Params, state: TrackerState, xp, Pp, meas: Measurement, meas
         hits=state.hits + measured.astype(jnp.int32),
         missed=jnp.where(measured, 0, state.missed + alive.astype(jnp.int32)),
         age=state.age + alive.astype(jnp.int32),
-    )
+    ), stats
 
 
 def step(params: Params, state: TrackerState, clusters: ClusterTable, stamp, config: Config,
@@ -344,7 +348,7 @@ def step(params: Params, state: TrackerState, clusters: ClusterTable, stamp, con
         measured = meas.has & alive
 
     with jax.named_scope("tracks_update"):
-        u = _update(params, state, xp, Pp, meas, measured, dt, since)
+        u, innov = _update(params, state, xp, Pp, meas, measured, dt, since)
         hits, since_u = u.hits, u.since_update
 
     with jax.named_scope("tracks_death"):
@@ -398,5 +402,10 @@ def step(params: Params, state: TrackerState, clusters: ClusterTable, stamp, con
             fragments=n_frag.astype(jnp.int32),
             dt_invalid=bad.astype(jnp.int32),
             duplicates=jnp.sum(duplicate.astype(jnp.int32)),
+            innov_n=jnp.sum(innov.mask.astype(jnp.int32)),
+            nis_sum=jnp.sum(innov.nis),
+            nll_sum=jnp.sum(innov.nll),
+            pred_err_sum=jnp.sum(innov.error),
+            nis_in_band=jnp.sum(innov.in_band.astype(jnp.int32)),
         )
     return new_state, table, counts

@@ -729,7 +729,7 @@ class PerceptionCounts:
 
 @pytree_dataclass
 class TrackCounts:
-    """What tracking did this frame (int32 scalars).
+    """What tracking did this frame (int32 scalars, float32 for the innovation sums).
 
     tracks_alive (after the frame), tracks_born, tracks_died, tracks_dropped (unmatched
     clusters that found no free slot), matched (tracks updated by a measurement),
@@ -738,6 +738,14 @@ class TrackCounts:
     one track that admitted them), dt_invalid (1 when the frame's stamp was not finite
     or went backwards: the step then predicts over dt = 0), duplicates (tracks deleted as
     a second track of an object another track already follows).
+
+    Innovation statistics (:func:`jaxtrack.kalman.innovation_stats`) summed over the
+    updates of tracks that were confirmed before the frame and measured in it: innov_n
+    (their number), nis_sum (normalised innovation squared), nll_sum (Gaussian negative
+    log-likelihood of the innovations, nats), pred_err_sum (one-step prediction error
+    ``|z - H x_pred|``, m), nis_in_band (updates whose NIS lies in the 95 % chi-square(3)
+    band, :data:`jaxtrack.kalman.NIS_BAND`). The label-free objectives of ``jaxtrack tune``
+    and ``jaxtrack fit`` are built from them.
     """
 
     tracks_alive: Int[Array, ""]
@@ -750,6 +758,17 @@ class TrackCounts:
     fragments: Int[Array, ""]
     dt_invalid: Int[Array, ""]
     duplicates: Int[Array, ""]
+    innov_n: Int[Array, ""]
+    nis_sum: Float[Array, ""]
+    nll_sum: Float[Array, ""]
+    pred_err_sum: Float[Array, ""]
+    nis_in_band: Int[Array, ""]
+
+
+def _py_scalar(v) -> int | float:
+    """A 0-d array as a Python int (integer dtype) or float."""
+    a = np.asarray(v)
+    return int(a) if np.issubdtype(a.dtype, np.integer) else float(a)
 
 
 @pytree_dataclass
@@ -774,8 +793,9 @@ class Counts:
     def field_names() -> tuple[str, ...]:
         return tuple(f.name for c in (PerceptionCounts, TrackCounts) for f in dataclasses.fields(c))
 
-    def as_dict(self) -> dict[str, int]:
-        return {n: int(np.asarray(getattr(self, n))) for n in self.field_names()}
+    def as_dict(self) -> dict[str, int | float]:
+        """Flat ``{name: value}``: int for the counts, float for the innovation sums."""
+        return {n: _py_scalar(getattr(self, n)) for n in self.field_names()}
 
 
 @pytree_dataclass

@@ -398,7 +398,8 @@ TRACKS_SCHEMA = {
                                "properties": {"horizon": {"type": "number"}, "position": _V3,
                                               "position_std": _V3}},
             }}},
-        "counts": {"type": "object", "required": _COUNT_FIELDS, "additionalProperties": {"type": "integer"}},
+        "counts": {"type": "object", "required": _COUNT_FIELDS, "additionalProperties": {"type": "number"},
+                   "description": "Counts fields: integers, the innovation sums (nis_sum, nll_sum, pred_err_sum) floats"},
     },
 }
 
@@ -472,7 +473,7 @@ def tracks_message(output, stamp_ns: int, frame_id: str = "base_link", records=N
     items = [{k: r[k] for k in _JSON_TRACK_KEYS if r.get(k) is not None or k in ("min_robot_distance",)}
              for r in records]
     return {"stamp_ns": int(stamp_ns), "frame_id": frame_id, "tracks": items,
-            "counts": {k: int(np.asarray(getattr(output.counts, k))) for k in _COUNT_FIELDS}}
+            "counts": Counts.as_dict(output.counts)}
 
 
 def _xyz(v):
