@@ -241,6 +241,9 @@ def _associate(params: Params, state: TrackerState, xp, Pp, since, clusters: Clu
         S_inv, logdet = kalman.innovation_inverse(Pp, params.filter)
         cost, gate = associate.mahalanobis_gates(pred, S_inv, logdet, state.box_lo, state.box_hi,
                                                  state.alive, clusters, ap)
+    # the assignment is piecewise constant in the params: no gradient through it (a fit of
+    # the filter's noise holds the association fixed per iteration, jaxtrack.tune.fit)
+    cost = jax.lax.stop_gradient(cost)
     track_cluster, cluster_used = associate.assign(cost, gate, config.assignment)
     return pred, cost, gate, track_cluster, cluster_used
 

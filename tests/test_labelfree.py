@@ -140,3 +140,139 @@ def test_step_innovation_sums_match_oracle_under_jit_and_vmap(toy_tables):
             checked += len(sel)
         st = new
     assert checked > 20
+
+
+# ---------------------------------------------------------------------------- the gradient fit
+
+#: jax.grad of the fit's objective vs central finite differences (float32 sums over ~60
+#: updates, step FD_EPS in the log-parameters; the association does not change within ±eps).
+GRAD_RTOL = 3e-2
+GRAD_ATOL = 2e-3
+FD_EPS = 1e-2
+
+
+def test_fit_objective_gradient_matches_central_differences_under_jit_and_vmap():
+    import importlib
+
+    from jaxtrack.capacity import fit_config
+    from jaxtrack.sim.toy import toy_config, toy_recording
+
+    fit_mod = importlib.import_module("jaxtrack.tune.fit")
+    from jaxtrack.types import Params
+
+    recs = [toy_recording(24, seed=5, name="g0"), toy_recording(20, seed=6, name="g1")]   # vmapped
+    cfg = fit_config(toy_config(), recs)
+    base = Params().replace(r_diag=np.array([2e-5, 1e-5, 5e-6], np.float32))
+    keys = fit_mod.fit_keys("r_diag,q_diag[3:]", base)
+    theta = fit_mod._initial_theta(base, keys)
+    data = jax.tree_util.tree_map(jnp.asarray, fit_mod._inputs(recs, base, cfg, None))
+    f = fit_mod.nll_objective(base, keys, cfg)
+    vg = jax.jit(jax.value_and_grad(lambda th: f(th, *data)[0]))
+
+    def fj(th):   # the same compiled program's value (one compilation)
+        return vg(th)[0]
+
+    val, grads = vg(theta)
+    assert np.isfinite(float(val))
+    checked = 0
+    for a, (th, g) in enumerate(zip(theta, grads)):
+        for i in range(th.shape[0]):
+            e = jnp.zeros_like(th).at[i].set(FD_EPS)
+            hi = list(theta)
+            lo = list(theta)
+            hi[a], lo[a] = th + e, th - e
+            fd = (float(fj(tuple(hi))) - float(fj(tuple(lo)))) / (2 * FD_EPS)
+            np.testing.assert_allclose(float(g[i]), fd, rtol=GRAD_RTOL, atol=GRAD_ATOL, err_msg=f"{keys[a][0]}[{i}]")
+            checked += abs(fd) > 10 * GRAD_ATOL
+    assert checked >= 3   # the check is not all zeros
+
+
+# ---------------------------------------------------------------------------- the sweep's objectives
+
+#: float32 on-device frame sums vs the float64 host sums of the same per-frame values.
+SUM_RTOL = 1e-5
+
+
+def _short_lived_oracle(ids, hits, mask, stamps, min_hits):
+    """Plain loop over track ids: (deaths, short-lived) of the run's track tables."""
+    first, last, last_hits = {}, {}, {}
+    T = int(mask.sum())
+    for t in range(T):
+        for i, h in zip(ids[t], hits[t]):
+            if i >= 0:
+                first.setdefault(i, t)
+                last[i], last_hits[i] = t, h
+    deaths = short = 0
+    for i, t in last.items():
+        if t < T - 1:   # not alive at the end: it died in frame t + 1
+            deaths += 1
+            short += (last_hits[i] < min_hits) or (stamps[t + 1] - stamps[first[i]] < SHORT_LIFE)
+    return deaths, short
+
+
+SHORT_LIFE = 0.5
+
+
+@pytest.fixture(scope="module")
+def blind():
+    from jaxtrack.sim.toy import toy_recording
+
+    b = toy_recording(35, seed=1, name="b")
+    valid = b.valid.copy()
+    valid[2::3, 240:360] = False   # the swinging sphere blinks: unseen every third frame
+    recs = [toy_recording(50, seed=0, name="a"), dataclasses.replace(b, valid=valid)]
+    return recs, [dataclasses.replace(r, truth=None) for r in recs]
+
+
+@pytest.fixture(scope="module")
+def lf_space():
+    from jaxtrack import tune
+    from jaxtrack.types import Params
+
+    # the last setting lets a track die at its first missed frame: the blinking sphere's
+    # tracks die young
+    return tune.parse_space({"mode": "list", "settings": [{"r_diag": 1e-4}, {"r_diag": 1.0},
+                                                            {"r_diag": 1e-4, "max_coast": 0.0,
+                                                             "max_coast_tentative": 0.0}]}, Params())
+
+
+def test_labelfree_totals_equal_ordinary_runs_and_need_no_truth(blind, lf_space):
+    from jaxtrack import pipeline, tune
+    from jaxtrack.capacity import fit_config, stacked_frames
+    from jaxtrack.sim.toy import toy_config
+    from jaxtrack.types import TrackerState
+
+    recs, hidden = blind
+    res = tune.sweep(hidden, lf_space, config=toy_config(), options=tune.SweepOptions(objective="nll"))
+    assert res.space.rank == ("nll",) and not res.has_truth.any()
+    assert np.all(np.isnan(res.scores["idf1"])) and np.all(np.isnan(res.scores["velocity_rmse"]))
+    cfg = fit_config(toy_config(), recs)
+    log_v = np.log(np.prod(cfg.grid_shape) * cfg.voxel_size ** 3)
+    run = jax.jit(lambda p, s, f: pipeline.run(p, s, f, config=cfg))
+    per = res.per_recording
+    for r, rec in enumerate(recs):
+        frames = jax.tree_util.tree_map(jnp.asarray, stacked_frames(rec, len(rec), cfg.max_points))
+        for i in range(len(lf_space)):
+            p = lf_space.setting_params(i)
+            _, o = run(p, TrackerState.init(cfg.max_tracks, cfg.num_sources), frames)
+            c = jax.tree_util.tree_map(lambda a: np.asarray(a, np.float64).sum(), o.counts.tracks)
+            assert per["updates"][i, r] == c.innov_n and per["births"][i, r] == c.tracks_born
+            np.testing.assert_allclose(per["nll_sum"][i, r], c.nll_sum, rtol=SUM_RTOL)
+            np.testing.assert_allclose(per["nis_sum"][i, r], c.nis_sum, rtol=SUM_RTOL)
+            np.testing.assert_allclose(per["pred_err_sum"][i, r], c.pred_err_sum, rtol=SUM_RTOL)
+            d, s = _short_lived_oracle(np.asarray(o.tracks.id), np.asarray(o.tracks.hits), np.ones(len(rec), bool),
+                                       np.asarray(rec.stamps), int(p.life.min_hits))
+            assert (per["deaths"][i, r], per["short_lived"][i, r]) == (d, s)
+            u = c.tracks_born + c.tracks_dropped
+            np.testing.assert_allclose(per["nll"][i, r], (c.nll_sum + log_v * u) / (c.innov_n + u), rtol=SUM_RTOL)
+            minutes = (rec.stamps[-1] - rec.stamps[0]) / 60
+            np.testing.assert_allclose(per["stability"][i, r], (c.tracks_born + s) / minutes, rtol=SUM_RTOL)
+    assert per["short_lived"][2, 1] > 5 and per["short_lived"][:2].sum() == 0   # only the blinking, impatient one
+    # the same recordings with truth: the same label-free scores, the MOT scores beside them
+    seen = tune.sweep(recs, lf_space, config=toy_config(), options=tune.SweepOptions(objective="nll"))
+    for k in ("nll", "nis_dev", "pred_err", "stability", "matched_fraction"):
+        np.testing.assert_array_equal(seen.scores[k], res.scores[k], err_msg=k)
+    assert np.all(np.isfinite(seen.scores["idf1"]))
+    assert res.best == 0 and list(res.order[-1:]) == [1]   # R = 1 m^2 explains the clusters worst
+    with pytest.raises(ValueError, match="no ground truth"):
+        tune.sweep(hidden, lf_space, config=toy_config())   # the space ranks by idf1

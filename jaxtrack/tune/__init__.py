@@ -18,6 +18,10 @@ Modules:
 * :mod:`jaxtrack.tune.sweep` — the driver: recordings, grouping, chunking to a memory
   budget, gathering across processes, per-recording-averaged or pooled ranking.
 * :mod:`jaxtrack.tune.report` — the ranked table, heatmaps and output files.
+* :mod:`jaxtrack.tune.objectives` — the label-free objectives (innovation NLL, NIS,
+  prediction error, stability) for recordings without ground truth.
+* :mod:`jaxtrack.tune.fit` — ``jaxtrack fit``: a gradient fit of the filter's noise on the
+  innovation likelihood (``tune.fit``).
 * :mod:`jaxtrack.tune.cli` — ``jaxtrack tune``.
 
 Perception reuse: when no swept key is a perception parameter (deprojection, cuts,
@@ -31,6 +35,8 @@ works too). The toy data of the examples is :mod:`jaxtrack.sim.toy`.
 
 from ..sim.toy import toy_config, toy_recording
 from .cli import main
+from .fit import FitResult, fit
+from .objectives import OBJECTIVES, SHORT_LIFE, labelfree_scores
 from .program import ID_CAPACITY, PERCEPTION_CHUNK, perceive_recording, single_run
 from .report import plot_heatmap, ranked_table
 from .space import (
@@ -64,5 +70,6 @@ __all__ = [
     "PERCEPTION_CHUNK", "SearchSpace", "SweepOptions", "SweepResult", "load_space", "parse_space", "stack_params",
     "with_base", "load_recordings", "touches_perception", "sweep", "aggregate", "rank_order", "single_run",
     "perceive_recording", "default_memory_budget", "init_distributed", "group_recordings", "ranked_table",
-    "plot_heatmap", "toy_recording", "toy_config", "main",
+    "plot_heatmap", "toy_recording", "toy_config", "main", "fit", "FitResult", "OBJECTIVES", "SHORT_LIFE",
+    "labelfree_scores",
 ]

@@ -1,8 +1,11 @@
 """``jaxtrack tune RECORDINGS... --space FILE [--config FILE] [--out DIR] [--holdout NAME]
-[--rank-by mean|pooled] [--json]``.
+[--rank-by mean|pooled] [--objective nll|nis|prediction|stability] [--json]``.
 
 Writes ``DIR/results.csv`` (ranked), ``DIR/best.yaml`` (the best setting as a tracker
-config), ``DIR/mota_heatmap.png``, ``DIR/velocity_rmse.png`` and ``DIR/results.json``.
+config), ``DIR/mota_heatmap.png``, ``DIR/velocity_rmse.png`` (with ground truth),
+``DIR/OBJECTIVE_heatmap.png`` (a label-free ranking) and ``DIR/results.json``. With
+``--objective`` the recordings need no ground truth; where they have it, the MOT scores are
+reported beside the objective (never used for the ranking).
 Setting 0 of the report is the base config (prepended to the space) so the table says how
 much the sweep gains. The timing compares the sweep with one ordinary run of the first
 recording (``single_run``; disable with JAXTRACK_TUNE_BASELINE=0). With several processes
@@ -17,12 +20,14 @@ import os
 from pathlib import Path
 
 import jax
+import numpy as np
 
 from .. import jsonsafe
 from ..config import load_config
 from ..errors import UsageError
+from .objectives import OBJECTIVES
 from .program import single_run
-from .report import score_dict, write_outputs
+from .report import LABEL_FREE_TABLE, heatmap_metrics, score_dict, write_outputs
 from .space import display_value, load_space, with_base
 from .sweep import RANK_BY, SweepOptions, init_distributed, load_recordings, sweep
 
@@ -47,7 +52,7 @@ def _inputs(args, progress: bool):
     holdout = getattr(args, "holdout", None)
     if holdout and holdout not in sources:
         sources.append(holdout)
-    recs = load_recordings(sources, robot=robot, progress=progress)
+    recs = load_recordings(sources, robot=robot, progress=progress, need_truth=False)
     for r, s in zip(recs, sources):
         r.meta["name"] = _name(s)
     return settings, space, robot, recs, [_name(holdout)] if holdout else []
@@ -68,7 +73,8 @@ def _report(res, holdout: list, timing: dict, distributed: bool) -> dict:
     space, best, train = res.space, res.best, res.train
     report = {
         "recordings": res.names, "held_out": holdout, "settings": len(space), "swept": list(space.keys),
-        "mode": res.mode, "rank": list(space.rank), "rank_by": res.rank_by, "timing": timing, "memory": res.memory,
+        "mode": res.mode, "rank": list(space.rank),
+        "ground_truth": [n for n, t in zip(res.names, res.has_truth) if t], "rank_by": res.rank_by, "timing": timing, "memory": res.memory,
         "devices": res.memory["devices"], "processes": jax.process_count(), "distributed": distributed,
         "best": {"setting": best, "values": {k: display_value(v) for k, v in space.settings[best].items()},
                  "train": score_dict(res, best, train)},
@@ -81,9 +87,17 @@ def _report(res, holdout: list, timing: dict, distributed: bool) -> dict:
     return jsonsafe.tree(report)
 
 
+def _has_truth(res) -> bool:
+    return bool(np.any(res.has_truth & res.train))
+
+
 def _print_summary(res, report: dict) -> None:
     space, timing = res.space, report["timing"]
-    cols = ["rank", "setting", *space.keys, "mota", "idf1", "num_switches", "velocity_rmse"]
+    mot = ["mota", "idf1", "num_switches", "velocity_rmse"] if _has_truth(res) else []
+    lf = [k for k in space.rank if k in LABEL_FREE_TABLE]
+    lf += [k for k in ("nll", "matched_fraction", "nis_dev", "nis_in_band", "pred_err", "stability") if k not in lf] if lf \
+        else []
+    cols = ["rank", "setting", *space.keys, *mot, *lf]
     print(res.table[cols].head(15).to_string(index=False, float_format=lambda v: f"{v:.4g}"))
     print(f"\n{len(space)} settings x {len(res.names)} recordings in {timing['perception_s'] + timing['sweep_s']:.1f} s "
           f"({timing['settings_per_s']:.1f} settings/s, mode {res.mode}, chunk {res.memory['chunk']} on "
@@ -91,11 +105,15 @@ def _print_summary(res, report: dict) -> None:
     if "single_run_s" in timing:
         print(f"one ordinary run of {timing['single_run_recording']}: {timing['single_run_s']:.2f} s -> the sweep "
               f"costs {timing['sweep_over_single_run']:.2f} runs")
+    if not mot:
+        print(f"no ground truth in the training recordings: ranked by the label-free {', '.join(space.rank)} only "
+              "(MOT scores not available)")
     for part in ("train", "held_out"):
         if part in report["best"]:
             b, a = report["best"][part], report["base"][part]
-            print(f"{part}: best idf1 {b['idf1']:.4f} vel {b['velocity_rmse']} | base idf1 {a['idf1']:.4f} "
-                  f"vel {a['velocity_rmse']}")
+            keys = [k for k in ("idf1", "velocity_rmse") if mot] + [k for k in space.rank if k in lf]
+            print(f"{part}: best " + " ".join(f"{k} {b[k]:.4g}" for k in keys) + " | base "
+                  + " ".join(f"{k} {a[k]:.4g}" for k in keys))
     print(f"wrote {', '.join(report['files'])}")
 
 
@@ -110,20 +128,22 @@ def main(args) -> int:
     from ..config import config_files
     from ..io.files import check_outputs
 
-    outputs = [Path(args.out) / n for n in ("results.csv", "best.yaml", "results.json", "mota_heatmap.png",
-                                            "velocity_rmse.png")] if args.out else []
+    objective = getattr(args, "objective", None)
+    rank = OBJECTIVES[objective] if objective else ()
+    outputs = [Path(args.out) / n for n in ("results.csv", "best.yaml", "results.json",
+                                            *(f for _, f in heatmap_metrics(rank, True)))] if args.out else []
     check_outputs({"RECORDINGS": [r for r in [*args.recordings, getattr(args, "holdout", None)] if r and Path(r).exists()],
                    "--space": args.space if Path(args.space).exists() else None, "--config": config_files(args.config)},
                   {"--out": outputs})
     settings, space, robot, recs, holdout = _inputs(args, progress=lead and not quiet)
     res = sweep(recs, space, config=settings.config, robot=robot, holdout=holdout,
-                options=SweepOptions(rank_by=rank_by), progress=lead)
+                options=SweepOptions(rank_by=rank_by, objective=objective), progress=lead)
     report = _report(res, holdout, _timing(res, recs, settings, robot), distributed)
     if not lead:
         return 0
     header = (f"jaxtrack tune: best of {len(space)} settings of {space.source}\n"
               f"recordings: {', '.join(res.names)}" + (f" (held out: {', '.join(holdout)})" if holdout else "")
-              + f"; ranked by {res.rank_by}\n" + ", ".join(f"{k}={v}" for k, v in report["best"]["train"].items()))
+              + f"; ranked by {', '.join(res.space.rank)} ({res.rank_by})\n" + ", ".join(f"{k}={v}" for k, v in report["best"]["train"].items()))
     write_outputs(res, report, settings, args.out, header)
     if quiet:
         print(json.dumps(report, indent=2))

@@ -3,8 +3,11 @@ package.
 
 For a chunk of ``S`` settings the program computes, for every (setting, recording), a
 ``lax.scan`` of the tracker over the frames and then
-:func:`jaxtrack.metrics.clear_mot_jax` on the track tables, returning only the
-:class:`~jaxtrack.metrics.MOTCounts` (the track tables never leave the device). Padded
+:func:`jaxtrack.metrics.clear_mot_jax` on the track tables and
+:func:`jaxtrack.tune.objectives.labelfree_counts_jax` on the tables and the tracker's
+counts, returning only the :class:`~jaxtrack.metrics.MOTCounts` and the
+:class:`~jaxtrack.tune.objectives.LabelFreeCounts` (the track tables never leave the
+device). A recording without ground truth has one object that never counts. Padded
 frames (``ScoreInputs.mask`` False) leave the tracker state unchanged and count for neither
 truth nor tracks.
 
@@ -41,6 +44,7 @@ from jax.sharding import PartitionSpec as P
 from .. import metrics, pipeline
 from ..capacity import fit_config, pad_last, stacked_frames
 from ..types import Config, Params, Recording, TrackerState, pytree_dataclass
+from .objectives import labelfree_counts_jax
 
 __all__ = ["ID_CAPACITY", "PERCEPTION_CHUNK", "ScoreInputs", "Scoring", "program", "perceive_recording",
            "compiled_perception", "mesh_of", "to_global", "compiled_bytes", "single_run"]
@@ -72,13 +76,15 @@ class Scoring:
     settle: float = 1.0
 
 
-def _score(tracks, truth: ScoreInputs, scoring: Scoring):
-    """Track tables (T,M) of one (setting, recording) -> MOTCounts."""
+def _score(params: Params, tracks, counts, truth: ScoreInputs, scoring: Scoring):
+    """Track tables (T,M) and TrackCounts (T,) of one (setting, recording) ->
+    (MOTCounts, LabelFreeCounts)."""
     hyp = metrics.hypothesis_mask(tracks, xp=jnp) & truth.mask[:, None]
-    return metrics.clear_mot_jax(
+    mot = metrics.clear_mot_jax(
         truth.gt_pos, truth.gt_valid & truth.mask[:, None], tracks.position, tracks.id, hyp, scoring.threshold,
         id_capacity=ID_CAPACITY, stamps=truth.stamps, gt_vel=truth.gt_vel, trk_vel=tracks.velocity,
         trk_vel_valid=tracks.velocity_valid, settle=scoring.settle)
+    return mot, labelfree_counts_jax(tracks, counts, truth.stamps, truth.mask, params.life.min_hits)
 
 
 def _one_tracking(params: Params, clusters, truth: ScoreInputs, *, config: Config, scoring: Scoring):
@@ -86,20 +92,20 @@ def _one_tracking(params: Params, clusters, truth: ScoreInputs, *, config: Confi
 
     def body(s, xs):
         (cl, vx), st, m = xs
-        s2, table, _ = pipeline.track(params, s, cl, st, config=config, voxels=vx)
+        s2, table, tc = pipeline.track(params, s, cl, st, config=config, voxels=vx)
         s2 = jax.tree_util.tree_map(lambda a, b: jnp.where(m, a, b), s2, s)
-        return s2, table
+        return s2, (table, tc)
 
     init = TrackerState.init(config.max_tracks, config.num_sources)
-    _, tracks = jax.lax.scan(body, init, (clusters, truth.stamps, truth.mask))
-    return _score(tracks, truth, scoring)
+    _, (tracks, counts) = jax.lax.scan(body, init, (clusters, truth.stamps, truth.mask))
+    return _score(params, tracks, counts, truth, scoring)
 
 
 def _one_full(params: Params, frames, robot, truth: ScoreInputs, *, config: Config, scoring: Scoring):
     """One setting, one recording: the fused step (``pipeline.run``)."""
     _, out = pipeline.run(params, TrackerState.init(config.max_tracks, config.num_sources), frames, config=config,
                           robot=robot, mask=truth.mask)
-    return _score(out.tracks, truth, scoring)
+    return _score(params, out.tracks, out.counts.tracks, truth, scoring)
 
 
 def program(kind: str, config: Config, scoring: Scoring, mesh: Mesh):
@@ -107,7 +113,7 @@ def program(kind: str, config: Config, scoring: Scoring, mesh: Mesh):
 
     ``"track"``: ``f(params (S,...), clusters (R,T,K,...), truth (R,...))``;
     ``"full"``: ``f(params (S,...), frames (R,T,...), robot, truth (R,...))``; both return
-    MOTCounts with leading (S, R) axes, S sharded over the mesh."""
+    (MOTCounts, LabelFreeCounts) with leading (S, R) axes, S sharded over the mesh."""
     if kind == "track":
         def one(p, cl, tr):
             return _one_tracking(p, cl, tr, config=config, scoring=scoring)

@@ -16,13 +16,20 @@ from .. import jsonsafe
 from ..config import TrackerSettings, dump_config
 from .space import RANK_METRICS, SearchSpace, display_value
 
-__all__ = ["TABLE_SCORES", "ranked_table", "plot_heatmap", "score_dict", "write_atomic", "write_outputs"]
+#: the label-free scores of the ranked table (:mod:`jaxtrack.tune.objectives`).
+LABEL_FREE_TABLE = ("nll", "matched_fraction", "nis_mean", "nis_dev", "nis_in_band", "pred_err", "stability",
+                    "births_per_min", "deaths_per_min", "short_per_min")
+#: per-recording columns ``metric@name`` of the ranked table.
+PER_RECORDING = ("mota", "idf1", "num_switches", "velocity_rmse", "nll", "nis_dev", "pred_err", "stability")
+
+__all__ = ["TABLE_SCORES", "LABEL_FREE_TABLE", "heatmap_metrics", "ranked_table", "plot_heatmap", "score_dict", "write_atomic", "write_outputs"]
 
 #: the score columns of the ranked table (after the rank, the setting and its swept values).
 TABLE_SCORES = ("mota", "idf1", "num_switches", "velocity_rmse", "motp", "num_false_positives", "num_misses",
-                "num_fragmentations", "id_overflow")
+                "num_fragmentations", "id_overflow", *LABEL_FREE_TABLE)
 #: the scores of a setting in ``results.json``.
-REPORT_SCORES = ("mota", "idf1", "num_switches", "velocity_rmse", "num_false_positives", "num_misses")
+REPORT_SCORES = ("mota", "idf1", "num_switches", "velocity_rmse", "num_false_positives", "num_misses",
+                 *LABEL_FREE_TABLE)
 
 
 def ranked_table(result):
@@ -41,7 +48,7 @@ def ranked_table(result):
             row[k] = result.scores[k][i]
         for r, n in enumerate(names):
             tag = n if result.train[r] else f"{n}(held out)"
-            for k in ("mota", "idf1", "num_switches", "velocity_rmse"):
+            for k in PER_RECORDING:
                 row[f"{k}@{tag}"] = per[k][i, r]
         rows.append(row)
     return pd.DataFrame(rows)
@@ -161,18 +168,27 @@ def write_atomic(path, write: Callable) -> None:
         raise
 
 
+def heatmap_metrics(rank: Sequence[str], has_truth: bool) -> list:
+    """(metric, file name) of the heatmaps: ``mota_heatmap.png`` and ``velocity_rmse.png``
+    with ground truth, and ``METRIC_heatmap.png`` of a label-free first ranking metric."""
+    out = [("mota", "mota_heatmap.png"), ("velocity_rmse", "velocity_rmse.png")] if has_truth else []
+    if rank and rank[0] in LABEL_FREE_TABLE:
+        out.append((rank[0], f"{rank[0]}_heatmap.png"))
+    return out
+
+
 def write_outputs(result, report: dict, settings: TrackerSettings, out, header: str) -> list:
     """Write ``results.csv``, ``best.yaml`` (``settings`` with the best params, ``header`` as
-    its comment), the two heatmaps and ``results.json`` (``report`` plus ``files``) under
-    ``out`` (created); returns the paths written."""
+    its comment), the heatmaps (:func:`heatmap_metrics`) and ``results.json`` (``report``
+    plus ``files``) under ``out`` (created); returns the paths written."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     write_atomic(out / "results.csv", lambda tmp: result.table.to_csv(tmp, index=False))
     best = TrackerSettings(config=settings.config, params=result.best_params, robot=settings.robot)
     text = dump_config(best, header=header)
     write_atomic(out / "best.yaml", lambda tmp: tmp.write_text(text))
-    plots = [plot_heatmap(result, "mota", out / "mota_heatmap.png"),
-             plot_heatmap(result, "velocity_rmse", out / "velocity_rmse.png")]
+    truth = result.has_truth is None or bool(np.any(result.has_truth & result.train))
+    plots = [plot_heatmap(result, m, out / f) for m, f in heatmap_metrics(result.space.rank, truth)]
     files = [str(out / "results.csv"), str(out / "best.yaml")] + [p for p in plots if p]
     report["files"] = files
     body = json.dumps(jsonsafe.tree(report), indent=2, allow_nan=False)

@@ -37,14 +37,20 @@ from .. import metrics
 from ..config import ConfigError, params_to_dict, parse_config
 from ..types import Params
 
-__all__ = ["SPACE_MODES", "RANK_METRICS", "DEFAULT_RANK", "SearchSpace", "parse_space", "load_space",
+__all__ = ["SPACE_MODES", "RANK_METRICS", "LABEL_FREE", "DEFAULT_RANK", "SearchSpace", "parse_space", "load_space",
            "stack_params", "perception_fields", "touches_perception", "with_base", "display_value"]
 
 SPACE_MODES = ("grid", "random", "list")
 #: metric -> True when higher is better. Ranking is lexicographic over the space's ``rank``
 #: list (ties: see ``jaxtrack.tune.sweep.RANK_TOL``).
 RANK_METRICS = {"idf1": True, "mota": True, "motp": False, "velocity_rmse": False, "num_switches": False,
-                "num_false_positives": False, "num_misses": False, "num_fragmentations": False}
+                "num_false_positives": False, "num_misses": False, "num_fragmentations": False,
+                # label-free (jaxtrack.tune.objectives): need no ground truth
+                "nll": False, "nis_dev": False, "nis_in_band": True, "pred_err": False, "stability": False,
+                "births_per_min": False, "deaths_per_min": False, "short_per_min": False, "matched_fraction": True}
+#: the ranking metrics that need no ground truth.
+LABEL_FREE = ("nll", "nis_dev", "nis_in_band", "pred_err", "stability", "births_per_min", "deaths_per_min",
+              "short_per_min", "matched_fraction")
 DEFAULT_RANK = ("idf1", "mota", "velocity_rmse")
 _KEY_RE = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)(?:\[(-?\d*)(?::(-?\d*))?\])?$")
 _TOP_KEYS = ("mode", "params", "settings", "seed", "count", "rank", "perception_reuse", "name", "description",

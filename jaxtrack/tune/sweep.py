@@ -33,6 +33,11 @@ Over several recordings the ranking uses, per ``SweepOptions.rank_by``:
   pooling: the recording with most objects decides).
 
 Counts (ID switches, false positives, misses, fragmentations) are summed in both modes.
+The label-free objectives (:mod:`jaxtrack.tune.objectives`: ``nll``, ``nis_dev``,
+``pred_err``, ``stability`` ...) are rates: averaged per recording under ``"mean"``, scored
+from the summed totals under ``"pooled"``. Recordings without ground truth can be swept
+when the ranking uses only label-free objectives (``SweepOptions.objective``); the MOT
+scores are then reported over the recordings that have truth (NaN when none has).
 Ranking is lexicographic over the space's ``rank`` list; MOTA and IDF1 closer than
 ``RANK_TOL`` tie (so e.g. IDF1 0.9991 vs 0.9993 is decided by the next metric); NaN ranks
 last.
@@ -40,6 +45,7 @@ last.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import re
@@ -58,8 +64,9 @@ from .. import metrics
 from ..capacity import fit_config, pad_last, recording_name, stacked_frames
 from ..errors import UsageError
 from ..types import Config, Params, Recording
+from . import objectives as obj
 from . import program as prog
-from .space import RANK_METRICS, SearchSpace, perception_fields, touches_perception
+from .space import LABEL_FREE, RANK_METRICS, SearchSpace, perception_fields, touches_perception
 
 __all__ = ["RANK_BY", "RANK_TOL", "PAD_WASTE", "SweepOptions", "SweepResult", "sweep", "load_recordings",
            "group_recordings", "default_memory_budget", "init_distributed", "aggregate", "rank_order"]
@@ -90,6 +97,9 @@ class SweepOptions:
         devices of all processes).
       min_visible: points an object must show to count (``jaxtrack.metrics.truth_mask``).
       rank_by: ``"mean"`` or ``"pooled"`` (see the module docstring).
+      objective: a label-free objective (``"nll"``, ``"nis"``, ``"prediction"``,
+        ``"stability"``; :data:`jaxtrack.tune.objectives.OBJECTIVES`) that replaces the
+        space's ``rank``; None keeps it.
     """
 
     memory_budget: Optional[int] = None
@@ -97,6 +107,7 @@ class SweepOptions:
     devices: Optional[Sequence] = None
     min_visible: int = metrics.DEFAULT_MIN_VISIBLE
     rank_by: str = "mean"
+    objective: Optional[str] = None
 
 
 @dataclass
@@ -119,6 +130,8 @@ class SweepResult:
       timing: seconds (perception, sweep, compile, per chunk) and settings/s.
       memory: budget, chunk, devices, measured bytes per chunk and per setting.
       mode: "track" (perception reused) or "full"; rank_by: "mean" or "pooled".
+      has_truth: (R,) bool, the recordings with ground truth (the MOT scores come from them).
+      labelfree: list of (recording indices, LabelFreeCounts (S, Rg)) per group.
     """
 
     space: SearchSpace
@@ -136,6 +149,8 @@ class SweepResult:
     mode: str
     rank_by: str = "mean"
     heldout: dict = field(default_factory=dict)
+    has_truth: Optional[np.ndarray] = None
+    labelfree: list = field(default_factory=list)
 
     @property
     def counts(self):
@@ -154,7 +169,7 @@ class SweepResult:
 
     def scores_on(self, sel) -> dict:
         """(S,) scores over the recordings selected by ``sel`` ((R,) bool), per ``rank_by``."""
-        return aggregate(self.per_recording, np.asarray(sel, bool), self.rank_by)
+        return aggregate(self.per_recording, np.asarray(sel, bool), self.rank_by, self.has_truth)
 
 
 # --------------------------------------------------------------------------------------
@@ -171,16 +186,26 @@ def _mean_rate(v: np.ndarray) -> np.ndarray:
     return v[:, keep].mean(axis=1)
 
 
-def aggregate(per: dict, sel: np.ndarray, how: str = "mean") -> dict:
+def aggregate(per: dict, sel: np.ndarray, how: str = "mean", truth: Optional[np.ndarray] = None) -> dict:
     """Per-(setting, recording) totals and scores (``SweepResult.per_recording``) -> (S,)
     scores over the recordings ``sel`` ((R,) bool): ``how="pooled"`` scores the summed totals
-    (``metrics.mot_scores``), ``"mean"`` replaces the rates by their per-recording means."""
+    (``metrics.mot_scores``), ``"mean"`` replaces the rates by their per-recording means.
+    ``truth`` ((R,) bool, default all): the recordings with ground truth, the only ones the
+    MOT scores use."""
     if how not in RANK_BY:
         raise UsageError(f"rank_by must be one of {RANK_BY}, got {how!r}")
     sel = np.asarray(sel, bool)
-    pooled = metrics.mot_scores({k: np.asarray(per[k])[:, sel].sum(axis=1) for k in metrics.MOT_TOTALS})
+    mot_sel = sel if truth is None else sel & np.asarray(truth, bool)
+    pooled = metrics.mot_scores({k: np.asarray(per[k])[:, mot_sel].sum(axis=1) for k in metrics.MOT_TOTALS})
+    if not mot_sel.any():
+        pooled.update({k: np.full(len(pooled["mota"]), np.nan) for k in _RATES})
+    labelfree = all(k in per for k in obj.LABELFREE_TOTALS)   # MOT-only tables (tests, old results) have none
+    if labelfree:
+        pooled.update(obj.labelfree_scores({k: np.asarray(per[k])[:, sel].sum(axis=1) for k in obj.LABELFREE_TOTALS}))
     if how == "mean":
-        pooled.update({k: _mean_rate(np.asarray(per[k], np.float64)[:, sel]) for k in _RATES})
+        pooled.update({k: _mean_rate(np.asarray(per[k], np.float64)[:, mot_sel]) for k in _RATES})
+        if labelfree:
+            pooled.update({k: _mean_rate(np.asarray(per[k], np.float64)[:, sel]) for k in obj.LABELFREE_RATES})
     return pooled
 
 
@@ -200,10 +225,13 @@ def rank_order(scores: dict, rank: Sequence[str]) -> np.ndarray:
 # --------------------------------------------------------------------------------------
 
 
-def load_recordings(sources: Sequence, robot=None, seed: int = 0, progress: bool = False) -> list:
+def load_recordings(sources: Sequence, robot=None, seed: int = 0, progress: bool = False,
+                    need_truth: bool = True) -> list:
     """Scenario names / YAML paths (simulated) or ``.mcap`` paths -> list of Recording.
 
-    Recordings (``Recording`` objects) pass through. Every recording must carry ground truth.
+    Recordings (``Recording`` objects) pass through. With ``need_truth`` every recording must
+    carry ground truth (ranking by MOT scores); without, recordings without it are kept
+    (label-free objectives).
     """
     out = []
     for src in sources:
@@ -221,7 +249,7 @@ def load_recordings(sources: Sequence, robot=None, seed: int = 0, progress: bool
 
             rec = simulate(src, robot=robot, seed=seed, progress=progress)
             rec.meta.setdefault("name", str(rec.meta.get("scenario", src)))
-        if rec.truth is None:
+        if rec.truth is None and need_truth:
             raise UsageError(f"recording {recording_name(rec, src)!r} has no ground truth: tuning needs it "
                              "(simulate a scenario or record with jaxtrack.io.write_recording(truth=...))")
         out.append(rec)
@@ -231,15 +259,18 @@ def load_recordings(sources: Sequence, robot=None, seed: int = 0, progress: bool
 def score_inputs(recs: Sequence[Recording], min_visible: int) -> prog.ScoreInputs:
     """Ground truth of the recordings padded to (R, T, O) as numpy."""
     t = max(len(r) for r in recs)
-    o = max(len(r.truth.ids) for r in recs)
+    o = max([1] + [len(r.truth.ids) for r in recs if r.truth is not None])  # no truth: one object that never counts
     R = len(recs)
     out = prog.ScoreInputs(np.zeros((R, t), bool), np.zeros((R, t), np.float32), np.zeros((R, t, o, 3), np.float32),
                            np.zeros((R, t, o), bool), np.zeros((R, t, o, 3), np.float32))
     for i, r in enumerate(recs):
-        n, k = len(r), len(r.truth.ids)
-        pos, valid = metrics.truth_mask(r.truth, "visible_centroid", min_visible)
+        n = len(r)
         out.mask[i, :n] = True
         out.stamps[i] = pad_last(np.asarray(r.stamps, np.float32), t)
+        if r.truth is None:
+            continue
+        k = len(r.truth.ids)
+        pos, valid = metrics.truth_mask(r.truth, "visible_centroid", min_visible)
         out.gt_pos[i, :n, :k] = np.nan_to_num(pos)
         out.gt_valid[i, :n, :k] = valid
         out.gt_vel[i, :n, :k] = np.nan_to_num(np.asarray(r.truth.velocity, np.float32))
@@ -252,7 +283,7 @@ def group_recordings(recs: Sequence[Recording]) -> list:
     Cost of a recording ~ T x (O + 1); recordings sorted by cost join the current group
     while the padded cost ``n * max T * (max O + 1)`` stays within ``PAD_WASTE`` x the sum of
     their own costs. Groups come out in recording order."""
-    cost = [(len(r), len(r.truth.ids) + 1) for r in recs]
+    cost = [(len(r), (len(r.truth.ids) if r.truth is not None else 1) + 1) for r in recs]
     order = sorted(range(len(recs)), key=lambda i: cost[i][0] * cost[i][1])
     groups, cur = [], []
     for i in order:
@@ -378,7 +409,8 @@ def _compile_to_budget(plan: _Plan, gdata, shape: tuple):
 
 
 def _run_chunks(plan: _Plan, compiled, gdata, chunk: int):
-    """Every settings chunk through the compiled program -> MOTCounts (S, Rg, ...) numpy."""
+    """Every settings chunk through the compiled program -> (MOTCounts, LabelFreeCounts)
+    (S, Rg, ...) numpy."""
     from jax.experimental import multihost_utils
 
     S = len(plan.space)
@@ -404,7 +436,8 @@ def _run_chunks(plan: _Plan, compiled, gdata, chunk: int):
 
 
 def _run_group(recs, plan: _Plan):
-    """One group of recordings through every settings chunk -> (MOTCounts (S, Rg, ...), memory)."""
+    """One group of recordings through every settings chunk -> ((MOTCounts, LabelFreeCounts)
+    (S, Rg, ...), memory)."""
     data = _group_inputs(recs, plan)
     gdata = prog.to_global(data, NamedSharding(plan.mesh, P()))
     truth = data[-1]
@@ -437,14 +470,32 @@ def _train_mask(names: list, holdout: Sequence[str]) -> np.ndarray:
     return train
 
 
-def _per_recording(group_counts: list, S: int, R: int) -> dict:
-    """Per-group MOTCounts -> dict metric -> (S, R): totals and scores of every pair."""
+def _per_recording(group_counts: list, labelfree: list, S: int, R: int, log_v: float) -> dict:
+    """Per-group MOTCounts and LabelFreeCounts -> dict metric -> (S, R): totals and scores
+    of every pair (MOT and label-free)."""
     totals = {k: np.zeros((S, R), np.asarray(v).dtype) for k, v in metrics.mot_totals(
         jax.tree_util.tree_map(lambda a: a[:1, :1], group_counts[0][1])).items()}
-    for g, counts in group_counts:
-        for k, v in metrics.mot_totals(counts).items():
+    totals.update({k: np.zeros((S, R)) for k in obj.LABELFREE_TOTALS})
+    for (g, counts), (_, lf) in zip(group_counts, labelfree):
+        for k, v in {**metrics.mot_totals(counts), **obj.labelfree_totals(lf, log_v)}.items():
             totals[k][:, g] = v
-    return {**totals, **metrics.mot_scores(totals)}
+    return {**totals, **metrics.mot_scores(totals), **obj.labelfree_scores(totals)}
+
+
+def _ranked_space(space: SearchSpace, objective: Optional[str], recs: Sequence[Recording], names: list,
+                  train: np.ndarray) -> SearchSpace:
+    """The space ranked by ``objective`` (or its own ``rank``), checked against the truth
+    the training recordings have."""
+    if objective is not None:
+        if objective not in obj.OBJECTIVES:
+            raise UsageError(f"objective must be one of {list(obj.OBJECTIVES)}, got {objective!r}")
+        space = dataclasses.replace(space, rank=tuple(obj.OBJECTIVES[objective]))
+    need = [r for r in space.rank if r not in LABEL_FREE]
+    blind = [n for n, r, t in zip(names, recs, train) if t and r.truth is None]
+    if need and blind:
+        raise UsageError(f"recording(s) {blind} have no ground truth, so they cannot be ranked by {need}: "
+                         f"rank by a label-free objective ({' | '.join(obj.OBJECTIVES)})")
+    return space
 
 
 def sweep(recordings: Sequence[Recording], space: SearchSpace, *, config: Config, robot=None,
@@ -452,7 +503,8 @@ def sweep(recordings: Sequence[Recording], space: SearchSpace, *, config: Config
     """Evaluate every setting of ``space`` on every recording; see the module docstring.
 
     Args:
-      recordings: Recordings with ``truth`` (see :func:`load_recordings`).
+      recordings: Recordings (see :func:`load_recordings`); with ``truth`` unless the
+        ranking is label-free.
       space: the settings (their ``params`` carry the base params for unswept fields).
       config: static Config (its frame shape is fitted to the recordings).
       robot: Robot for the self-filter (None: none).
@@ -472,6 +524,7 @@ def sweep(recordings: Sequence[Recording], space: SearchSpace, *, config: Config
     config = fit_config(config, recs)
     names = [recording_name(r, f"rec{i}") for i, r in enumerate(recs)]
     train = _train_mask(names, holdout)
+    space = _ranked_space(space, opts.objective, recs, names, train)
     kind = "track" if _use_track(space, opts.reuse) else "full"
     timing: dict = {"perception_s": 0.0, "compile_s": 0.0, "sweep_s": 0.0, "chunks": []}
     plan = _Plan(space, config, robot, kind, prog.mesh_of(opts.devices),
@@ -489,26 +542,32 @@ def sweep(recordings: Sequence[Recording], space: SearchSpace, *, config: Config
 
         # counts settings x recording groups (one group: plain settings/s)
         plan.bar = tqdm(total=len(space) * len(groups), desc="tune", unit="setting", file=sys.stderr)
-    group_counts, memory = [], None
+    group_counts, labelfree, memory = [], [], None
     for g in groups:
-        counts, mem = _run_group([recs[i] for i in g], plan)
+        (counts, lf), mem = _run_group([recs[i] for i in g], plan)
         group_counts.append((list(g), counts))
+        labelfree.append((list(g), lf))
         memory = mem if memory is None else dict(memory, chunk=min(memory["chunk"], mem["chunk"]),
                                                  compiled_bytes=max(memory["compiled_bytes"], mem["compiled_bytes"]))
     if plan.bar is not None:
         plan.bar.close()
     memory["groups"] = [[names[i] for i in g] for g in groups]
-    per = _per_recording(group_counts, len(space), len(recs))
+    per = _per_recording(group_counts, labelfree, len(space), len(recs), obj.log_volume(config))
     timing["total_s"] = time.perf_counter() - t0
     timing["settings_per_s"] = len(space) / max(timing["sweep_s"] + timing["perception_s"], 1e-9)
-    scores = aggregate(per, train, opts.rank_by)
+    has_truth = np.array([r.truth is not None for r in recs])
+    if not has_truth.all():  # no truth: no MOT score (the rates; the counts are kept)
+        for k in _RATES + ("idp", "idr"):
+            per[k] = np.where(has_truth[None, :], per[k], np.nan)
+    scores = aggregate(per, train, opts.rank_by, has_truth)
     order = rank_order(scores, space.rank)
     res = SweepResult(space=space, names=names, config=config, groups=group_counts, per_recording=per,
-                      scores=scores, pooled=aggregate(per, train, "pooled"), order=order, train=train, table=None,
-                      timing=timing, memory=memory, mode=kind, rank_by=opts.rank_by)
+                      scores=scores, pooled=aggregate(per, train, "pooled", has_truth), order=order, train=train, table=None,
+                      timing=timing, memory=memory, mode=kind, rank_by=opts.rank_by,
+                      has_truth=has_truth, labelfree=labelfree)
     if (~train).any():
         ho = res.scores_on(~train)
-        res.heldout = {k: ho[k] for k in ("mota", "idf1", "num_switches", "velocity_rmse")}
+        res.heldout = {k: ho[k] for k in ("mota", "idf1", "num_switches", "velocity_rmse", *obj.LABELFREE_SCORES)}
     res.table = ranked_table(res)
     return res
 
