@@ -276,3 +276,66 @@ def test_labelfree_totals_equal_ordinary_runs_and_need_no_truth(blind, lf_space)
     assert res.best == 0 and list(res.order[-1:]) == [1]   # R = 1 m^2 explains the clusters worst
     with pytest.raises(ValueError, match="no ground truth"):
         tune.sweep(hidden, lf_space, config=toy_config())   # the space ranks by idf1
+
+
+# ---------------------------------------------------------------------------- command line
+
+def _toy_yaml(tmp_path):
+    import yaml
+
+    from jaxtrack.sim.toy import toy_config
+
+    c = toy_config()
+    p = tmp_path / "toy.yaml"
+    p.write_text(yaml.safe_dump({"config": {"num_cameras": 0, "max_points": c.max_points,
+                                            "grid_origin": list(c.grid_origin), "grid_shape": list(c.grid_shape),
+                                            "max_voxels": c.max_voxels, "max_clusters": c.max_clusters,
+                                            "max_tracks": c.max_tracks}}))
+    return p
+
+
+@pytest.mark.slow
+def test_cli_tune_objective_on_a_recording_without_truth_and_fit(tmp_path, blind, capsys, monkeypatch):
+    """``jaxtrack tune --objective nll`` and ``jaxtrack fit`` on an MCAP without ground truth:
+    the ranking, the files, the refusal to rank by IDF1 without truth, and ``fit`` writing a
+    loadable config without touching its input."""
+    import json
+
+    import yaml
+
+    from jaxtrack.cli import main
+    from jaxtrack.config import load_config
+    from jaxtrack.io import write_recording
+
+    monkeypatch.setenv("JAXTRACK_TUNE_BASELINE", "0")
+    rec = blind[1][0]
+    mcap = tmp_path / "a.mcap"
+    write_recording(mcap, dataclasses.replace(rec, stamps=rec.stamps[:20], points=rec.points[:20],
+                                              valid=rec.valid[:20], joints=rec.joints[:20]))
+    cfg = _toy_yaml(tmp_path)
+    sp = tmp_path / "space.yaml"
+    sp.write_text(yaml.safe_dump({"mode": "grid", "params": {"r_diag": [1e-5, 1e-4, 1.0]}}))
+    out = tmp_path / "out"
+    assert main(["tune", str(mcap), "--space", str(sp), "--config", str(cfg), "--out", str(out),
+                 "--objective", "nll", "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["rank"] == ["nll"] and rep["ground_truth"] == []
+    assert rep["table"][0]["nll"] <= rep["table"][-1]["nll"] and np.all(np.asarray(rep["table"][-1]["r_diag"]) == 1.0)
+    assert (out / "nll_heatmap.png").stat().st_size > 5000 and not (out / "mota_heatmap.png").exists()
+    assert load_config(out / "best.yaml").params.get("r_diag")[0] < 1.0
+    assert main(["tune", str(mcap), "--space", str(sp), "--config", str(cfg), "--out", str(out)]) == 2
+    assert "no ground truth" in capsys.readouterr().err
+    before = mcap.read_bytes()
+    assert main(["fit", str(mcap), "--config", str(cfg), "--out", str(mcap)]) == 2   # never over an input
+    assert "yaml" in capsys.readouterr().err
+    fitted = tmp_path / "fit.yaml"
+    assert main(["fit", str(mcap), "--config", str(cfg), "--params", "r_diag", "--steps", "3", "--out",
+                 str(fitted), "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["steps"] == 3 and rep["objective"]["best"] <= rep["objective"]["start"]
+    assert rep["compare"]["fitted"]["nll"] <= rep["compare"]["start"]["nll"] + 1e-6
+    got = load_config(fitted).params.get("r_diag")
+    np.testing.assert_allclose(got, rep["fitted"]["r_diag"], rtol=1e-6)
+    assert mcap.read_bytes() == before and not list(tmp_path.glob("*.tmp"))
+    assert main(["fit", str(mcap), "--config", str(cfg), "--params", "d_th1", "--out", str(fitted)]) == 2
+    assert "not a filter noise field" in capsys.readouterr().err

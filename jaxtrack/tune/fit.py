@@ -290,9 +290,10 @@ def main(args) -> int:
         start = np.asarray(res.start.get(name))[idx if idx is not None else slice(None)].tolist()
         print(f"  {k}: {start} -> {res.values[k]}")
     cols = list(cmp["start"])
-    print(f"{'':8s}" + "".join(f"{c:>16s}" for c in cols))
+    w = [max(len(c), 10) + 2 for c in cols]
+    print(f"{'':8s}" + "".join(f"{c:>{n}s}" for c, n in zip(cols, w)))
     for part in ("start", "fitted"):
-        print(f"{part:8s}" + "".join(f"{cmp[part][c]:16.5g}" for c in cols))
+        print(f"{part:8s}" + "".join(f"{cmp[part][c]:{n}.5g}" for c, n in zip(cols, w)))
     if cmp["ground_truth"]:
         print(f"(idf1, mota, velocity_rmse from the ground truth of {', '.join(cmp['ground_truth'])}: "
               "reported only, never seen by the fit)")
