@@ -21,6 +21,35 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print the result as JSON on stdout")
 
 
+def _add_tuning(sub) -> None:
+    """The ``tune`` and ``fit`` subcommands."""
+    u = sub.add_parser("tune", help="sweep tracking parameters over recordings (MOT scores with ground truth, "
+                                    "label-free objectives without)")
+    u.add_argument("recordings", nargs="+", help="scenario names (simulated) or .mcap recordings")
+    u.add_argument("--space", required=True, help="search-space YAML")
+    u.add_argument("--config", default=None, help="base tracker YAML (default: configs/default.yaml)")
+    u.add_argument("--out", default="tune_out", help="output directory")
+    u.add_argument("--holdout", default=None, help="a recording to hold out and score the best setting on")
+    u.add_argument("--rank-by", choices=("mean", "pooled"), default="mean",
+                   help="rank on each recording's scores averaged (default) or on scores pooled over the recordings")
+    u.add_argument("--objective", choices=("nll", "nis", "prediction", "stability"), default=None,
+                   help="rank by a label-free objective (no ground truth needed) instead of the space's rank")
+    _add_common(u)
+
+    f = sub.add_parser("fit", help="gradient fit of the Kalman filter's noise on the innovation likelihood "
+                                   "(no ground truth needed)")
+    f.add_argument("recordings", nargs="+", help="scenario names (simulated) or .mcap recordings")
+    f.add_argument("--config", default=None, help="starting tracker YAML (default: configs/default.yaml)")
+    f.add_argument("--params", default="r_diag,q_diag",
+                   help="comma-separated filter fields to fit, optionally sliced (default r_diag,q_diag)")
+    f.add_argument("--steps", type=int, default=100, help="at most this many optimiser steps (default 100)")
+    f.add_argument("--lr", type=float, default=0.1, help="Adam learning rate on the log-parameters (default 0.1)")
+    f.add_argument("--tol", type=float, default=1e-4,
+                   help="stop when the objective's relative change stays below this for 5 steps (default 1e-4)")
+    f.add_argument("--out", default="fit_best.yaml", help="output tracker YAML (default fit_best.yaml)")
+    _add_common(f)
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="jaxtrack", description="Depth-only object tracking around a robot arm (JAX).")
     ap.add_argument("--version", action="store_true", help="print the version and exit")
@@ -76,31 +105,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="instead: run the step for MINUTES over varying simulated frames; report RSS and step-time drift")
     _add_common(b)
 
-    u = sub.add_parser("tune", help="sweep tracking parameters over recordings (MOT scores with ground truth, "
-                                    "label-free objectives without)")
-    u.add_argument("recordings", nargs="+", help="scenario names (simulated) or .mcap recordings")
-    u.add_argument("--space", required=True, help="search-space YAML")
-    u.add_argument("--config", default=None, help="base tracker YAML (default: configs/default.yaml)")
-    u.add_argument("--out", default="tune_out", help="output directory")
-    u.add_argument("--holdout", default=None, help="a recording to hold out and score the best setting on")
-    u.add_argument("--rank-by", choices=("mean", "pooled"), default="mean",
-                   help="rank on each recording's scores averaged (default) or on scores pooled over the recordings")
-    u.add_argument("--objective", choices=("nll", "nis", "prediction", "stability"), default=None,
-                   help="rank by a label-free objective (no ground truth needed) instead of the space's rank")
-    _add_common(u)
-
-    f = sub.add_parser("fit", help="gradient fit of the Kalman filter's noise on the innovation likelihood "
-                                   "(no ground truth needed)")
-    f.add_argument("recordings", nargs="+", help="scenario names (simulated) or .mcap recordings")
-    f.add_argument("--config", default=None, help="starting tracker YAML (default: configs/default.yaml)")
-    f.add_argument("--params", default="r_diag,q_diag",
-                   help="comma-separated filter fields to fit, optionally sliced (default r_diag,q_diag)")
-    f.add_argument("--steps", type=int, default=100, help="at most this many optimiser steps (default 100)")
-    f.add_argument("--lr", type=float, default=0.1, help="Adam learning rate on the log-parameters (default 0.1)")
-    f.add_argument("--tol", type=float, default=1e-4,
-                   help="stop when the objective's relative change stays below this for 5 steps (default 1e-4)")
-    f.add_argument("--out", default="fit_best.yaml", help="output tracker YAML (default fit_best.yaml)")
-    _add_common(f)
+    _add_tuning(sub)
     return ap
 
 
