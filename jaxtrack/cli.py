@@ -43,7 +43,7 @@ def _add_tuning(sub) -> None:
     f.add_argument("--params", default="r_diag,q_diag",
                    help="comma-separated filter fields to fit, optionally sliced (default r_diag,q_diag)")
     f.add_argument("--steps", type=int, default=100, help="at most this many optimiser steps (default 100)")
-    f.add_argument("--lr", type=float, default=0.1, help="Adam learning rate on the log-parameters (default 0.1)")
+    f.add_argument("--lr", type=float, default=0.3, help="Adam learning rate on the log-parameters (default 0.3)")
     f.add_argument("--tol", type=float, default=1e-4,
                    help="stop when the objective's relative change stays below this for 5 steps (default 1e-4)")
     f.add_argument("--out", default="fit_best.yaml", help="output tracker YAML (default fit_best.yaml)")

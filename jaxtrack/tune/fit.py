@@ -164,10 +164,10 @@ def _inputs(recs: Sequence[Recording], params: Params, config: Config, robot):
 
 
 def fit(recordings: Sequence[Recording], params: Params, *, config: Config, robot=None,  # noqa: PLR0913
-        fields: Sequence[str] | str = DEFAULT_FIT, steps: int = 100, lr: float = 0.1, tol: float = 1e-4,
+        fields: Sequence[str] | str = DEFAULT_FIT, steps: int = 100, lr: float = 0.3, tol: float = 1e-4,
         patience: int = 5, progress: bool = False) -> FitResult:
     """Fit the filter fields ``fields`` of ``params`` to ``recordings`` (no ground truth
-    needed); see the module docstring. ``lr``: Adam's step on the log-values (0.1 = about 10 %
+    needed); see the module docstring. ``lr``: Adam's step on the log-values (0.3 = about 30 %
     per step); ``tol``/``patience``: the relative-change stop."""
     import optax
 
