@@ -87,6 +87,10 @@ def _report(res, holdout: list, timing: dict, distributed: bool) -> dict:
     return jsonsafe.tree(report)
 
 
+def _fmt(v) -> str:
+    return "n/a" if v is None or not np.isfinite(v) else f"{v:.4g}"
+
+
 def _has_truth(res) -> bool:
     return bool(np.any(res.has_truth & res.train))
 
@@ -112,8 +116,8 @@ def _print_summary(res, report: dict) -> None:
         if part in report["best"]:
             b, a = report["best"][part], report["base"][part]
             keys = [k for k in ("idf1", "velocity_rmse") if mot] + [k for k in space.rank if k in lf]
-            print(f"{part}: best " + " ".join(f"{k} {b[k]:.4g}" for k in keys) + " | base "
-                  + " ".join(f"{k} {a[k]:.4g}" for k in keys))
+            print(f"{part}: best " + " ".join(f"{k} {_fmt(b[k])}" for k in keys) + " | base "
+                  + " ".join(f"{k} {_fmt(a[k])}" for k in keys))
     print(f"wrote {', '.join(report['files'])}")
 
 
