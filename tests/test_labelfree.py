@@ -1,0 +1,341 @@
+"""Label-free tuning: innovation statistics against a numpy / scipy oracle, their frame sums
+in TrackCounts, the label-free objectives of the sweep, and the gradient fit of the filter's
+noise (gradients against central finite differences)."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.stats import chi2, multivariate_normal
+
+from conftest import PAPER_PARAMS
+from jaxtrack import kalman
+
+#: float32 innovation statistics vs the float64 numpy / scipy oracle (NIS values O(1..30),
+#: log-determinants O(10)): relative to float32 resolution after a 3x3 inverse.
+STATS_RTOL = 1e-4
+STATS_ATOL = 1e-4
+
+M = 12
+FP = dataclasses.replace(PAPER_PARAMS.filter, r_diag=jnp.asarray([0.3, 0.5, 0.2], jnp.float32))
+
+
+def _batch(seed):
+    rng = np.random.default_rng(seed)
+    x = rng.normal(size=(M, 6)).astype(np.float32)
+    A = rng.normal(size=(M, 6, 6)) / np.sqrt(6)
+    P = (A @ np.swapaxes(A, 1, 2) + 0.5 * np.eye(6)).astype(np.float32)
+    z = (x[:, :3] + rng.normal(size=(M, 3))).astype(np.float32)
+    r_extra = rng.uniform(-0.1, 0.4, size=(M, 3)).astype(np.float32)   # negatives are clipped to 0
+    mask = rng.uniform(size=M) < 0.7
+    z[~mask] = np.nan                                                 # unused rows may be NaN
+    return x, P, z, mask, r_extra
+
+
+def _oracle(x, P, z, r_diag, r_extra):
+    """Per slot (y, S, NIS, NLL, |y|, in band) in float64 numpy / scipy."""
+    out = []
+    for i in range(len(x)):
+        S = P[i, :3, :3].astype(np.float64) + np.diag(np.asarray(r_diag, np.float64) + np.maximum(r_extra[i], 0))
+        y = z[i].astype(np.float64) - x[i, :3]
+        nis = float(y @ np.linalg.solve(S, y))
+        nll = -multivariate_normal(mean=np.zeros(3), cov=S).logpdf(y)
+        lo, hi = chi2.ppf([0.025, 0.975], 3)
+        out.append((y, S, nis, nll, np.linalg.norm(y), lo <= nis <= hi))
+    return out
+
+
+def test_nis_band_is_the_chi2_quantiles():
+    np.testing.assert_allclose(kalman.NIS_BAND, chi2.ppf([0.025, 0.975], 3), rtol=1e-12)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_innovation_stats_match_numpy_oracle_under_jit(seed):
+    x, P, z, mask, r_extra = _batch(seed)
+    st = jax.jit(kalman.innovation_stats)(x, P, z, mask, FP, r_extra)
+    ref = _oracle(x, P, z, FP.r_diag, r_extra)
+    for i in range(M):
+        if not mask[i]:
+            for f in ("nis", "nll", "error"):
+                assert float(getattr(st, f)[i]) == 0.0
+            assert not bool(st.in_band[i]) and np.all(np.asarray(st.y[i]) == 0)
+            continue
+        y, S, nis, nll, err, band = ref[i]
+        np.testing.assert_allclose(np.asarray(st.y[i]), y, rtol=STATS_RTOL, atol=STATS_ATOL)
+        np.testing.assert_allclose(np.asarray(st.S[i]), S, rtol=STATS_RTOL, atol=STATS_ATOL)
+        np.testing.assert_allclose(float(st.nis[i]), nis, rtol=STATS_RTOL, atol=STATS_ATOL)
+        np.testing.assert_allclose(float(st.nll[i]), nll, rtol=STATS_RTOL, atol=STATS_ATOL)
+        np.testing.assert_allclose(float(st.error[i]), err, rtol=STATS_RTOL, atol=STATS_ATOL)
+        assert bool(st.in_band[i]) == band
+    assert np.all(np.isfinite(np.asarray(st.nll)))
+
+
+def test_innovation_stats_vmap_over_params_and_shared_noise_with_update():
+    x, P, z, mask, r_extra = _batch(2)
+    fps = jax.tree_util.tree_map(lambda a: jnp.stack([a, a * 2.0]), FP)
+    st = jax.jit(jax.vmap(lambda fp: kalman.innovation_stats(x, P, z, mask, fp, r_extra)))(fps)
+    for k in range(2):
+        fp_k = jax.tree_util.tree_map(lambda a, k=k: a[k], fps)
+        ref = _oracle(x, P, z, fp_k.r_diag, r_extra)
+        got = np.asarray(st.nll[k])[mask]
+        np.testing.assert_allclose(got, [ref[i][3] for i in np.flatnonzero(mask)], rtol=STATS_RTOL, atol=STATS_ATOL)
+    # the update and the statistics read the same noise: S of the stats gives update's gain
+    xu, _ = kalman.update(x, P, z, mask, FP, r_extra=r_extra)
+    st1 = kalman.innovation_stats(x, P, z, mask, FP, r_extra)
+    for i in np.flatnonzero(mask):
+        K = P[i, :, :3] @ np.linalg.inv(np.asarray(st1.S[i], np.float64))
+        np.testing.assert_allclose(np.asarray(xu[i]), x[i] + K @ np.asarray(st1.y[i]), rtol=1e-4, atol=1e-4)
+
+
+# ---------------------------------------------------------------------------- the step's frame sums
+
+@pytest.fixture(scope="module")
+def toy_tables():
+    from jaxtrack import tune
+    from jaxtrack.capacity import fit_config
+    from jaxtrack.sim.toy import toy_config, toy_recording
+
+    rec = toy_recording(30, seed=3, name="t")
+    cfg = fit_config(toy_config(split_merges=False), [rec])   # measurement = the matched cluster's centroid
+    clusters, _ = tune.perceive_recording(PAPER_PARAMS, rec, config=cfg)
+    return rec, cfg, clusters
+
+
+def test_step_innovation_sums_match_oracle_under_jit_and_vmap(toy_tables):
+    """Every frame's innovation sums equal the oracle evaluated on the confirmed-before,
+    measured-now tracks, with the prediction of the state before the step and the centroid
+    of the cluster that measured each track (view_gain 0: no extra noise, no re-anchoring)."""
+    from jaxtrack import pipeline
+    from jaxtrack.types import TrackerState
+
+    rec, cfg, clusters = toy_tables
+    params = PAPER_PARAMS.replace(view_gain=0.0, r_diag=np.full(3, 1e-4, np.float32))
+    params2 = params.replace(r_diag=np.full(3, 1e-3, np.float32))
+    pstack = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), params, params2)
+    step = jax.jit(jax.vmap(lambda p, s, cl, t: pipeline.track(p, s, cl, t, config=cfg), in_axes=(0, 0, None, None)))
+    st = jax.tree_util.tree_map(lambda a: jnp.stack([a, a]), TrackerState.init(cfg.max_tracks, cfg.num_sources))
+    checked = 0
+    for t in range(len(rec)):
+        cl = jax.tree_util.tree_map(lambda a, t=t: a[t], clusters)
+        new, table, counts = step(pstack, st, cl, rec.stamps[t])
+        for k, p in enumerate((params, params2)):
+            s0 = jax.tree_util.tree_map(lambda a, k=k: np.asarray(a[k]), st)
+            dt = 0.0 if t == 0 else rec.stamps[t] - rec.stamps[t - 1]
+            xp, Pp = kalman.predict(s0.x, s0.P, dt, p.filter, cfg.q_model)
+            xp, Pp = np.asarray(xp, np.float64), np.asarray(Pp, np.float64)
+            cluster = np.asarray(table.cluster[k])
+            ids = np.asarray(table.id[k])
+            sel = [i for i in range(cfg.max_tracks) if s0.alive[i] and s0.hits[i] >= p.life.min_hits
+                   and cluster[i] >= 0 and ids[i] == s0.id[i]]
+            z = np.asarray(cl.centroid)[cluster[sel]] if sel else np.zeros((0, 3))
+            ref = _oracle(xp[sel], Pp[sel], z, p.filter.r_diag, np.zeros((len(sel), 3)))
+            c = jax.tree_util.tree_map(lambda a, k=k: np.asarray(a[k]), counts)
+            assert int(c.innov_n) == len(sel)
+            np.testing.assert_allclose(float(c.nll_sum), sum(r[3] for r in ref), rtol=STATS_RTOL, atol=len(sel) * 1e-3)
+            np.testing.assert_allclose(float(c.nis_sum), sum(r[2] for r in ref), rtol=1e-3, atol=1e-3)
+            np.testing.assert_allclose(float(c.pred_err_sum), sum(r[4] for r in ref), rtol=STATS_RTOL, atol=1e-6)
+            assert int(c.nis_in_band) == sum(r[5] for r in ref)
+            checked += len(sel)
+        st = new
+    assert checked > 20
+
+
+# ---------------------------------------------------------------------------- the gradient fit
+
+#: jax.grad of the fit's objective vs central finite differences (float32 sums over ~60
+#: updates, step FD_EPS in the log-parameters; the association does not change within ±eps).
+GRAD_RTOL = 3e-2
+GRAD_ATOL = 2e-3
+FD_EPS = 1e-2
+
+
+def test_fit_objective_gradient_matches_central_differences_under_jit_and_vmap():
+    import importlib
+
+    from jaxtrack.capacity import fit_config
+    from jaxtrack.sim.toy import toy_config, toy_recording
+
+    fit_mod = importlib.import_module("jaxtrack.tune.fit")
+    from jaxtrack.types import Params
+
+    recs = [toy_recording(24, seed=5, name="g0"), toy_recording(20, seed=6, name="g1")]   # vmapped
+    cfg = fit_config(toy_config(), recs)
+    base = Params().replace(r_diag=np.array([2e-5, 1e-5, 5e-6], np.float32))
+    keys = fit_mod.fit_keys("r_diag,q_diag[3:]", base)
+    theta = fit_mod._initial_theta(base, keys)
+    data = jax.tree_util.tree_map(jnp.asarray, fit_mod._inputs(recs, base, cfg, None))
+    f = fit_mod.nll_objective(base, keys, cfg)
+    vg = jax.jit(jax.value_and_grad(lambda th: f(th, *data)[0]))
+
+    def fj(th):   # the same compiled program's value (one compilation)
+        return vg(th)[0]
+
+    val, grads = vg(theta)
+    assert np.isfinite(float(val))
+    checked = 0
+    for a, (th, g) in enumerate(zip(theta, grads)):
+        for i in range(th.shape[0]):
+            e = jnp.zeros_like(th).at[i].set(FD_EPS)
+            hi = list(theta)
+            lo = list(theta)
+            hi[a], lo[a] = th + e, th - e
+            fd = (float(fj(tuple(hi))) - float(fj(tuple(lo)))) / (2 * FD_EPS)
+            np.testing.assert_allclose(float(g[i]), fd, rtol=GRAD_RTOL, atol=GRAD_ATOL, err_msg=f"{keys[a][0]}[{i}]")
+            checked += abs(fd) > 10 * GRAD_ATOL
+    assert checked >= 3   # the check is not all zeros
+
+
+# ---------------------------------------------------------------------------- the sweep's objectives
+
+#: float32 on-device frame sums vs the float64 host sums of the same per-frame values.
+SUM_RTOL = 1e-5
+
+
+def _short_lived_oracle(ids, hits, mask, stamps, min_hits):
+    """Plain loop over track ids: (deaths, short-lived) of the run's track tables."""
+    first, last, last_hits = {}, {}, {}
+    T = int(mask.sum())
+    for t in range(T):
+        for i, h in zip(ids[t], hits[t]):
+            if i >= 0:
+                first.setdefault(i, t)
+                last[i], last_hits[i] = t, h
+    deaths = short = 0
+    for i, t in last.items():
+        if t < T - 1:   # not alive at the end: it died in frame t + 1
+            deaths += 1
+            short += (last_hits[i] < min_hits) or (stamps[t + 1] - stamps[first[i]] < SHORT_LIFE)
+    return deaths, short
+
+
+SHORT_LIFE = 0.5
+
+
+@pytest.fixture(scope="module")
+def blind():
+    from jaxtrack.sim.toy import toy_recording
+
+    b = toy_recording(35, seed=1, name="b")
+    valid = b.valid.copy()
+    valid[2::3, 240:360] = False   # the swinging sphere blinks: unseen every third frame
+    recs = [toy_recording(50, seed=0, name="a"), dataclasses.replace(b, valid=valid)]
+    return recs, [dataclasses.replace(r, truth=None) for r in recs]
+
+
+@pytest.fixture(scope="module")
+def lf_space():
+    from jaxtrack import tune
+    from jaxtrack.types import Params
+
+    # the last setting lets a track die at its first missed frame: the blinking sphere's
+    # tracks die young
+    return tune.parse_space({"mode": "list", "settings": [{"r_diag": 1e-4}, {"r_diag": 1.0},
+                                                            {"r_diag": 1e-4, "max_coast": 0.0,
+                                                             "max_coast_tentative": 0.0}]}, Params())
+
+
+def test_labelfree_totals_equal_ordinary_runs_and_need_no_truth(blind, lf_space):
+    from jaxtrack import pipeline, tune
+    from jaxtrack.capacity import fit_config, stacked_frames
+    from jaxtrack.sim.toy import toy_config
+    from jaxtrack.types import TrackerState
+
+    recs, hidden = blind
+    res = tune.sweep(hidden, lf_space, config=toy_config(), options=tune.SweepOptions(objective="nll"))
+    assert res.space.rank == ("nll",) and not res.has_truth.any()
+    assert np.all(np.isnan(res.scores["idf1"])) and np.all(np.isnan(res.scores["velocity_rmse"]))
+    cfg = fit_config(toy_config(), recs)
+    log_v = np.log(np.prod(cfg.grid_shape) * cfg.voxel_size ** 3)
+    run = jax.jit(lambda p, s, f: pipeline.run(p, s, f, config=cfg))
+    per = res.per_recording
+    for r, rec in enumerate(recs):
+        frames = jax.tree_util.tree_map(jnp.asarray, stacked_frames(rec, len(rec), cfg.max_points))
+        for i in range(len(lf_space)):
+            p = lf_space.setting_params(i)
+            _, o = run(p, TrackerState.init(cfg.max_tracks, cfg.num_sources), frames)
+            c = jax.tree_util.tree_map(lambda a: np.asarray(a, np.float64).sum(), o.counts.tracks)
+            assert per["updates"][i, r] == c.innov_n and per["births"][i, r] == c.tracks_born
+            np.testing.assert_allclose(per["nll_sum"][i, r], c.nll_sum, rtol=SUM_RTOL)
+            np.testing.assert_allclose(per["nis_sum"][i, r], c.nis_sum, rtol=SUM_RTOL)
+            np.testing.assert_allclose(per["pred_err_sum"][i, r], c.pred_err_sum, rtol=SUM_RTOL)
+            d, s = _short_lived_oracle(np.asarray(o.tracks.id), np.asarray(o.tracks.hits), np.ones(len(rec), bool),
+                                       np.asarray(rec.stamps), int(p.life.min_hits))
+            assert (per["deaths"][i, r], per["short_lived"][i, r]) == (d, s)
+            u = c.tracks_born + c.tracks_dropped
+            np.testing.assert_allclose(per["nll"][i, r], (c.nll_sum + log_v * u) / (c.innov_n + u), rtol=SUM_RTOL)
+            minutes = (rec.stamps[-1] - rec.stamps[0]) / 60
+            np.testing.assert_allclose(per["stability"][i, r], (c.tracks_born + s) / minutes, rtol=SUM_RTOL)
+    assert per["short_lived"][2, 1] > 5 and per["short_lived"][:2].sum() == 0   # only the blinking, impatient one
+    # the same recordings with truth: the same label-free scores, the MOT scores beside them
+    seen = tune.sweep(recs, lf_space, config=toy_config(), options=tune.SweepOptions(objective="nll"))
+    for k in ("nll", "nis_dev", "pred_err", "stability", "matched_fraction"):
+        np.testing.assert_array_equal(seen.scores[k], res.scores[k], err_msg=k)
+    assert np.all(np.isfinite(seen.scores["idf1"]))
+    assert res.best == 0 and list(res.order[-1:]) == [1]   # R = 1 m^2 explains the clusters worst
+    with pytest.raises(ValueError, match="no ground truth"):
+        tune.sweep(hidden, lf_space, config=toy_config())   # the space ranks by idf1
+
+
+# ---------------------------------------------------------------------------- command line
+
+def _toy_yaml(tmp_path):
+    import yaml
+
+    from jaxtrack.sim.toy import toy_config
+
+    c = toy_config()
+    p = tmp_path / "toy.yaml"
+    p.write_text(yaml.safe_dump({"config": {"num_cameras": 0, "max_points": c.max_points,
+                                            "grid_origin": list(c.grid_origin), "grid_shape": list(c.grid_shape),
+                                            "max_voxels": c.max_voxels, "max_clusters": c.max_clusters,
+                                            "max_tracks": c.max_tracks}}))
+    return p
+
+
+@pytest.mark.slow
+def test_cli_tune_objective_on_a_recording_without_truth_and_fit(tmp_path, blind, capsys, monkeypatch):
+    """``jaxtrack tune --objective nll`` and ``jaxtrack fit`` on an MCAP without ground truth:
+    the ranking, the files, the refusal to rank by IDF1 without truth, and ``fit`` writing a
+    loadable config without touching its input."""
+    import json
+
+    import yaml
+
+    from jaxtrack.cli import main
+    from jaxtrack.config import load_config
+    from jaxtrack.io import write_recording
+
+    monkeypatch.setenv("JAXTRACK_TUNE_BASELINE", "0")
+    rec = blind[1][0]
+    mcap = tmp_path / "a.mcap"
+    write_recording(mcap, dataclasses.replace(rec, stamps=rec.stamps[:20], points=rec.points[:20],
+                                              valid=rec.valid[:20], joints=rec.joints[:20]))
+    cfg = _toy_yaml(tmp_path)
+    sp = tmp_path / "space.yaml"
+    sp.write_text(yaml.safe_dump({"mode": "grid", "params": {"r_diag": [1e-5, 1e-4, 1.0]}}))
+    out = tmp_path / "out"
+    assert main(["tune", str(mcap), "--space", str(sp), "--config", str(cfg), "--out", str(out),
+                 "--objective", "nll", "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["rank"] == ["nll"] and rep["ground_truth"] == []
+    assert rep["table"][0]["nll"] <= rep["table"][-1]["nll"] and np.all(np.asarray(rep["table"][-1]["r_diag"]) == 1.0)
+    assert (out / "nll_heatmap.png").stat().st_size > 5000 and not (out / "mota_heatmap.png").exists()
+    assert load_config(out / "best.yaml").params.get("r_diag")[0] < 1.0
+    assert main(["tune", str(mcap), "--space", str(sp), "--config", str(cfg), "--out", str(out)]) == 2
+    assert "no ground truth" in capsys.readouterr().err
+    before = mcap.read_bytes()
+    assert main(["fit", str(mcap), "--config", str(cfg), "--out", str(mcap)]) == 2   # never over an input
+    assert "yaml" in capsys.readouterr().err
+    fitted = tmp_path / "fit.yaml"
+    assert main(["fit", str(mcap), "--config", str(cfg), "--params", "r_diag", "--steps", "3", "--out",
+                 str(fitted), "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["steps"] == 3 and rep["objective"]["best"] <= rep["objective"]["start"]
+    assert rep["compare"]["fitted"]["nll"] <= rep["compare"]["start"]["nll"] + 1e-6
+    got = load_config(fitted).params.get("r_diag")
+    np.testing.assert_allclose(got, rep["fitted"]["r_diag"], rtol=1e-6)
+    assert mcap.read_bytes() == before and not list(tmp_path.glob("*.tmp"))
+    assert main(["fit", str(mcap), "--config", str(cfg), "--params", "d_th1", "--out", str(fitted)]) == 2
+    assert "not a filter noise field" in capsys.readouterr().err
