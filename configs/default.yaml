@@ -39,6 +39,7 @@ params:
   crop_max: [2.0, 2.0, 2.0]
   robot_margin: 0.02
   robot_scale: 1.0
+  robot_shell: 0.05              # m the real robot may stick out of its model: clusters within margin + shell of it start no track
   min_cluster_points: 10
   max_coast: 0.6                # s: a confirmed track is predicted this long without a measurement
   max_coast_tentative: 0.05     # s: an unconfirmed one is dropped at its first or second miss

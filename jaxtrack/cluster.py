@@ -379,8 +379,8 @@ def _cluster_compact(pts, ok, rd, src, min_points, config: Config, voxel_buckets
         sums7 = jnp.zeros((k, 7), jnp.float32).at[lab_i].add(
             jnp.concatenate([rel, rel * is_edge[:, None], is_edge[:, None]], axis=-1), mode="drop")
         sums, edge_n = sums7[:, :3], sums7[:, 6]
-        ext = jnp.concatenate([rel, -rel, -rd[:, None]], axis=-1)
-        mx = jnp.full((k, 7), -jnp.inf, jnp.float32).at[lab_i].max(ext, mode="drop")
+        ext = jnp.concatenate([rel, -rel, -rd[:, None], rd[:, None]], axis=-1)
+        mx = jnp.full((k, 8), -jnp.inf, jnp.float32).at[lab_i].max(ext, mode="drop")
         valid = n_points > 0
         n_f = jnp.maximum(n_points, 1).astype(jnp.float32)[:, None]
         v3 = valid[:, None]
@@ -402,6 +402,7 @@ def _cluster_compact(pts, ok, rd, src, min_points, config: Config, voxel_buckets
             bbox_min=bmin,
             bbox_max=bmax,
             robot_distance=jnp.where(valid, -mx[:, 6], jnp.inf),
+            robot_reach=jnp.where(valid, mx[:, 7], jnp.inf),
             camera_points=cam,
             valid=valid,
             edge_points=jnp.round(edge_n).astype(jnp.int32),
@@ -510,7 +511,8 @@ def cluster_points(points: Float[Array, "N 3"], valid: Bool[Array, "N"], min_poi
             _bucket_index(nact, sizes), branches, points, valid, rd, source, act, rank, min_points)
         labels = labels[:n]
         if not has_rd:
-            table = dataclasses.replace(table, robot_distance=jnp.full_like(table.robot_distance, jnp.inf))
+            table = dataclasses.replace(table, robot_distance=jnp.full_like(table.robot_distance, jnp.inf),
+                                        robot_reach=jnp.full_like(table.robot_distance, jnp.inf))
     k = int(config.max_clusters)
     return ClusterResult(
         table=table,

@@ -32,7 +32,9 @@ Definitions used in the report (all distances in m, speeds in m/s):
   every later frame in which it counts. ``linked_second_frame`` reports (a) and (b) alone.
   A *jump* object is tracked through its jump when the track id it is matched to in its
   last counted frame before the jump is the id it is matched to in every counted frame
-  after the jump. Limits marked: ``d_th2 / T_s`` and ``d_th1 / T_s``.
+  after the jump. Matching here counts tentative tracks too (linking the second frame to the
+  first happens before a track is confirmed; the MOT scores count confirmed tracks only).
+  Limits marked: ``d_th2 / T_s`` and ``d_th1 / T_s``.
 * ``volume_stability``: per object, the frame-to-frame relative change ``|dV|/V`` and
   ``|dn|/n`` of the cluster matched to it (consecutive matched frames), the quantities the
   paper's gates ``f_V`` and ``f_n`` bound.
@@ -131,12 +133,14 @@ def track_recording_stacked(tracker, rec, chunk: int = TRACK_CHUNK, progress: bo
     return jax.tree_util.tree_map(lambda *a: np.concatenate(a), *outs)
 
 
-def _matched_ids(truth, tracks):
+def _matched_ids(truth, tracks, include_tentative: bool = False):
     """Per-frame pairs: (slot (T,O) matched track slot or -1, ids (T,O) its track id or -1,
-    counted (T,O) the object counts as ground truth)."""
+    counted (T,O) the object counts as ground truth). ``include_tentative``: tentative
+    tracks are hypotheses too (the speed sweep asks whether the tracker links an object's
+    second frame to its first, which happens before a track is confirmed)."""
     from . import metrics
 
-    inp = metrics.clear_mot_inputs(truth, tracks)
+    inp = metrics.clear_mot_inputs(truth, tracks, include_tentative=include_tentative)
     ids_max = int(np.max(tracks.id)) + 1 if tracks.id.size else 1
     c = metrics.clear_mot_jax(inp["gt_pos"], inp["gt_valid"], inp["trk_pos"], inp["trk_id"], inp["trk_valid"],
                               id_capacity=max(ids_max, 1))
@@ -568,7 +572,8 @@ def run_demo(out="demo_out", scenario: str = "paper", config: Optional[str] = No
         "phantoms": phantom_report(rec, out_h, slot),
         "near_robot": near_robot_report(rec, sc, robot, ids, counted, gaps=gaps),
         "clearance": clearance_report(out_h, slot, rec.truth.names),
-        "speed_sweep": speed_sweep_report(rec, ids, counted, p, tracker.config.gating),
+        "speed_sweep": speed_sweep_report(rec, *_matched_ids(rec.truth, out_h.tracks, include_tentative=True)[1:],
+                                          p, tracker.config.gating),
         "volume_stability": volume_stability(rec.truth, out_h.clusters, float(np.asarray(p.association.f_V)), float(np.asarray(p.association.f_n))),
         "dropped": {k: int(np.sum(getattr(out_h.counts, k))) for k in
                     ("voxels_dropped", "clusters_dropped", "tracks_dropped", "outside_grid")},

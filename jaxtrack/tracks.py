@@ -235,6 +235,16 @@ def face_anchored(meas: Measurement, box_lo: Float[Array, "M 3"], box_hi: Float[
     return meas.centroid + w * (face - meas.centroid), w
 
 
+def robot_part(clusters: ClusterTable, pp) -> Bool[Array, "K"]:
+    """(K,) clusters whose points all lie within ``robot_margin + robot_shell`` of the robot
+    (``PerceptionParams.robot_shell``): parts of the real robot its model leaves out, not
+    objects. False where the table has no ``robot_reach`` or the shell is 0."""
+    if clusters.robot_reach is None:
+        return jnp.zeros(clusters.valid.shape, bool)
+    shell = jnp.asarray(pp.robot_shell, jnp.float32)
+    return clusters.valid & (shell > 0) & (clusters.robot_reach <= jnp.max(jnp.asarray(pp.robot_margin, jnp.float32)) + shell)
+
+
 def view_change(view: Float[Array, "M S"], n_track: Int[Array, "M"], camera_points: Int[Array, "M S"],
                 n_meas: Int[Array, "M"]) -> Float[Array, "M"]:
     """How sharply the view of each track's object changed, in [0, 1].
@@ -411,7 +421,11 @@ def step(params: Params, state: TrackerState, clusters: ClusterTable, stamp, con
         pred, cost, gate, track_cluster, cluster_used = _associate(params, state, xp, Pp, since, clusters, config)
         meas, used, duplicate, n_shared, n_frag = _measure(params, state, pred, cost, gate, track_cluster, cluster_used,
                                                 clusters, voxels, config)
-        measured = meas.has & alive
+        # a part of the robot neither starts a track nor confirms one (it may measure a
+        # confirmed track: an object that reached the arm)
+        part = robot_part(clusters, params.perception)
+        on_part = (meas.cluster >= 0) & part[jnp.clip(meas.cluster, 0)]
+        measured = meas.has & alive & ~(on_part & (state.hits < params.life.min_hits))
 
     with jax.named_scope("tracks_update"):
         u, innov = _update(params, state, xp, Pp, meas, measured, dt, since)
@@ -423,7 +437,7 @@ def step(params: Params, state: TrackerState, clusters: ClusterTable, stamp, con
         alive_after = alive & ~died
 
     with jax.named_scope("tracks_birth"):
-        candidates = clusters.valid & ~used
+        candidates = clusters.valid & ~used & ~part
         born_cluster, birth_rank, n_born, n_dropped = _births(~alive_after, candidates)
         born = born_cluster >= 0
         b3 = born[:, None]

@@ -246,6 +246,11 @@ class PerceptionParams(_ParamGroup):
       robot_margin: absolute padding (m) added to the robot's signed distance: points with
         ``sdf <= robot_margin`` are removed.
       robot_scale: scale of each link's geometry about its own frame, scalar or (L,).
+      robot_shell: how far (m) beyond ``robot_margin`` the real robot may stick out of its
+        model (cables, a tool, visual vs collision geometry): a cluster whose points all
+        lie within ``robot_margin + robot_shell`` of the robot (``ClusterTable.robot_reach``)
+        is taken for a part of the robot and never starts or confirms a track (it may still
+        measure a confirmed track: an object that reached the arm). 0 turns the rule off.
       min_cluster_points: clusters with fewer points are noise (not tracked).
       background_fraction: with ``Config.background``, a point is background when its voxel
         was occupied in at least this fraction of the learning frames (0.5).
@@ -261,6 +266,7 @@ class PerceptionParams(_ParamGroup):
     crop_max: Array = _f([2.0, 2.0, 2.0])
     robot_margin: Array = _f(0.02)
     robot_scale: Array = _f(1.0)
+    robot_shell: Array = _f(0.05)
     min_cluster_points: Array = _i(10)
     background_fraction: Array = _f(0.5)
     plane_distance: Array = _f(0.03)
@@ -569,6 +575,7 @@ class ClusterTable:
     valid: Bool[Array, "K"]
     edge_points: Optional[Int[Array, "K"]] = None
     edge_centroid: Optional[Float[Array, "K 3"]] = None
+    robot_reach: Optional[Float[Array, "K"]] = None  # the largest distance of its points to the robot
 
 
 @pytree_dataclass

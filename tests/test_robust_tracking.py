@@ -408,3 +408,77 @@ def test_a_sliver_is_measured_from_its_intact_face():
     assert abs(float(cen[0, 0]) - true_c[0]) > 0.06
     assert abs(float(z[0, 0]) - true_c[0]) < 0.01
     np.testing.assert_allclose(np.asarray(z[0, 1:]), cen[0, 1:], atol=1e-6)  # y, z not cut: centroid kept
+
+
+# ------------------------------------------------------------------ parts of the robot
+
+
+def test_cluster_table_reports_robot_reach():
+    """Oracle: numpy min / max of the points' robot distances per cluster."""
+    rng = np.random.default_rng(6)
+    cfg = _scene_config()
+    a, b = _box_points([-0.4, 0.0, 0.5], [0.1] * 3, rng, 200), _box_points([0.4, 0.2, 0.8], [0.1] * 3, rng, 150)
+    pts, valid = _frame_points([a, b])
+    rd = jnp.asarray(rng.uniform(0.0, 0.3, 4096), jnp.float32)
+    t = jax.jit(lambda p, v, r: cluster.cluster_points(p, v, 5, cfg, robot_distance=r).table)(pts, valid, rd)
+    rd = np.asarray(rd)
+    for blob in (slice(0, 200), slice(200, 350)):
+        k = int(np.argmin(np.linalg.norm(np.asarray(t.centroid) - np.asarray(pts)[blob].mean(0), axis=1)))
+        assert float(t.robot_reach[k]) == pytest.approx(rd[blob].max())      # exact: a max of float32s
+        assert float(t.robot_distance[k]) == pytest.approx(rd[blob].min())
+
+
+@SETTINGS
+@given(seed=st.integers(0, 10_000), shell=st.floats(0.0, 0.125, width=32, allow_subnormal=False), margin=st.floats(0.0, 0.0625, width=32, allow_subnormal=False))
+def test_robot_part_matches_rule(seed, shell, margin):
+    rng = np.random.default_rng(seed)
+    cl = _clusters(rng, 8, int(rng.integers(0, 9)))
+    reach = rng.uniform(0.0, 0.2, 8).astype(np.float32)
+    cl = ClusterTable(**{**{f: getattr(cl, f) for f in cl.__dataclass_fields__}, "robot_reach": jnp.asarray(reach)})
+    pp = Params().replace(robot_shell=shell, robot_margin=margin).perception
+    got = np.asarray(jax.jit(tracks.robot_part)(cl, pp))
+    for k in range(8):
+        if abs(reach[k] - (margin + shell)) > 1e-6:   # not at the float32 edge
+            assert got[k] == bool(cl.valid[k] and shell > 0 and reach[k] <= margin + shell)
+
+
+def _run_near_robot(params, frames):
+    """Clusters whose robot distance is the points' x (the robot is the plane x = 0)."""
+    cfg = _scene_config(**ROBUST)
+
+    @jax.jit
+    def one(s, pts, valid, t):
+        res = cluster.cluster_points(pts, valid, params.perception.min_cluster_points, cfg, robot_distance=pts[:, 0])
+        return tracks.step(params, s, res.table, t, cfg, voxels=res.voxels)
+
+    s = TrackerState.init(cfg.max_tracks, cfg.num_sources)
+    out = []
+    for t, parts in frames:
+        s, tab, _ = one(s, *_frame_points(parts), jnp.float32(t))
+        out.append(tab)
+    return out
+
+
+@pytest.mark.parametrize("shell", [0.05, 0.0])
+def test_parts_of_the_robot_start_no_track_but_objects_reaching_the_arm_stay_tracked(shell):
+    """A 3 cm slab 2.5-5.5 cm from the robot (reach inside margin 2 cm + shell 5 cm: a part
+    of the real robot its model misses) is there in every frame; a 10 cm box comes from
+    x = 0.5 m to x = 0.07 m, where its whole extent lies inside the shell too. With the
+    shell the slab never becomes a track and the box's track stays confirmed to the end;
+    without it (shell 0, the paper) the slab is tracked like any object."""
+    rng = np.random.default_rng(7)
+    frames = []
+    for i in range(60):
+        x = max(0.5 - 0.5 * i * T_S, 0.07)
+        frames.append((i * T_S, [_box_points([0.04, 0.5, 0.5], [0.03, 0.2, 0.2], rng, 200),
+                                 _box_points([x, -0.4, 0.5], [0.1, 0.1, 0.1], rng, 300)]))
+    out = _run_near_robot(ROBUST_PARAMS.replace(robot_shell=shell, robot_margin=0.02), frames)
+    slab = [[int(st_) for st_, p, j in zip(tab.status, tab.position, tab.id) if j >= 0 and p[1] > 0.2] for tab in out]
+    box = [[(int(j), int(st_)) for st_, p, j in zip(tab.status, tab.position, tab.id) if j >= 0 and p[1] < -0.2]
+           for tab in out]
+    if shell > 0:
+        assert all(not s_ for s_ in slab)
+        assert all(len(b_) == 1 and b_[0][1] == TRACK_CONFIRMED for b_ in box[3:]), box
+        assert len({b_[0][0] for b_ in box}) == 1
+    else:
+        assert all(s_ == [TRACK_CONFIRMED] for s_ in slab[3:])
