@@ -20,7 +20,7 @@ KNOWN_LONG = {
     # merged together from three branches in one session (soak, background stage, live view)
     "bench.py:_bench_case", "bench.py:run_soak",
 }
-KNOWN_LONG_FILES = {"io/assemble.py", "types.py"}
+KNOWN_LONG_FILES: set = set()
 
 
 def _functions(tree: ast.AST, prefix: str = ""):
