@@ -90,9 +90,10 @@ class AssociationParams(_ParamGroup):
         many metres is admissible too: the points of one object lie inside its extent
         wherever the visible-surface centroid jumps (camera handovers, partial views).
       extent_memory: seconds over which a track remembers its object's largest extent: the
-        track's box is the per-axis maximum of the measured half-size and the remembered one
-        decayed by ``exp(-dt / extent_memory)``, so a partial view (an object leaving a
-        camera's view, half hidden) does not shrink the box the next view is gated against.
+        track's box (``box_lo``/``box_hi`` about its position) is, per side and axis, the
+        larger of the measured one and the remembered one decayed by ``exp(-dt /
+        extent_memory)``, so a partial view (an object leaving a camera's view, half
+        hidden) does not shrink the box the next view is gated against or measured from.
     """
 
     d_th1: Array = _f(0.075)
