@@ -3,7 +3,7 @@
 # and Params for what each means. Only the camera rate differs between recordings, and the
 # tracker reads it from the stamps (dt_nominal is the unit of q_diag, not the frame rate).
 name: default
-description: innovation-covariance and box gating, merge splitting, fragment folding, view-change re-anchoring, coasting in seconds.
+description: innovation-covariance and box gating, merge splitting, fragment folding and robot bridges, view-change re-anchoring, a self-filter margin that grows with the depth noise, coasting in seconds that camera drop-outs do not cut short.
 robot: robolink_rl_dp5
 config:
   num_cameras: 4
@@ -38,9 +38,12 @@ params:
   crop_min: [-2.0, -2.0, 0.02]
   crop_max: [2.0, 2.0, 2.0]
   robot_margin: 0.02
+  depth_noise: 0.01             # the cameras' depth noise, 1 % of the depth (sigma)
+  robot_sigmas: 3.0             # the self-filter's margin grows by 3 sigma of it (9 cm more at 3 m)
   robot_scale: 1.0
   robot_shell: 0.05              # m the real robot may stick out of its model: clusters within margin + shell of it start no track
   min_cluster_points: 10
   max_coast: 0.6                # s: a confirmed track is predicted this long without a measurement
   max_coast_tentative: 0.05     # s: an unconfirmed one is dropped at its first or second miss
-  min_hits: 3
+  max_hidden: 2.0               # s a coast may last longer while the cameras that cover the track deliver nothing
+  min_hits: 2                   # confirmed on its second matched frame (3: one frame later, no fewer false tracks on any scenario)

@@ -32,9 +32,11 @@ params:
   crop_min: [-2.0, -2.0, 0.02]  # not in the paper; jaxtrack: floor cut 2 cm above the base plane
   crop_max: [2.0, 2.0, 2.0]     # paper: a ceiling height cut (value not given); jaxtrack 2.0 m
   robot_margin: 0.02            # paper: "all points inside and on the model are removed"; jaxtrack pads by 2 cm
+  robot_sigmas: 0.0              # paper: a fixed margin, whatever the depth noise
   robot_scale: 1.0
   robot_shell: 0.0               # paper: every cluster may start a track
   min_cluster_points: 10        # not in the paper; jaxtrack noise floor
   max_coast: 0.12               # the paper never deletes tracks; jaxtrack deletes after 0.12 s (5 frames at 45 fps) without a measurement
   max_coast_tentative: 0.12    # the same for tentative tracks
+  max_hidden: 0.0               # paper: no notion of a camera drop-out
   min_hits: 3                   # not in the paper; jaxtrack confirms after 3 hits

@@ -39,15 +39,15 @@ def stage_functions(config: Config, robot):
     from . import tracks as _tracks
 
     def cuts(params, frame):
-        points, _, in_range, in_crop = pipeline.cut_points(params.perception, frame, config=config)
-        return points, in_range & in_crop
+        points, _, in_range, in_crop, _, z = pipeline.cut_points(params.perception, frame, config=config, edges=True)
+        return points, in_range & in_crop, pipeline.robot_margins(params.perception, z)
 
-    def self_filter(params, frame, points, cand, robot):
+    def self_filter(params, frame, points, cand, margin, robot):
         from .robot import forward_kinematics
         from .robot import self_filter as sf
 
         t = forward_kinematics(robot, frame.joints)
-        return sf(robot, t, points, cand, params.perception.robot_margin, params.perception.robot_scale)
+        return sf(robot, t, points, cand, margin, params.perception.robot_scale)
 
     def cluster(params, points, keep, sdf):
         return _cluster.cluster_points(points, keep, params.perception.min_cluster_points, config, robot_distance=sdf,
@@ -89,15 +89,15 @@ def _stages(config: Config, params: Params, robot, tracker, sub: list) -> tuple[
     cut_out = [st["deproject_and_cuts"](params, fr) for fr in sub]
     stages = {"deproject_and_cuts": time_calls(st["deproject_and_cuts"], [(params, fr) for fr in sub])}
     if robot is not None:
-        sf_args = [(params, fr, p, k, robot) for fr, (p, k) in zip(sub, cut_out)]
+        sf_args = [(params, fr, p, k, m, robot) for fr, (p, k, m) in zip(sub, cut_out)]
         stages["self_filter"] = time_calls(st["self_filter"], sf_args)
         sf_out = [st["self_filter"](*a) for a in sf_args]
     else:
-        sf_out = [(k, jnp.full(k.shape, jnp.inf)) for _, k in cut_out]
-    cl_args = [(params, p, k, sdf) for (p, _), (k, sdf) in zip(cut_out, sf_out)]
+        sf_out = [(k, jnp.full(k.shape, jnp.inf)) for _, k, _ in cut_out]
+    cl_args = [(params, p, k, sdf) for (p, _, _), (k, sdf) in zip(cut_out, sf_out)]
     stages["cluster"] = time_calls(st["cluster"], cl_args)
     stages["background"] = time_calls(_background_stage(config, params, robot, sub),
-                                      [(params, p, k) for (p, _), (k, _) in zip(cut_out, sf_out)])
+                                      [(params, p, k) for (p, _, _), (k, _) in zip(cut_out, sf_out)])
     res = [st["cluster"](*a) for a in cl_args]
     tr_args, s = [], tracker.init()
     for fr, r in zip(sub, res):
@@ -105,7 +105,7 @@ def _stages(config: Config, params: Params, robot, tracker, sub: list) -> tuple[
         tr_args.append((params, s, r.table, fr.stamp, vx))
         s = st["track"](params, s, r.table, fr.stamp, vx)[0]
     stages["track"] = time_calls(st["track"], tr_args)
-    return stages, [kept_points(p, k) for (p, _), (k, _) in zip(cut_out, sf_out)]
+    return stages, [kept_points(p, k) for (p, _, _), (k, _) in zip(cut_out, sf_out)]
 
 
 def _bench_case(name: str, rec: Recording, config: Config, params: Params, robot, n_frames: int,

@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
-__all__ = ["deproject", "deproject_numpy", "look_at", "pixel_rays"]
+__all__ = ["deproject", "deproject_numpy", "in_view", "look_at", "pixel_rays"]
 
 
 def pixel_rays(intrinsics: Float[Array, "4"], height: int, width: int) -> Float[Array, "H W 3"]:
@@ -58,6 +58,20 @@ def deproject(
     # Stack while still (C,H,W) and flatten after: the same maths flattened first runs as
     # scalar loops on XLA:CPU (2.0 ms vs 0.48 ms for 4 x 171 x 224 px, measured).
     return jnp.stack(coords, axis=-1).reshape(c * h * w, 3), finite.reshape(-1), z.reshape(-1)
+
+
+def in_view(points: Float[Array, "M 3"], intrinsics: Float[Array, "C 4"], extrinsics: Float[Array, "C 4 4"],
+            height: int, width: int, range_min, range_max) -> Bool[Array, "M C"]:
+    """(M,C): base-frame point m projects inside camera c's image (pixel centres 0 .. W-1,
+    0 .. H-1) at a depth within ``[range_min, range_max]``."""
+    rot, trans = extrinsics[:, :3, :3], extrinsics[:, :3, 3]
+    pc = jnp.einsum("cji,mcj->mci", rot, points[:, None, :] - trans[None])      # R^T (p - t)
+    z = pc[..., 2]
+    zs = jnp.where(z > 1e-6, z, 1.0)
+    u = intrinsics[None, :, 0] * pc[..., 0] / zs + intrinsics[None, :, 2]
+    v = intrinsics[None, :, 1] * pc[..., 1] / zs + intrinsics[None, :, 3]
+    return ((z >= range_min) & (z <= range_max) & (z > 1e-6) & (u >= 0) & (u <= width - 1)
+            & (v >= 0) & (v <= height - 1))
 
 
 def deproject_numpy(depth: np.ndarray, intrinsics, extrinsics=None) -> np.ndarray:

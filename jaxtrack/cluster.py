@@ -42,9 +42,25 @@ over static *buckets* (no recompilation, no dynamic shapes):
 Under ``vmap`` a ``lax.switch`` with a batched index runs every branch (still correct,
 slower); sweep over parameters with small batches or accept the cost.
 
-Public: ``cluster_points`` (-> ``ClusterResult``), ``label_voxels`` (the labelling core on
-a list of occupied cells, for tests), ``voxel_indices``, ``neighbour_offsets``,
-``POINT_BUCKETS``, ``VOXEL_BUCKETS``. ``jaxtrack bench`` times the clustering stage.
+Robot bridges (:func:`robot_bridges`)
+-------------------------------------
+An object lying on the arm or pressed against it is cut into pieces: the arm hides its
+middle from the cameras and the self-filter removes the strips within its margin, so the
+pieces are separate components. Two clusters that both reach the self-filter's margin
+(within one voxel) and whose gap -- the centroid-to-centroid segment between their
+boxes -- lies everywhere within ``max(their robot_distance) + voxel_size`` of the robot
+are bridged: nothing but the robot and its filter band lies between them, where any
+other surface would have been seen and joined them. Bridged clusters share a ``group``
+in the table (transitively); the tracker starts one track from a group and folds a
+group's pieces into the track that measures one of them. The test runs on the
+``BRIDGE_CANDIDATES`` largest clusters that reach the margin, ``BRIDGE_SAMPLES`` robot
+distances per pair. Two separate objects touching the arm on opposite sides are bridged
+too -- for collision avoidance the union box is the conservative answer.
+
+Public: ``cluster_points`` (-> ``ClusterResult``), ``robot_bridges``, ``label_voxels`` (the
+labelling core on a list of occupied cells, for tests), ``voxel_indices``,
+``neighbour_offsets``, ``POINT_BUCKETS``, ``VOXEL_BUCKETS``. ``jaxtrack bench`` times the
+clustering stage.
 """
 
 from __future__ import annotations
@@ -65,6 +81,7 @@ from .types import ClusterTable, Config, VoxelTable
 __all__ = [
     "ClusterResult",
     "cluster_points",
+    "robot_bridges",
     "point_sources",
     "label_voxels",
     "voxel_indices",
@@ -76,6 +93,10 @@ __all__ = [
 # Static work sizes tried in order; the first that holds the data is used (lax.switch).
 # The point input size N and config.max_voxels are always appended as the last bucket.
 POINT_BUCKETS: tuple[int, ...] = (8192, 32768, 65536)
+#: Clusters (the largest that reach the self-filter's margin) tested pairwise for bridges.
+BRIDGE_CANDIDATES = 8
+#: Robot distances sampled along each candidate pair's gap.
+BRIDGE_SAMPLES = 8
 VOXEL_BUCKETS: tuple[int, ...] = (512, 2048)
 
 _BIG = np.int32(np.iinfo(np.int32).max)
@@ -525,3 +546,52 @@ def cluster_points(points: Float[Array, "N 3"], valid: Bool[Array, "N"], min_poi
         clusters=clusters,
         clusters_dropped=jnp.maximum(clusters - k, 0).astype(jnp.int32),
     )
+
+
+def _exit_fraction(a, d, lo, hi):
+    """Fraction t in [0, 1] where the segment ``a + t d`` leaves the box [lo, hi] (``a``
+    inside it; broadcasting over leading axes)."""
+    inv = jnp.where(jnp.abs(d) > 1e-9, 1.0 / jnp.where(jnp.abs(d) > 1e-9, d, 1.0), jnp.inf)
+    t = jnp.where(d > 0, (hi - a) * inv, jnp.where(d < 0, (lo - a) * inv, jnp.inf))
+    return jnp.clip(jnp.min(t, axis=-1), 0.0, 1.0)
+
+
+def robot_bridges(table: ClusterTable, robot_sdf, voxel_size: float,
+                  candidates: int = BRIDGE_CANDIDATES, samples: int = BRIDGE_SAMPLES) -> Int[Array, "K"]:
+    """(K,) int32 group of each cluster slot: the lowest slot among the clusters bridged to it
+    through the robot (see the module docstring), its own slot when none.
+
+    Args:
+      table: the frame's ``ClusterTable`` with ``robot_distance`` and ``margin`` (K,).
+      robot_sdf: ``points (P,3) -> (P,)`` signed distance to the posed robot.
+      voxel_size: the clustering's voxel (m): the join distance of the components.
+    """
+    k = table.valid.shape[0]
+    j = int(min(candidates, k))
+    slots = jnp.arange(k, dtype=jnp.int32)
+    vs = jnp.float32(voxel_size)
+    margin = table.margin if table.margin is not None else jnp.zeros((k,), jnp.float32)
+    reaches = table.valid & (table.robot_distance <= margin + vs)
+    # the j largest (lowest slots) that reach the margin; k marks an unused entry
+    cand = jnp.sort(jnp.where(reaches, slots, k))[:j]
+    ok = cand < k
+    c = jnp.clip(cand, 0, k - 1)
+    cen, lo, hi, rd = table.centroid[c], table.bbox_min[c], table.bbox_max[c], table.robot_distance[c]
+    a, b = cen[:, None, :], cen[None, :, :]                        # (j,1,3), (1,j,3)
+    d = b - a
+    t0 = _exit_fraction(a, d, lo[:, None, :], hi[:, None, :])      # leaves box i
+    t1 = 1.0 - _exit_fraction(b, -d, lo[None, :, :], hi[None, :, :])  # enters box j
+    t1 = jnp.maximum(t1, t0)
+    f = (jnp.arange(samples, dtype=jnp.float32) + 0.5) / samples
+    ts = t0[..., None] + (t1 - t0)[..., None] * f                  # (j,j,S)
+    pts = a[:, :, None, :] + ts[..., None] * d[:, :, None, :]
+    sd = robot_sdf(pts.reshape(-1, 3)).reshape(j, j, samples)
+    band = jnp.maximum(rd[:, None], rd[None, :]) + vs
+    eye = jnp.eye(j, dtype=bool)
+    link = ok[:, None] & ok[None, :] & ~eye & jnp.all(sd <= band[..., None], axis=-1)
+    link = link & link.T
+    reach = link | eye
+    for _ in range(max(1, int(np.ceil(np.log2(max(j, 2)))))):  # transitive closure by squaring
+        reach = (reach.astype(jnp.int32) @ reach.astype(jnp.int32)) > 0
+    low = jnp.min(jnp.where(reach, cand[None, :], k), axis=1)      # lowest slot bridged to each
+    return slots.at[jnp.where(ok, cand, k)].set(low.astype(jnp.int32), mode="drop")

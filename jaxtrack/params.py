@@ -42,7 +42,16 @@ class PerceptionParams(_ParamGroup):
       crop_min, crop_max: (3,) workspace box in the base frame (the paper's ceiling cut is
         crop_max[2]; a floor or table is crop_min[2]).
       robot_margin: absolute padding (m) added to the robot's signed distance: points with
-        ``sdf <= robot_margin`` are removed.
+        ``sdf <= robot_margin + robot_sigmas * depth_noise * z`` are removed (``z`` the
+        pixel's depth along its camera's optical axis; 0 for point-cloud input).
+      depth_noise: the cameras' relative depth noise (standard deviation / depth along the
+        ray; 0.01 = 1 %, typical of ToF and structured-light cameras): a robot pixel at
+        depth ``z`` lands up to ``robot_sigmas * depth_noise * z`` off the robot's surface
+        (2.5 cm per sigma at 2.5 m), farther than a fixed margin reaches -- those points
+        would form clusters stuck to the arm.
+      robot_sigmas: how many noise standard deviations the self-filter adds to its margin
+        (3: 99.9 % of the robot's own pixels are removed). 0 turns it off (the paper's
+        fixed margin).
       robot_scale: scale of each link's geometry about its own frame, scalar or (L,).
       robot_shell: how far (m) beyond ``robot_margin`` the real robot may stick out of its
         model (cables, a tool, visual vs collision geometry): a cluster whose points all
@@ -63,6 +72,8 @@ class PerceptionParams(_ParamGroup):
     crop_min: Array = _f([-2.0, -2.0, 0.02])
     crop_max: Array = _f([2.0, 2.0, 2.0])
     robot_margin: Array = _f(0.02)
+    depth_noise: Array = _f(0.01)
+    robot_sigmas: Array = _f(3.0)
     robot_scale: Array = _f(1.0)
     robot_shell: Array = _f(0.05)
     min_cluster_points: Array = _i(10)
@@ -142,12 +153,18 @@ class LifeParams(_ParamGroup):
         most this many seconds, then deleted (the same behaviour at any frame rate).
       max_coast_tentative: the same for a tentative track (not yet confirmed), usually
         much shorter: a false cluster that is not seen again is dropped at once.
-      min_hits: a track is confirmed after this many matched frames.
+      max_hidden: seconds a confirmed or tentative track's coast may last beyond its limit
+        while the cameras that could see it deliver nothing (a camera drop-out: no
+        evidence the object left), see ``TrackerState.hidden``. 0: every second counts.
+      min_hits: a track is confirmed after this many matched frames (2: on the second
+        frame in a row that measures it, as ByteTrack activates tracks; a tentative track
+        dies at its first or second miss, ``max_coast_tentative``).
     """
 
     max_coast: Array = _f(0.6)
     max_coast_tentative: Array = _f(0.05)
-    min_hits: Array = _i(3)
+    max_hidden: Array = _f(2.0)
+    min_hits: Array = _i(2)
 
 
 PARAM_GROUPS: dict[str, type] = {

@@ -111,7 +111,8 @@ def cut_points(pp: PerceptionParams, frame: Frame, *, config: Config, edges: boo
     Returns ``(points (N,3), finite (N,), in_range (N,), in_crop (N,))``: ``in_range`` is
     finite and inside ``[range_min, range_max]`` along the optical axis (point-cloud input
     has no range cut), ``in_crop`` inside the workspace box ``[crop_min, crop_max]``. With
-    ``edges``, also ``edge (N,)`` (:func:`view_edges`) as a fifth element.
+    ``edges``, also ``edge (N,)`` (:func:`view_edges`) and ``z (N,)`` (the depth along the
+    optical axis, NaN for point-cloud input) as fifth and sixth elements.
     """
     with jax.named_scope("deproject"):
         points, finite, z = flatten_points(frame, config)
@@ -119,7 +120,7 @@ def cut_points(pp: PerceptionParams, frame: Frame, *, config: Config, edges: boo
         z_ok = jnp.isnan(z) | ((z >= pp.range_min) & (z <= pp.range_max))
         in_crop = jnp.all((points >= pp.crop_min) & (points <= pp.crop_max), axis=-1)
         if edges:
-            return points, finite, finite & z_ok, in_crop, view_edges(z, finite, config)
+            return points, finite, finite & z_ok, in_crop, view_edges(z, finite, config), z
     return points, finite, finite & z_ok, in_crop
 
 
@@ -147,6 +148,28 @@ def view_edges(z, finite, config: Config) -> jax.Array:
     return jnp.concatenate(out)
 
 
+def robot_margins(pp: PerceptionParams, z) -> jax.Array:
+    """(N,) the self-filter's margin per point: ``robot_margin + robot_sigmas * depth_noise
+    * z``. Depth noise moves a pixel along its ray by ``depth_noise * z`` (one sigma), so a
+    robot pixel far from its camera lands farther off the robot's surface than a fixed
+    margin reaches; point-cloud input (``z`` NaN) gets the fixed margin."""
+    zz = jnp.where(jnp.isfinite(z), z, 0.0)
+    return pp.robot_margin + pp.robot_sigmas * pp.depth_noise * zz
+
+
+def cluster_margins(pp: PerceptionParams, clusters: ClusterTable, frame: Frame, config: Config) -> jax.Array:
+    """(K,) the self-filter's margin where each cluster is: :func:`robot_margins` at the
+    cluster centroid's distance from the farthest camera that sees it (an upper bound of
+    its pixels' depth; point-cloud sources count 0)."""
+    far = jnp.zeros(clusters.valid.shape, jnp.float32)
+    c = config.num_cameras
+    if c:
+        pos = jnp.asarray(frame.extrinsics, jnp.float32)[:, :3, 3]                     # (C,3)
+        dist = jnp.linalg.norm(clusters.centroid[:, None, :] - pos[None], axis=-1)     # (K,C)
+        far = jnp.max(jnp.where(clusters.camera_points[:, :c] > 0, dist, 0.0), axis=-1)
+    return robot_margins(pp, far)
+
+
 def _count(mask) -> jax.Array:
     return jnp.sum(mask, dtype=jnp.int32)
 
@@ -154,8 +177,9 @@ def _count(mask) -> jax.Array:
 def perceive(params: Params, frame: Frame, *, config: Config, robot=None) -> Perception:
     """Frame -> cluster table. Reads only ``params.perception``."""
     pp = params.perception
-    points, finite, in_range, in_crop, edge = cut_points(pp, frame, config=config, edges=True)
+    points, finite, in_range, in_crop, edge, z = cut_points(pp, frame, config=config, edges=True)
     candidate = in_range & in_crop
+    margin = robot_margins(pp, z)
     if robot is not None:
         from .robot import forward_kinematics, self_filter
 
@@ -164,11 +188,11 @@ def perceive(params: Params, frame: Frame, *, config: Config, robot=None) -> Per
                 from .robot.filter import self_filter_per_camera
 
                 keep, sdf = self_filter_per_camera(robot, frame.camera_joints, frame.joints, points, candidate,
-                                                   pp.robot_margin, pp.robot_scale,
+                                                   margin, pp.robot_scale,
                                                    num_depth_points=config.num_depth_points)
             else:
                 transforms = forward_kinematics(robot, frame.joints)
-                keep, sdf = self_filter(robot, transforms, points, candidate, pp.robot_margin, pp.robot_scale)
+                keep, sdf = self_filter(robot, transforms, points, candidate, margin, pp.robot_scale)
     else:
         keep, sdf = candidate, jnp.full(points.shape[:1], jnp.inf, jnp.float32)
     robot_kept, on_background, on_plane = keep, jnp.asarray(0, jnp.int32), jnp.asarray(0, jnp.int32)
@@ -193,25 +217,55 @@ def perceive(params: Params, frame: Frame, *, config: Config, robot=None) -> Per
         clusters=res.clusters,
         clusters_dropped=res.clusters_dropped,
     )
+    table = res.table
+    if robot is not None:
+        from .robot import forward_kinematics, robot_signed_distance
+
+        with jax.named_scope("robot_bridges"):
+            table = dataclasses.replace(table, margin=cluster_margins(pp, table, frame, config))
+            transforms = forward_kinematics(robot, frame.joints)
+            table = dataclasses.replace(table, group=_cluster.robot_bridges(
+                table, lambda q: robot_signed_distance(robot, transforms, q, 0.0, pp.robot_scale),
+                config.voxel_size))
     voxels = res.voxels if config.split_merges else None
     if config.point_labels:
-        return Perception(res.table, counts, voxels, res.labels, points, keep)
-    return Perception(res.table, counts, voxels)
+        return Perception(table, counts, voxels, res.labels, points, keep)
+    return Perception(table, counts, voxels)
 
 
-def track(params: Params, state: TrackerState, clusters: ClusterTable, stamp, *, config: Config,
-          voxels: VoxelTable | None = None) -> tuple[TrackerState, TrackTable, TrackCounts]:
+def track(params: Params, state: TrackerState, clusters: ClusterTable, stamp, *, config: Config,  # noqa: PLR0913
+          voxels: VoxelTable | None = None, hidden_fn=None) -> tuple[TrackerState, TrackTable, TrackCounts]:
     """Cluster table -> (new state, TrackTable, TrackCounts). Reads ``params.association``,
     ``params.filter`` and ``params.life``; ``voxels`` (the frame's VoxelTable) lets merged
-    clusters be split between tracks (``Config.split_merges``)."""
+    clusters be split between tracks (``Config.split_merges``); ``hidden_fn`` see
+    :func:`dropout_hidden`."""
     with jax.named_scope("track"):
-        return _tracks.step(params, state, clusters, stamp, config, voxels=voxels)
+        return _tracks.step(params, state, clusters, stamp, config, voxels=voxels, hidden_fn=hidden_fn)
+
+
+def dropout_hidden(pp: PerceptionParams, frame: Frame, config: Config):
+    """``positions (M,3) -> (M,) bool``: inside the view of a camera that delivered no data
+    this frame (``camera_valid`` False) and of no camera that did -- where a camera drop-out
+    hides an object, not where it left every camera's view. None without depth cameras."""
+    if not config.num_cameras or frame.camera_valid is None:
+        return None
+    from .cameras import in_view
+
+    live = jnp.asarray(frame.camera_valid, bool)[None, :]
+
+    def fn(pos):
+        vis = in_view(pos, jnp.asarray(frame.intrinsics, jnp.float32), jnp.asarray(frame.extrinsics, jnp.float32),
+                      config.image_height, config.image_width, pp.range_min, pp.range_max)
+        return jnp.any(vis & ~live, axis=1) & ~jnp.any(vis & live, axis=1)
+
+    return fn
 
 
 def step(params: Params, state: TrackerState, frame: Frame, *, config: Config, robot=None):
     """One fused tracker step: ``(params, state, frame) -> (state, Output)``. Pure."""
     per = perceive(params, frame, config=config, robot=robot)
-    state, table, tc = track(params, state, per.clusters, frame.stamp, config=config, voxels=per.voxels)
+    state, table, tc = track(params, state, per.clusters, frame.stamp, config=config, voxels=per.voxels,
+                             hidden_fn=dropout_hidden(params.perception, frame, config))
     table = add_clearance(robot, frame.joints, state, table, params.perception.robot_scale)
     out = Output(stamp=jnp.asarray(frame.stamp, jnp.float32), tracks=table, clusters=per.clusters,
                  counts=Counts(per.counts, tc), labels=per.labels)

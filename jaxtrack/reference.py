@@ -12,7 +12,8 @@ the previous one:
 2. ``invalid``: depth 0 / NaN / inf, masked cameras or points, non-finite points.
    ``out_of_range``: depth (along the optical axis) outside ``[range_min, range_max]``
    (depth pixels only). ``outside_crop``: outside ``crop_min <= p <= crop_max``.
-   ``on_robot``: signed distance to the posed robot ``<= robot_margin`` (numpy SDF of the
+   ``on_robot``: signed distance to the posed robot ``<= robot_margin + robot_sigmas *
+   depth_noise * z`` (``z`` the pixel depth, 0 for cloud points; numpy SDF of the
    primitives of ``jaxtrack.robot.robot_shapes``; see :func:`shapes_signed_distance_numpy`).
    ``outside_grid``: outside the voxel grid of ``Config`` (the fused step's grid is finite;
    the reference mirrors it so the two see the same points).
@@ -465,7 +466,7 @@ class ReferenceTracker:
         """Frame -> (kept base-frame points (N',3) float64, their signed distance to the
         robot (N',) (inf without a robot), counts of every cut)."""
         p = self.p
-        pts_list, ok_list, zr_list = [], [], []
+        pts_list, ok_list, zr_list, zd_list = [], [], [], []
         if frame.depth is not None:
             depth = np.asarray(frame.depth, np.float64)
             cam_ok = np.ones(depth.shape[0], bool) if frame.camera_valid is None else np.asarray(frame.camera_valid, bool)
@@ -475,12 +476,14 @@ class ReferenceTracker:
                 pts_list.append(pc)
                 ok_list.append(np.isfinite(pc).all(axis=1) & cam_ok[c])
                 zr_list.append((z >= p["range_min"]) & (z <= p["range_max"]))
+                zd_list.append(np.where(np.isfinite(z), z, 0.0))
         if frame.points is not None:
             pc = np.asarray(frame.points, np.float64).reshape(-1, 3)
             v = np.ones(len(pc), bool) if frame.valid is None else np.asarray(frame.valid, bool)
             pts_list.append(pc)
             ok_list.append(v & np.isfinite(pc).all(axis=1))
             zr_list.append(np.ones(len(pc), bool))
+            zd_list.append(np.zeros(len(pc)))
         pts = np.concatenate(pts_list) if pts_list else np.zeros((0, 3))
         ok = np.concatenate(ok_list) if ok_list else np.zeros((0,), bool)
         in_range = np.concatenate(zr_list) if zr_list else np.zeros((0,), bool)
@@ -496,7 +499,10 @@ class ReferenceTracker:
         sdf = np.full(len(pts), np.inf)
         if shapes is not None and keep.any():
             sdf[keep] = shapes_signed_distance_numpy(shapes, pts[keep])
-        on_robot = keep & (sdf <= p["robot_margin"])
+        # the margin grows with the pixel's depth noise (pipeline.robot_margins)
+        depth_z = np.concatenate(zd_list) if zd_list else np.zeros((0,))
+        margin = p["robot_margin"] + p["robot_sigmas"] * p["depth_noise"] * depth_z
+        on_robot = keep & (sdf <= margin)
         counts["on_robot"] = int(on_robot.sum())
         keep = keep & ~on_robot
         cfg = self.config

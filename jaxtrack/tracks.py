@@ -15,7 +15,9 @@ shape fixed (M track slots, K cluster slots). Per frame, in order:
    track whose extent it lies in is a duplicate of it, and the one with fewer hits is deleted
    (:func:`jaxtrack.associate.duplicate_tracks`); clusters shared by two or more confirmed
    tracks are split by voxel between them; left-over clusters that only one measured track admits are folded
-   into its measurement (fragments), so neither starts a new track.
+   into its measurement (fragments), so neither starts a new track; so is a left-over
+   piece of a robot-bridge group (``ClusterTable.group``, :func:`jaxtrack.cluster.robot_bridges`)
+   another piece of which one track measures (:func:`bridge_owners`).
 4. Each measured track: Kalman update with its centroid. When the view of the object
    changes sharply — other cameras see it, or its visible point count jumps —
    ``view_gain * view_change`` of the innovation re-anchors the position without reaching
@@ -24,11 +26,15 @@ shape fixed (M track slots, K cluster slots). Per frame, in order:
    ``missed = 0``; the velocity is valid from the second observation (birth counts as the
    first). Tracks without a measurement are predicted only ("coasting"): ``missed += 1``.
 5. Death: a confirmed track dies once ``since_update > max_coast`` seconds, a tentative one
-   once ``since_update > max_coast_tentative`` (the same behaviour at any frame rate).
+   once ``since_update > max_coast_tentative`` (the same behaviour at any frame rate); up
+   to ``max_hidden`` seconds spent where only cameras without data could see it (a
+   drop-out, ``hidden_fn``) do not count.
 6. Birth: valid clusters that no track took, shared or folded, in cluster-slot order
    (largest first), fill the free slots in slot order. Existing tracks are never evicted;
    clusters that find no free slot are counted in ``tracks_dropped``. Ids count up from
-   ``state.next_id`` and are never reused within a run. A newborn has
+   ``state.next_id`` and are never reused within a run. The pieces of one robot-bridge
+   group start one track (its lowest slot; the others fold into its first measurement,
+   :func:`bridge_leaders`); a part of the robot (:func:`robot_part`) starts none. A newborn has
    ``x = [centroid; 0]``, ``P = diag(p0)``, ``age = 0``, ``hits = 1``.
 7. Status: ``TRACK_TENTATIVE`` until ``hits >= min_hits``; then ``TRACK_CONFIRMED`` in
    frames with a measurement and ``TRACK_COASTING`` in frames without one.
@@ -236,13 +242,42 @@ def face_anchored(meas: Measurement, box_lo: Float[Array, "M 3"], box_hi: Float[
 
 
 def robot_part(clusters: ClusterTable, pp) -> Bool[Array, "K"]:
-    """(K,) clusters whose points all lie within ``robot_margin + robot_shell`` of the robot
-    (``PerceptionParams.robot_shell``): parts of the real robot its model leaves out, not
-    objects. False where the table has no ``robot_reach`` or the shell is 0."""
+    """(K,) clusters whose points all lie within ``margin + robot_shell`` of the robot
+    (``PerceptionParams.robot_shell``; the margin is the table's per-cluster ``margin``,
+    else ``robot_margin``): parts of the real robot its model leaves out, not objects.
+    False where the table has no ``robot_reach`` or the shell is 0."""
     if clusters.robot_reach is None:
         return jnp.zeros(clusters.valid.shape, bool)
     shell = jnp.asarray(pp.robot_shell, jnp.float32)
-    return clusters.valid & (shell > 0) & (clusters.robot_reach <= jnp.max(jnp.asarray(pp.robot_margin, jnp.float32)) + shell)
+    margin = jnp.max(jnp.asarray(pp.robot_margin, jnp.float32)) if clusters.margin is None else clusters.margin
+    return clusters.valid & (shell > 0) & (clusters.robot_reach <= margin + shell)
+
+
+def bridge_leaders(clusters: ClusterTable, members: Bool[Array, "K"]) -> Int[Array, "K"]:
+    """(K,) int32: for each cluster in ``members``, the lowest member slot of its robot-bridge
+    group (``ClusterTable.group``) -- itself when it leads or stands alone; -1 elsewhere."""
+    k = members.shape[0]
+    slots = jnp.arange(k, dtype=jnp.int32)
+    if clusters.group is None:
+        return jnp.where(members, slots, -1)
+    g = jnp.clip(clusters.group, 0, k - 1)
+    low = jax.ops.segment_min(jnp.where(members, slots, k), g, num_segments=k)
+    return jnp.where(members, low[g], -1).astype(jnp.int32)
+
+
+def bridge_owners(clusters: ClusterTable, left: Bool[Array, "K"], cluster_track: Int[Array, "K"]) -> Int[Array, "K"]:
+    """(K,) int32: the track that owns a left-over cluster through its robot-bridge group --
+    the one track (``cluster_track`` (K,), -1 none) measuring a cluster of the same group;
+    -1 where none or several do."""
+    k = left.shape[0]
+    if clusters.group is None:
+        return jnp.full((k,), -1, jnp.int32)
+    g = jnp.clip(clusters.group, 0, k - 1)
+    has = cluster_track >= 0
+    big = jnp.iinfo(jnp.int32).max
+    lo = jax.ops.segment_min(jnp.where(has, cluster_track, big), g, num_segments=k)[g]
+    hi = jax.ops.segment_max(jnp.where(has, cluster_track, -1), g, num_segments=k)[g]
+    return jnp.where(left & clusters.valid & (hi >= 0) & (lo == hi), hi, -1).astype(jnp.int32)
 
 
 def view_change(view: Float[Array, "M S"], n_track: Int[Array, "M"], camera_points: Int[Array, "M S"],
@@ -342,6 +377,12 @@ def _measure(params: Params, state: TrackerState, pred, cost, gate, track_cluste
         meas = jax.lax.cond(jnp.any(share >= 0), do_split, lambda _: meas, None)
     used = cluster_used | shared
     owner = associate.fragment_owners(gate & clusters.valid[None, :], used, meas.has)
+    # a left-over piece of an object the robot cuts apart joins the track measuring another piece
+    k = used.shape[0]
+    slots_m = jnp.arange(meas.has.shape[0], dtype=jnp.int32)
+    cluster_track = jnp.full((k,), -1, jnp.int32).at[jnp.where(meas.has & (meas.cluster >= 0), meas.cluster, k)].set(
+        slots_m, mode="drop")
+    owner = jnp.where(owner >= 0, owner, bridge_owners(clusters, ~used & (owner < 0), cluster_track))
     meas = _with_fragments(meas, owner, clusters)
     used = used | (owner >= 0)
     return (meas, used, duplicate, jnp.sum(shared.astype(jnp.int32)), jnp.sum((owner >= 0).astype(jnp.int32)))
@@ -387,8 +428,8 @@ def _update(params: Params, state: TrackerState, xp, Pp, meas: Measurement, meas
     ), stats
 
 
-def step(params: Params, state: TrackerState, clusters: ClusterTable, stamp, config: Config,
-         voxels: VoxelTable | None = None) -> tuple[TrackerState, TrackTable, TrackCounts]:
+def step(params: Params, state: TrackerState, clusters: ClusterTable, stamp, config: Config,  # noqa: PLR0913
+         voxels: VoxelTable | None = None, hidden_fn=None) -> tuple[TrackerState, TrackTable, TrackCounts]:
     """Advance the track table by one frame.
 
     Args:
@@ -399,6 +440,10 @@ def step(params: Params, state: TrackerState, clusters: ClusterTable, stamp, con
       config: static ``Config`` (``assignment``, ``gating``, ``split_merges``, ``q_model``).
       voxels: this frame's VoxelTable (needed to split merged clusters; without it shared
         clusters are not split and the tracks that lost them coast).
+      hidden_fn: optional ``positions (M,3) -> (M,) bool``: the predicted positions that
+        only cameras without data this frame could see (``pipeline.step`` passes one for
+        depth cameras). A coasting track's time there is kept in ``state.hidden`` and up
+        to ``max_hidden`` of it does not count towards its death.
 
     Returns:
       (new state, TrackTable of the new state, TrackCounts).
@@ -433,15 +478,26 @@ def step(params: Params, state: TrackerState, clusters: ClusterTable, stamp, con
 
     with jax.named_scope("tracks_death"):
         limit = jnp.where(hits >= life.min_hits, life.max_coast, life.max_coast_tentative)
-        died = alive & ((since_u > limit) | duplicate)
+        hid = jnp.zeros_like(alive) if hidden_fn is None else jnp.asarray(hidden_fn(xp[:, :3]), bool)
+        hidden_u = jnp.where(measured, 0.0, state.hidden + jnp.where(alive & hid, dt, 0.0))
+        counted = since_u - jnp.minimum(hidden_u, jnp.maximum(life.max_hidden, 0.0))
+        died = alive & ((counted > limit) | duplicate)
         alive_after = alive & ~died
 
     with jax.named_scope("tracks_birth"):
         candidates = clusters.valid & ~used & ~part
-        born_cluster, birth_rank, n_born, n_dropped = _births(~alive_after, candidates)
+        # one track per robot-bridge group: its lowest candidate is born, the others fold in
+        lead = bridge_leaders(clusters, candidates)
+        k = candidates.shape[0]
+        follower = candidates & (lead != jnp.arange(k, dtype=jnp.int32))
+        born_cluster, birth_rank, n_born, n_dropped = _births(~alive_after, candidates & ~follower)
         born = born_cluster >= 0
         b3 = born[:, None]
         bm = _direct(born_cluster, clusters, dtype)
+        if clusters.group is not None:
+            slot_of = jnp.full((k,), -1, jnp.int32).at[jnp.where(born, born_cluster, k)].set(
+                jnp.arange(born.shape[0], dtype=jnp.int32), mode="drop")
+            bm = _with_fragments(bm, jnp.where(follower, slot_of[jnp.clip(lead, 0)], -1), clusters)
         xb, Pb = kalman.init_state(bm.centroid, fp)
         nb = jnp.maximum(bm.n_points, 1).astype(dtype)[:, None]
         new_state = TrackerState(
@@ -449,6 +505,7 @@ def step(params: Params, state: TrackerState, clusters: ClusterTable, stamp, con
             P=jnp.where(born[:, None, None], Pb, u.P),
             z_last=jnp.where(b3, bm.centroid, u.z_last),
             since_update=jnp.where(born, 0.0, since_u),
+            hidden=jnp.where(born | ~alive_after, 0.0, hidden_u),
             volume=jnp.where(born, bm.volume, u.volume),
             n_points=jnp.where(born, bm.n_points, u.n_points),
             n_ref=jnp.where(born, bm.n_points.astype(dtype), u.n_ref),

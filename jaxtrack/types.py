@@ -32,12 +32,10 @@ from .params import AssociationParams, FilterParams, LifeParams, Params, Percept
 from .pytree import pytree_dataclass  # the one pytree idiom of the package
 
 __all__ = [
-    "ASSIGNMENT_MODES", "VOLUME_MODES", "TRACK_EMPTY", "TRACK_TENTATIVE", "TRACK_CONFIRMED",
-    "TRACK_COASTING", "STATUS_NAMES", "GATING_MODES", "pytree_dataclass", "PerceptionParams",
-    "AssociationParams", "FilterParams", "LifeParams", "VoxelTable", "PerceptionCounts",
-    "TrackCounts", "Config", "Params", "Frame", "Shapes", "ClusterTable", "TrackerState",
-    "TrackTable", "Counts", "Output", "GroundTruth", "Recording",
-]
+    "ASSIGNMENT_MODES", "VOLUME_MODES", "TRACK_EMPTY", "TRACK_TENTATIVE", "TRACK_CONFIRMED", "TRACK_COASTING",
+    "STATUS_NAMES", "GATING_MODES", "pytree_dataclass", "PerceptionParams", "AssociationParams", "FilterParams",
+    "LifeParams", "VoxelTable", "PerceptionCounts", "TrackCounts", "Config", "Params", "Frame", "Shapes",
+    "ClusterTable", "TrackerState", "TrackTable", "Counts", "Output", "GroundTruth", "Recording"]
 
 ASSIGNMENT_MODES = ("greedy", "paper")
 Q_MODELS = ("scaled", "cwna")
@@ -288,13 +286,8 @@ class Shapes:
         z3 = np.zeros((0, 3), np.float32)
         z = np.zeros((0,), np.float32)
         zi = np.zeros((0,), np.int32)
-        return Shapes(
-            z3, z, zi,
-            z3, z3, z, zi,
-            z3, z3, z, zi,
-            z3, np.zeros((0, 3, 3), np.float32), z3, zi,
-            np.zeros((0, num_faces, 3), np.float32), np.zeros((0, num_faces), np.float32), zi,
-        )
+        return Shapes(z3, z, zi, z3, z3, z, zi, z3, z3, z, zi, z3, np.zeros((0, 3, 3), np.float32), z3, zi,  # kind by kind
+                      np.zeros((0, num_faces, 3), np.float32), np.zeros((0, num_faces), np.float32), zi)
 
 
 # --------------------------------------------------------------------------------------
@@ -321,6 +314,10 @@ class ClusterTable:
         the image border, or next to a pixel nearer to the camera by more than a voxel
         (something in front hides the rest): where the object is cut off, not where it ends.
       edge_centroid (K,3), optional: the mean of those points (0 where none).
+      robot_reach (K,), optional: the largest signed distance of its points to the robot.
+      margin (K,), optional: the self-filter's margin at the cluster's range.
+      group (K,) int32, optional: the lowest slot of its robot-bridge group, one object the
+        arm cuts in pieces (:func:`jaxtrack.cluster.robot_bridges`; alone: its own slot).
     """
 
     centroid: Float[Array, "K 3"]
@@ -334,7 +331,9 @@ class ClusterTable:
     valid: Bool[Array, "K"]
     edge_points: Optional[Int[Array, "K"]] = None
     edge_centroid: Optional[Float[Array, "K 3"]] = None
-    robot_reach: Optional[Float[Array, "K"]] = None  # the largest distance of its points to the robot
+    robot_reach: Optional[Float[Array, "K"]] = None
+    margin: Optional[Float[Array, "K"]] = None
+    group: Optional[Int[Array, "K"]] = None
 
 
 @pytree_dataclass
@@ -365,6 +364,8 @@ class TrackerState:
       z_last (M,3): centroid of the last measurement (the paper's p(r)).
       since_update (M,): seconds since that measurement. The fixed gates predict
         ``p(r) + v(r) * since_update`` (the corrected Algorithm 1 distance).
+      hidden (M,): the part of ``since_update`` spent where only cameras without data could
+        see the track (a drop-out: no evidence the object left; ``LifeParams.max_hidden``).
       volume (M,), n_points (M,) int32: the last measurement's V and n.
       n_ref (M,): the object's remembered largest visible point count (decayed like the
         extent): a measurement with far fewer points is a partial view.
@@ -382,6 +383,7 @@ class TrackerState:
     P: Float[Array, "M 6 6"]
     z_last: Float[Array, "M 3"]
     since_update: Float[Array, "M"]
+    hidden: Float[Array, "M"]
     volume: Float[Array, "M"]
     n_points: Int[Array, "M"]
     n_ref: Float[Array, "M"]
@@ -407,6 +409,7 @@ class TrackerState:
             P=jnp.tile(jnp.eye(6, dtype=jnp.float32), (m, 1, 1)),
             z_last=z3,
             since_update=jnp.zeros((m,), jnp.float32),
+            hidden=jnp.zeros((m,), jnp.float32),
             volume=jnp.zeros((m,), jnp.float32),
             n_points=jnp.zeros((m,), jnp.int32),
             n_ref=jnp.zeros((m,), jnp.float32),

@@ -5,6 +5,8 @@ hypothesis-generated tables (as test_associate.py does for Algorithm 1), then th
 exercised end to end through the clustering stage and the track life cycle.
 """
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -482,3 +484,212 @@ def test_parts_of_the_robot_start_no_track_but_objects_reaching_the_arm_stay_tra
         assert len({b_[0][0] for b_ in box}) == 1
     else:
         assert all(s_ == [TRACK_CONFIRMED] for s_ in slab[3:])
+
+
+# ------------------------------------------------------------------ objects the robot cuts apart
+
+
+def _slab_sdf(p):
+    """The robot of these tests: the box |y| <= 0.05, z <= 0.49 (an arm along x)."""
+    p = jnp.asarray(p)
+    q = jnp.stack([jnp.zeros_like(p[..., 0]), jnp.abs(p[..., 1]) - 0.05, p[..., 2] - 0.49], axis=-1)
+    out = jnp.linalg.norm(jnp.maximum(q, 0.0), axis=-1)
+    return out + jnp.minimum(jnp.max(q, axis=-1), 0.0)
+
+
+def _slab_sdf_np(p):
+    q = np.stack([np.zeros_like(p[..., 0]), np.abs(p[..., 1]) - 0.05, p[..., 2] - 0.49], axis=-1)
+    return np.linalg.norm(np.maximum(q, 0.0), axis=-1) + np.minimum(np.max(q, axis=-1), 0.0)
+
+
+def _bridges_loops(c, box, rd, margin, valid, vs, j, s):
+    """Plain-Python transcription of cluster.robot_bridges (float64); box = (lo, hi)."""
+    lo, hi = box
+    k = len(valid)
+    cand = [i for i in range(k) if valid[i] and rd[i] <= margin[i] + vs][:j]
+    parent = {i: i for i in cand}
+
+    def find(i):
+        while parent[i] != i:
+            i = parent[i]
+        return i
+
+    def exit_t(a, d, lo_, hi_):
+        ts = []
+        for ax in range(3):
+            if d[ax] > 1e-9:
+                ts.append((hi_[ax] - a[ax]) / d[ax])
+            elif d[ax] < -1e-9:
+                ts.append((lo_[ax] - a[ax]) / d[ax])
+        return min(max(min(ts), 0.0), 1.0) if ts else 1.0
+
+    closest = np.inf                                                   # nearest decision to its edge
+    for x in cand:
+        for y in cand:
+            if x >= y:
+                continue
+            d = c[y] - c[x]
+            t0 = exit_t(c[x], d, lo[x], hi[x])
+            t1 = max(1.0 - exit_t(c[y], -d, lo[y], hi[y]), t0)
+            ts = t0 + (t1 - t0) * (np.arange(s) + 0.5) / s
+            sd = _slab_sdf_np(c[x] + ts[:, None] * d)
+            band = max(rd[x], rd[y]) + vs
+            closest = min(closest, float(np.min(np.abs(sd - band))))
+            if np.all(sd <= band):
+                parent[find(y)] = find(x)
+    groups = list(range(k))
+    for i in cand:
+        groups[i] = min(m for m in cand if find(m) == find(i))
+    return groups, closest
+
+
+@SETTINGS
+@given(seed=st.integers(0, 10_000), n_valid=st.integers(0, 10))
+def test_robot_bridges_match_loops(seed, n_valid):
+    """Clusters scattered around the slab robot, some on it; groups equal the loops' union-find
+    (cases with a sample within 1e-4 m of the band are skipped: float32 vs float64)."""
+    from hypothesis import assume
+
+    rng = np.random.default_rng(seed)
+    k, vs = 10, 0.05
+    c = np.c_[rng.uniform(-0.3, 0.3, k), rng.choice([-1, 1], k) * rng.uniform(0.06, 0.25, k),
+              rng.uniform(0.45, 0.6, k)]
+    half = rng.uniform(0.01, 0.06, (k, 3))
+    lo, hi = c - half, c + half
+    rd = np.maximum(_slab_sdf_np(c) - rng.uniform(0.0, 0.05, k), 0.0)
+    margin = rng.uniform(0.0, 0.04, k)
+    valid = np.arange(k) < n_valid
+    want, closest = _bridges_loops(c, (lo, hi), rd, margin, valid, vs, cluster.BRIDGE_CANDIDATES, cluster.BRIDGE_SAMPLES)
+    assume(closest > 1e-4)
+    f = jnp.float32
+    table = ClusterTable(centroid=jnp.asarray(c, f), n_points=jnp.full((k,), 50, jnp.int32),
+                         n_voxels=jnp.full((k,), 5, jnp.int32), volume=jnp.zeros((k,), f),
+                         bbox_min=jnp.asarray(lo, f), bbox_max=jnp.asarray(hi, f), robot_distance=jnp.asarray(rd, f),
+                         camera_points=jnp.full((k, 1), 50, jnp.int32), valid=jnp.asarray(valid),
+                         margin=jnp.asarray(margin, f))
+    got = jax.jit(lambda t: cluster.robot_bridges(t, _slab_sdf, vs))(table)
+    assert list(np.asarray(got)) == want
+
+
+@SETTINGS
+@given(seed=st.integers(0, 10_000))
+def test_bridge_leaders_and_owners_match_rule(seed):
+    rng = np.random.default_rng(seed)
+    k = 8
+    group = np.arange(k)
+    for i in range(k):                              # each cluster joins a lower one's group or stays alone
+        if i and rng.random() < 0.5:
+            group[i] = group[rng.integers(0, i)]
+    cl = _clusters(rng, k, int(rng.integers(0, k + 1)))
+    cl = ClusterTable(**{**{f: getattr(cl, f) for f in cl.__dataclass_fields__}, "group": jnp.asarray(group, jnp.int32)})
+    members = rng.random(k) < 0.6
+    lead = np.asarray(jax.jit(tracks.bridge_leaders)(cl, members))
+    for i in range(k):
+        assert lead[i] == (min(m for m in range(k) if members[m] and group[m] == group[i]) if members[i] else -1)
+    track_of = np.where(rng.random(k) < 0.4, rng.integers(0, 4, k), -1)
+    left = (track_of < 0) & (rng.random(k) < 0.8)
+    own = np.asarray(jax.jit(tracks.bridge_owners)(cl, left, track_of))
+    for i in range(k):
+        ts = {int(track_of[m]) for m in range(k) if group[m] == group[i] and track_of[m] >= 0}
+        assert own[i] == (ts.pop() if left[i] and bool(cl.valid[i]) and len(ts) == 1 else -1)
+
+
+@pytest.mark.parametrize("bridges", [True, False])
+def test_a_board_the_arm_cuts_in_two_is_one_track_from_birth(bridges):
+    """A 40 cm board lies 5 mm above the slab robot and slides along it; the self-filter
+    (margin 2 cm) removes its middle, so the cameras' points fall into two pieces 14 cm
+    apart from the first frame. With robot bridges one track is born from both pieces and
+    keeps its id, centred on the board; without them (the table's group left out) each
+    piece gets its own track."""
+    rng = np.random.default_rng(11)
+    cfg = _scene_config(**ROBUST)
+    params = ROBUST_PARAMS
+
+    @jax.jit
+    def one(s, pts, valid, t):
+        sd = _slab_sdf(pts)
+        res = cluster.cluster_points(pts, valid & (sd > 0.02), params.perception.min_cluster_points, cfg,
+                                     robot_distance=sd)
+        table = dataclasses.replace(res.table, margin=jnp.full(res.table.valid.shape, 0.02))
+        if bridges:
+            table = dataclasses.replace(table, group=cluster.robot_bridges(table, _slab_sdf, cfg.voxel_size))
+        return tracks.step(params, s, table, t, cfg, voxels=res.voxels), res.clusters
+
+    s = TrackerState.init(cfg.max_tracks, cfg.num_sources)
+    ids, xs, pieces = set(), [], []
+    for i in range(40):
+        x = -0.2 + 0.3 * i * T_S
+        (s, tab, _), n = one(s, *_frame_points([_box_points([x, 0.0, 0.5], [0.12, 0.4, 0.01], rng, 1500)]),
+                             jnp.float32(i * T_S))
+        pieces.append(int(n))
+        ids |= {int(j) for j in tab.id if j >= 0}
+        alive = np.asarray(tab.id) >= 0
+        xs.append(np.asarray(tab.position)[alive])
+    assert min(pieces) == 2                                   # the scene really is cut in two
+    if bridges:
+        assert ids == {0}
+        assert all(len(p) == 1 and abs(float(p[0, 1])) < 0.02 for p in xs[3:])   # a piece alone sits 13.5 cm off
+    else:
+        assert len(ids) == 2
+
+
+# ------------------------------------------------------------------ camera drop-outs
+
+
+@SETTINGS
+@given(seed=st.integers(0, 10_000))
+def test_in_view_matches_pinhole_loops(seed):
+    """Oracle: each point moved into each camera's frame by the inverse extrinsic and
+    projected with the pinhole model in float64 loops."""
+    from jaxtrack.cameras import in_view, look_at
+
+    rng = np.random.default_rng(seed)
+    c, m, h, w = 3, 20, 60, 80
+    ext = np.stack([look_at(rng.uniform(-1, 1, 3) + [0, 0, 1.5], rng.uniform(-0.3, 0.3, 3)) for _ in range(c)])
+    intr = np.tile([70.0, 70.0, 39.5, 29.5], (c, 1))
+    pts = rng.uniform(-1.5, 1.5, (m, 3))
+    got = np.asarray(jax.jit(lambda p: in_view(p, jnp.asarray(intr, jnp.float32), jnp.asarray(ext, jnp.float32),
+                                               h, w, 0.1, 4.0))(jnp.asarray(pts, jnp.float32)))
+    for i in range(m):
+        for j in range(c):
+            q = np.linalg.inv(ext[j]) @ np.r_[pts[i], 1.0]
+            z = q[2]
+            if z <= 1e-6:
+                assert not got[i, j]
+                continue
+            u, v = intr[j, 0] * q[0] / z + intr[j, 2], intr[j, 1] * q[1] / z + intr[j, 3]
+            margins = [abs(u), abs(u - (w - 1)), abs(v), abs(v - (h - 1)), abs(z - 0.1), abs(z - 4.0)]
+            if min(margins) > 1e-3:                                   # not at a float32 edge
+                assert got[i, j] == (0 <= u <= w - 1 and 0 <= v <= h - 1 and 0.1 <= z <= 4.0)
+
+
+@pytest.mark.parametrize("hidden", [True, False])
+def test_a_camera_drop_out_does_not_kill_the_track_it_hides(hidden):
+    """A box is seen for 10 frames, then not at all for 1.2 s (its camera is silent). With
+    its position reported hidden (only a camera without data covers it) the confirmed track
+    coasts through max_coast 0.5 s + the hidden time (max_hidden 2 s) and takes the box back
+    under its id; without, it dies after 0.5 s and the box comes back with a new id."""
+    rng = np.random.default_rng(12)
+    cfg = _scene_config(**ROBUST)
+    params = ROBUST_PARAMS.replace(max_hidden=2.0)
+    fn = (lambda pos: jnp.ones(pos.shape[:1], bool)) if hidden else None
+
+    @jax.jit
+    def one(s, pts, valid, t):
+        res = cluster.cluster_points(pts, valid, params.perception.min_cluster_points, cfg)
+        return tracks.step(params, s, res.table, t, cfg, voxels=res.voxels, hidden_fn=fn)
+
+    s = TrackerState.init(cfg.max_tracks, cfg.num_sources)
+    ids, deaths = [], []
+    n = 10 + int(1.2 / T_S) + 10
+    for i in range(n):
+        seen = i < 10 or i >= n - 10
+        parts = [_box_points([0.1 * i * T_S, 0.0, 0.5], [0.1] * 3, rng)] if seen else []
+        s, tab, c = one(s, *_frame_points(parts), jnp.float32(i * T_S))
+        ids.append(sorted(int(j) for j in tab.id if j >= 0))
+        deaths.append(int(c.tracks_died))
+    if hidden:
+        assert all(x == [0] for x in ids) and sum(deaths) == 0
+        assert float(np.max(np.asarray(s.hidden))) == 0.0                # measured again: reset
+    else:
+        assert sum(deaths) == 1 and ids[-1] == [1]

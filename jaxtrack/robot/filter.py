@@ -314,7 +314,7 @@ def self_filter(robot: Robot, transforms: Float[Array, "L 4 4"], points: Float[A
 
     Args:
       transforms: (L,4,4) link poses; points (N,3) base frame; valid (N,) bool.
-      margin: () absolute padding in metres (traced); scale: () or (L,) per-link scale of
+      margin: () or (N,) absolute padding in metres (traced); scale: () or (L,) per-link scale of
         the geometry about each link frame (traced). vmap over either for sweeps.
     Returns:
       keep (N,) bool, sdf (N,) signed distance to the (scaled, un-padded) robot surface:
@@ -341,13 +341,15 @@ def self_filter_per_camera(robot: Robot, camera_joints: Float[Array, "C J"], joi
 
     c = camera_joints.shape[0]
     per = num_depth_points // c
+    margin = jnp.broadcast_to(jnp.asarray(margin, jnp.float32), points.shape[:1])  # () or (N,)
     tc = jax.vmap(lambda q: forward_kinematics(robot, q))(camera_joints)
-    kd, sd = jax.vmap(lambda t, p, v: self_filter(robot, t, p, v, margin, scale))(
-        tc, points[:num_depth_points].reshape(c, per, 3), valid[:num_depth_points].reshape(c, per))
+    kd, sd = jax.vmap(lambda t, p, v, m: self_filter(robot, t, p, v, m, scale))(
+        tc, points[:num_depth_points].reshape(c, per, 3), valid[:num_depth_points].reshape(c, per),
+        margin[:num_depth_points].reshape(c, per))
     keep, sdf = kd.reshape(-1), sd.reshape(-1)
     if points.shape[0] > num_depth_points:
         kr, sr = self_filter(robot, forward_kinematics(robot, joints), points[num_depth_points:],
-                             valid[num_depth_points:], margin, scale)
+                             valid[num_depth_points:], margin[num_depth_points:], scale)
         keep, sdf = jnp.concatenate([keep, kr]), jnp.concatenate([sdf, sr])
     return keep, sdf
 
