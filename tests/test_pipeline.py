@@ -212,3 +212,55 @@ def test_robot_points_are_removed_and_reported_per_track():
     expect = shapes_signed_distance_numpy(shapes, blob).min()
     alive = np.asarray(out.tracks.id) >= 0
     np.testing.assert_allclose(np.asarray(out.tracks.robot_distance)[alive], [expect], atol=1e-4)
+
+
+def _noisy_robot_depth(robot, q, seed=0, h=90, w=120):
+    """One camera 3 m from the posed robot: a z-buffered depth image of points on its
+    surface with 1 % depth noise along each pixel's ray (as a ToF camera sees it)."""
+    from jaxtrack.cameras import look_at
+    from jaxtrack.reference import shapes_signed_distance_numpy, shapes_to_numpy
+    from jaxtrack.robot import forward_kinematics, robot_shapes
+
+    shapes = shapes_to_numpy(robot_shapes(robot, forward_kinematics(robot, q)))
+    rng = np.random.default_rng(seed)
+    cand = rng.uniform([-0.6, -0.6, 0.03], [0.6, 0.6, 1.0], (400_000, 3))
+    surf = cand[np.abs(shapes_signed_distance_numpy(shapes, cand)) < 0.003]
+    ext = look_at([2.9, 0.6, 1.2], [0.0, 0.0, 0.4]).astype(np.float32)
+    k = np.array([250.0, 250.0, (w - 1) / 2, (h - 1) / 2], np.float32)
+    pc = (np.linalg.inv(ext) @ np.c_[surf, np.ones(len(surf))].T).T[:, :3]
+    u = np.round(k[0] * pc[:, 0] / pc[:, 2] + k[2]).astype(int)
+    v = np.round(k[1] * pc[:, 1] / pc[:, 2] + k[3]).astype(int)
+    ok = (u >= 0) & (u < w) & (v >= 0) & (v < h) & (pc[:, 2] > 0.1)
+    depth = np.full((h, w), np.inf)
+    np.minimum.at(depth, (v[ok], u[ok]), pc[ok, 2])
+    depth = np.where(np.isfinite(depth), depth * (1.0 + 0.01 * rng.standard_normal((h, w))), 0.0)
+    return depth[None].astype(np.float32), k[None], ext[None]
+
+
+@pytest.mark.parametrize("sigmas", [0.0, 3.0])
+def test_self_filter_margin_grows_with_depth_noise_as_in_the_reference(sigmas):
+    """Oracle: the numpy reference's per-pixel rule ``sdf <= margin + sigmas * noise * z``
+    (float64). The fused step removes the same robot pixels (within 0.5 %: float32 SDF at
+    the margin's edge), and with 3 sigmas removes clearly more of the noisy robot than
+    the fixed margin does (the test can fail)."""
+    from jaxtrack.reference import ReferenceTracker
+    from jaxtrack.robot import load_robot
+
+    robot = load_robot("robolink_rl_dp5")
+    q = np.array([0.3, 0.4, -1.2, 0.2, 0.0], np.float32)[: robot.num_joints]
+    depth, k, ext = _noisy_robot_depth(robot, q)
+    cfg = Config(num_cameras=1, image_height=depth.shape[1], image_width=depth.shape[2], max_points=0,
+                 max_clusters=8, max_tracks=8, max_voxels=2048, **PAPER_CONFIG)
+    counts = {}
+    for s in (0.0, sigmas):
+        p = Params().replace(robot_sigmas=s, depth_noise=0.01)
+        frame = Frame(stamp=np.float32(0.0), joints=q, depth=depth, intrinsics=k, extrinsics=ext,
+                      camera_valid=np.ones(1, bool))
+        per = jax.jit(lambda pp, fr: pipeline.perceive(pp, fr, config=cfg, robot=robot))(p, frame)
+        ref = ReferenceTracker(cfg, p, robot).filter_points(frame)[2]
+        got = int(per.counts.on_robot)
+        assert abs(got - ref["on_robot"]) <= 0.005 * ref["on_robot"] + 1, (s, got, ref["on_robot"])
+        counts[s] = got
+    total = int(np.sum(depth > 0))
+    if sigmas > 0:
+        assert counts[sigmas] - counts[0.0] > 0.05 * total, (counts, total)
