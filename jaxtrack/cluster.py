@@ -551,8 +551,9 @@ def cluster_points(points: Float[Array, "N 3"], valid: Bool[Array, "N"], min_poi
 def _exit_fraction(a, d, lo, hi):
     """Fraction t in [0, 1] where the segment ``a + t d`` leaves the box [lo, hi] (``a``
     inside it; broadcasting over leading axes)."""
-    inv = jnp.where(jnp.abs(d) > 1e-9, 1.0 / jnp.where(jnp.abs(d) > 1e-9, d, 1.0), jnp.inf)
-    t = jnp.where(d > 0, (hi - a) * inv, jnp.where(d < 0, (lo - a) * inv, jnp.inf))
+    moves = jnp.abs(d) > 1e-9
+    inv = 1.0 / jnp.where(moves, d, 1.0)
+    t = jnp.where(moves & (d > 0), (hi - a) * inv, jnp.where(moves & (d < 0), (lo - a) * inv, jnp.inf))
     return jnp.clip(jnp.min(t, axis=-1), 0.0, 1.0)
 
 

@@ -53,9 +53,10 @@ class PerceptionParams(_ParamGroup):
         (3: 99.9 % of the robot's own pixels are removed). 0 turns it off (the paper's
         fixed margin).
       robot_scale: scale of each link's geometry about its own frame, scalar or (L,).
-      robot_shell: how far (m) beyond ``robot_margin`` the real robot may stick out of its
-        model (cables, a tool, visual vs collision geometry): a cluster whose points all
-        lie within ``robot_margin + robot_shell`` of the robot (``ClusterTable.robot_reach``)
+      robot_shell: how far (m) beyond the self-filter's margin the real robot may stick out
+        of its model (cables, a tool, visual vs collision geometry): a cluster whose points
+        all lie within its margin (``ClusterTable.margin``, which grows with the depth noise
+        at its range) ``+ robot_shell`` of the robot (``ClusterTable.robot_reach``)
         is taken for a part of the robot and never starts or confirms a track (it may still
         measure a confirmed track: an object that reached the arm). 0 turns the rule off.
       min_cluster_points: clusters with fewer points are noise (not tracked).
@@ -156,9 +157,9 @@ class LifeParams(_ParamGroup):
       max_hidden: seconds a confirmed or tentative track's coast may last beyond its limit
         while the cameras that could see it deliver nothing (a camera drop-out: no
         evidence the object left), see ``TrackerState.hidden``. 0: every second counts.
-      min_hits: a track is confirmed after this many matched frames (2: on the second
-        frame in a row that measures it, as ByteTrack activates tracks; a tentative track
-        dies at its first or second miss, ``max_coast_tentative``).
+      min_hits: a track is confirmed after this many matched frames (2: at its second
+        match, as ByteTrack activates tracks; a tentative track dies once it has coasted
+        more than ``max_coast_tentative``, the third miss at 45 fps).
     """
 
     max_coast: Array = _f(0.6)

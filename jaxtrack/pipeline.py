@@ -44,7 +44,8 @@ from .types import (
     pytree_dataclass,
 )
 
-__all__ = ["Perception", "Tracker", "perceive", "track", "step", "run", "flatten_points", "cut_points"]
+__all__ = ["Perception", "Tracker", "perceive", "track", "step", "run", "flatten_points", "cut_points", "robot_margins",
+           "cluster_margins", "dropout_hidden"]
 
 
 @pytree_dataclass
@@ -159,8 +160,9 @@ def robot_margins(pp: PerceptionParams, z) -> jax.Array:
 
 def cluster_margins(pp: PerceptionParams, clusters: ClusterTable, frame: Frame, config: Config) -> jax.Array:
     """(K,) the self-filter's margin where each cluster is: :func:`robot_margins` at the
-    cluster centroid's distance from the farthest camera that sees it (an upper bound of
-    its pixels' depth; point-cloud sources count 0)."""
+    cluster centroid's distance from the farthest camera that sees it (the range of its
+    points' middle, not less than their depth along the axis there; point-cloud sources
+    count 0)."""
     far = jnp.zeros(clusters.valid.shape, jnp.float32)
     c = config.num_cameras
     if c:
@@ -219,13 +221,17 @@ def perceive(params: Params, frame: Frame, *, config: Config, robot=None) -> Per
     )
     table = res.table
     if robot is not None:
+        table = dataclasses.replace(table, margin=cluster_margins(pp, table, frame, config))
+    if robot is not None and config.split_merges:  # robot bridges: the robust mode only (paper: off)
         from .robot import forward_kinematics, robot_signed_distance
 
         with jax.named_scope("robot_bridges"):
-            table = dataclasses.replace(table, margin=cluster_margins(pp, table, frame, config))
             transforms = forward_kinematics(robot, frame.joints)
+            # exact up to the widest band the bridge test reads (a meshed robot's distance is
+            # only a lower bound farther than margin + EXACT_BAND)
+            reach = jnp.max(jnp.where(table.valid, table.margin, 0.0)) + 2.0 * jnp.float32(config.voxel_size)
             table = dataclasses.replace(table, group=_cluster.robot_bridges(
-                table, lambda q: robot_signed_distance(robot, transforms, q, 0.0, pp.robot_scale),
+                table, lambda q: robot_signed_distance(robot, transforms, q, reach, pp.robot_scale) + reach,
                 config.voxel_size))
     voxels = res.voxels if config.split_merges else None
     if config.point_labels:
@@ -319,9 +325,12 @@ def _as_jnp_frame(frame: Frame, stacked: bool = False) -> Frame:
     else:
         stamp = stamp.reshape(()) if stamp.size == 1 else stamp
         joints = joints.reshape(-1) if joints.ndim > 1 and joints.shape[0] == 1 else joints
+    # camera_joints rides along when given: the self-filter poses the robot at each camera's
+    # capture time (camera_stamp is host bookkeeping the step does not read: left out)
     out = Frame(stamp=stamp, joints=joints, depth=depth,
                 intrinsics=arr(frame.intrinsics, f32), extrinsics=arr(frame.extrinsics, f32),
-                camera_valid=mask(frame.camera_valid, depth, 2), points=points, valid=mask(frame.valid, points, 1))
+                camera_valid=mask(frame.camera_valid, depth, 2), points=points, valid=mask(frame.valid, points, 1),
+                camera_joints=arr(frame.camera_joints, f32))
     leaves, tree = jax.tree_util.tree_flatten(out)
     host = [i for i, x in enumerate(leaves) if not isinstance(x, jax.Array)]
     for i, x in zip(host, jax.device_put([leaves[i] for i in host])):

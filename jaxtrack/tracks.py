@@ -265,18 +265,19 @@ def bridge_leaders(clusters: ClusterTable, members: Bool[Array, "K"]) -> Int[Arr
     return jnp.where(members, low[g], -1).astype(jnp.int32)
 
 
-def bridge_owners(clusters: ClusterTable, left: Bool[Array, "K"], cluster_track: Int[Array, "K"]) -> Int[Array, "K"]:
+def bridge_owners(clusters: ClusterTable, left: Bool[Array, "K"], track_cluster: Int[Array, "M"]) -> Int[Array, "K"]:
     """(K,) int32: the track that owns a left-over cluster through its robot-bridge group --
-    the one track (``cluster_track`` (K,), -1 none) measuring a cluster of the same group;
-    -1 where none or several do."""
-    k = left.shape[0]
+    the one track measuring a cluster of the same group (``track_cluster`` (M,): each
+    track's cluster slot, -1 none; several tracks may share one); -1 where none or several do."""
+    k, m = left.shape[0], track_cluster.shape[0]
     if clusters.group is None:
         return jnp.full((k,), -1, jnp.int32)
     g = jnp.clip(clusters.group, 0, k - 1)
-    has = cluster_track >= 0
-    big = jnp.iinfo(jnp.int32).max
-    lo = jax.ops.segment_min(jnp.where(has, cluster_track, big), g, num_segments=k)[g]
-    hi = jax.ops.segment_max(jnp.where(has, cluster_track, -1), g, num_segments=k)[g]
+    has = track_cluster >= 0
+    tg = jnp.where(has, g[jnp.clip(track_cluster, 0, k - 1)], k)           # each track's group, k: none
+    slots = jnp.arange(m, dtype=jnp.int32)
+    lo = jax.ops.segment_min(jnp.where(has, slots, m), tg, num_segments=k + 1)[g]
+    hi = jax.ops.segment_max(jnp.where(has, slots, -1), tg, num_segments=k + 1)[g]
     return jnp.where(left & clusters.valid & (hi >= 0) & (lo == hi), hi, -1).astype(jnp.int32)
 
 
@@ -377,12 +378,11 @@ def _measure(params: Params, state: TrackerState, pred, cost, gate, track_cluste
         meas = jax.lax.cond(jnp.any(share >= 0), do_split, lambda _: meas, None)
     used = cluster_used | shared
     owner = associate.fragment_owners(gate & clusters.valid[None, :], used, meas.has)
-    # a left-over piece of an object the robot cuts apart joins the track measuring another piece
-    k = used.shape[0]
-    slots_m = jnp.arange(meas.has.shape[0], dtype=jnp.int32)
-    cluster_track = jnp.full((k,), -1, jnp.int32).at[jnp.where(meas.has & (meas.cluster >= 0), meas.cluster, k)].set(
-        slots_m, mode="drop")
-    owner = jnp.where(owner >= 0, owner, bridge_owners(clusters, ~used & (owner < 0), cluster_track))
+    # a left-over piece of an object the robot cuts apart joins the track measuring another
+    # piece -- also a small one that looks like a part of the robot (a sliver of the object
+    # left beside the arm): the group touches the arm already, so its box gains no clearance
+    left = ~used & (owner < 0)
+    owner = jnp.where(owner >= 0, owner, bridge_owners(clusters, left, jnp.where(meas.has, meas.cluster, -1)))
     meas = _with_fragments(meas, owner, clusters)
     used = used | (owner >= 0)
     return (meas, used, duplicate, jnp.sum(shared.astype(jnp.int32)), jnp.sum((owner >= 0).astype(jnp.int32)))

@@ -586,11 +586,13 @@ def test_bridge_leaders_and_owners_match_rule(seed):
     lead = np.asarray(jax.jit(tracks.bridge_leaders)(cl, members))
     for i in range(k):
         assert lead[i] == (min(m for m in range(k) if members[m] and group[m] == group[i]) if members[i] else -1)
-    track_of = np.where(rng.random(k) < 0.4, rng.integers(0, 4, k), -1)
-    left = (track_of < 0) & (rng.random(k) < 0.8)
-    own = np.asarray(jax.jit(tracks.bridge_owners)(cl, left, track_of))
+    m = 5                                           # tracks; several may measure one (split) cluster
+    track_cluster = np.where(rng.random(m) < 0.7, rng.integers(0, k, m), -1)
+    measured = {int(c) for c in track_cluster if c >= 0}
+    left = np.array([i not in measured for i in range(k)]) & (rng.random(k) < 0.8)
+    own = np.asarray(jax.jit(tracks.bridge_owners)(cl, left, track_cluster))
     for i in range(k):
-        ts = {int(track_of[m]) for m in range(k) if group[m] == group[i] and track_of[m] >= 0}
+        ts = {r for r in range(m) if track_cluster[r] >= 0 and group[track_cluster[r]] == group[i]}
         assert own[i] == (ts.pop() if left[i] and bool(cl.valid[i]) and len(ts) == 1 else -1)
 
 
@@ -693,3 +695,38 @@ def test_a_camera_drop_out_does_not_kill_the_track_it_hides(hidden):
         assert float(np.max(np.asarray(s.hidden))) == 0.0                # measured again: reset
     else:
         assert sum(deaths) == 1 and ids[-1] == [1]
+
+
+def test_dropout_hidden_only_where_a_silent_camera_alone_looks():
+    """Two cameras looking at disjoint halves of the scene, camera 1 silent: a point only it
+    sees is hidden; a point the live camera sees, or that no camera sees, is not."""
+    from jaxtrack import Frame, pipeline
+    from jaxtrack.cameras import look_at
+
+    ext = np.stack([look_at([-1.0, 0.0, 2.0], [-1.0, 0.01, 0.0]), look_at([1.0, 0.0, 2.0], [1.0, 0.01, 0.0])])
+    cfg = Config(num_cameras=2, image_height=40, image_width=40, max_points=0)
+    frame = Frame(stamp=np.float32(0), joints=np.zeros(0, np.float32), depth=np.zeros((2, 40, 40), np.float32),
+                  intrinsics=np.tile([20.0, 20.0, 19.5, 19.5], (2, 1)).astype(np.float32),
+                  extrinsics=ext.astype(np.float32), camera_valid=np.array([True, False]))
+    pts = jnp.asarray([[-1.0, 0.0, 0.5], [1.0, 0.0, 0.5], [5.0, 5.0, 0.5]], jnp.float32)
+    fn = pipeline.dropout_hidden(Params().perception, frame, cfg)
+    assert list(np.asarray(jax.jit(fn)(pts))) == [False, True, False]
+    assert pipeline.dropout_hidden(Params().perception, frame, Config(num_cameras=0, max_points=8)) is None
+
+
+def test_the_paper_config_draws_no_robot_bridges_and_the_tracker_keeps_camera_joints():
+    """configs/paper.yaml (no split_merges) keeps the paper's births: no groups in the table.
+    Tracker.step hands camera_joints to the step (the self-filter poses the robot per camera)."""
+    from jaxtrack import Frame, pipeline
+    from jaxtrack.robot import load_robot
+
+    robot = load_robot("robolink_rl_dp5")
+    frame = Frame(stamp=np.float32(0), joints=np.zeros(robot.num_joints, np.float32),
+                  points=np.zeros((16, 3), np.float32), valid=np.zeros(16, bool))
+    for split, want in ((False, None), (True, "array")):
+        cfg = Config(num_cameras=0, max_points=16, max_clusters=4, split_merges=split)
+        per = pipeline.perceive(Params(), jax.tree_util.tree_map(jnp.asarray, frame), config=cfg, robot=robot)
+        assert (per.clusters.group is None) == (want is None)
+    cj = dataclasses.replace(frame, camera_joints=np.zeros((1, robot.num_joints), np.float32))
+    assert pipeline._as_jnp_frame(cj).camera_joints is not None
+    assert pipeline._as_jnp_frame(frame).camera_joints is None
