@@ -185,6 +185,7 @@ def perceive(params: Params, frame: Frame, *, config: Config, robot=None) -> Per
     if robot is not None:
         from .robot import forward_kinematics, self_filter
 
+        transforms = forward_kinematics(robot, frame.joints)  # the frame's pose: filter (one-pose) and bridges
         with jax.named_scope("self_filter"):
             if frame.camera_joints is not None and config.num_cameras:  # robot posed per camera capture time
                 from .robot.filter import self_filter_per_camera
@@ -193,7 +194,6 @@ def perceive(params: Params, frame: Frame, *, config: Config, robot=None) -> Per
                                                    margin, pp.robot_scale,
                                                    num_depth_points=config.num_depth_points)
             else:
-                transforms = forward_kinematics(robot, frame.joints)
                 keep, sdf = self_filter(robot, transforms, points, candidate, margin, pp.robot_scale)
     else:
         keep, sdf = candidate, jnp.full(points.shape[:1], jnp.inf, jnp.float32)
@@ -223,10 +223,9 @@ def perceive(params: Params, frame: Frame, *, config: Config, robot=None) -> Per
     if robot is not None:
         table = dataclasses.replace(table, margin=cluster_margins(pp, table, frame, config))
     if robot is not None and config.split_merges:  # robot bridges: the robust mode only (paper: off)
-        from .robot import forward_kinematics, robot_signed_distance
+        from .robot import robot_signed_distance
 
         with jax.named_scope("robot_bridges"):
-            transforms = forward_kinematics(robot, frame.joints)
             # exact up to the widest band the bridge test reads (a meshed robot's distance is
             # only a lower bound farther than margin + EXACT_BAND)
             reach = jnp.max(jnp.where(table.valid, table.margin, 0.0)) + 2.0 * jnp.float32(config.voxel_size)
