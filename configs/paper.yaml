@@ -27,6 +27,7 @@ params:
   p0_vel: 100.0                 # not in the paper; jaxtrack: velocity unknown at birth
   view_gain: 0.0                # paper: every centroid change is motion
   face_gain: 0.0                # paper: the visible-surface centroid is the measurement
+  cut_gain: 0.0                 # paper: no extra noise along a cut
   range_min: 0.1                # paper: camera range 0.1-4 m
   range_max: 4.0
   crop_min: [-2.0, -2.0, 0.02]  # not in the paper; jaxtrack: floor cut 2 cm above the base plane

@@ -161,9 +161,12 @@ def _inv3(s):
 
 
 def _innovation_entries(P, r):
-    """``S = P_pos + diag(r)`` as nested lists of (M,) arrays (symmetrised)."""
+    """``S = P_pos + R`` as nested lists of (M,) arrays (symmetrised); ``r`` is the diagonal
+    of R (a sequence of 3) or R itself (an (M, 3, 3) array)."""
     e = [[P[:, i, j] for j in range(3)] for i in range(3)]
-    return [[0.5 * (e[i][j] + e[j][i]) + (r[i] if i == j else 0.0) for j in range(3)] for i in range(3)]
+    full = getattr(r, "ndim", 1) == 3
+    rij = (lambda i, j: r[:, i, j]) if full else (lambda i, j: r[i] if i == j else 0.0)
+    return [[0.5 * (e[i][j] + e[j][i]) + rij(i, j) for j in range(3)] for i in range(3)]
 
 
 def innovation_inverse(P: Float[Array, "M 6 6"], fp: FilterParams
@@ -177,13 +180,19 @@ def innovation_inverse(P: Float[Array, "M 6 6"], fp: FilterParams
 
 
 def measurement_noise(fp: FilterParams, m: int, dtype=jnp.float32,
-                      r_extra: Float[Array, "M 3"] | None = None) -> Float[Array, "M 3"]:
-    """The measurement variance of every slot and axis: ``r_diag`` plus ``r_extra`` (M, 3)
-    clipped at 0 (what :func:`update` and :func:`innovation_stats` use)."""
+                      r_extra: Float[Array, "M 3"] | Float[Array, "M 3 3"] | None = None) -> Float[Array, "M 3 3"]:
+    """The measurement covariance R (M, 3, 3) of every slot (what :func:`update` and
+    :func:`innovation_stats` use): ``diag(r_diag)`` plus ``r_extra``, either per-axis
+    variances (M, 3), clipped at 0, or a symmetric positive semi-definite (M, 3, 3) matrix
+    (noise along a direction: the centroid of a view cut off by an image border or a nearer
+    surface is biased along the cut, not across it)."""
     r = jnp.broadcast_to(jnp.asarray(fp.r_diag, dtype), (m, 3))
-    if r_extra is not None:
+    if r_extra is not None and jnp.ndim(r_extra) == 2:
         r = r + jnp.maximum(jnp.asarray(r_extra, dtype), 0.0)
-    return r
+    R = r[:, :, None] * jnp.eye(3, dtype=dtype)
+    if r_extra is not None and jnp.ndim(r_extra) == 3:
+        R = R + jnp.asarray(r_extra, dtype)
+    return R
 
 
 @pytree_dataclass
@@ -212,7 +221,7 @@ class InnovationStats:
 
 def innovation_stats(x: Float[Array, "M 6"], P: Float[Array, "M 6 6"], z: Float[Array, "M 3"],
                      mask: Bool[Array, "M"], fp: FilterParams,
-                     r_extra: Float[Array, "M 3"] | None = None) -> InnovationStats:
+                     r_extra: Float[Array, "M 3"] | Float[Array, "M 3 3"] | None = None) -> InnovationStats:
     """Innovation statistics of the predicted slots ``x``/``P`` against measurements ``z``
     where ``mask`` is true (see :class:`InnovationStats`); pure, jittable, vmappable and
     differentiable in ``fp`` (unmeasured slots, even with NaN ``z``, give zeros and zero
@@ -223,7 +232,7 @@ def innovation_stats(x: Float[Array, "M 6"], P: Float[Array, "M 6 6"], z: Float[
     r = measurement_noise(fp, m, dtype, r_extra)
     eye6 = jnp.eye(6, dtype=dtype)
     P_safe = jnp.where(mask[:, None, None], P, eye6)  # keep unmeasured slots' maths finite
-    Sl = _innovation_entries(P_safe, [r[:, i] for i in range(3)])
+    Sl = _innovation_entries(P_safe, r)
     g, det = _inv3(Sl)
     y = jnp.where(mask[:, None], z - x[:, :3], 0.0)
     yl = [y[:, i] for i in range(3)]
@@ -242,15 +251,18 @@ def innovation_stats(x: Float[Array, "M 6"], P: Float[Array, "M 6 6"], z: Float[
 def update(x: Float[Array, "M 6"], P: Float[Array, "M 6 6"], z: Float[Array, "M 3"],
            mask: Bool[Array, "M"], fp: FilterParams,
            anchor: Float[Array, "M"] | None = None,
-           r_extra: Float[Array, "M 3"] | None = None) -> tuple[Float[Array, "M 6"], Float[Array, "M 6 6"]]:
+           r_extra: Float[Array, "M 3"] | Float[Array, "M 3 3"] | None = None
+           ) -> tuple[Float[Array, "M 6"], Float[Array, "M 6 6"]]:
     """Update the slots where ``mask`` is true with their centroid measurement ``z`` (M, 3).
 
     ``anchor`` (M,) in [0, 1], optional: that fraction of the innovation ``z - p`` moves the
     position before the update without entering the gain (re-anchoring: a jump of the
     visible-surface centroid that comes from a change of view, not from motion, must not
-    reach the velocity). ``anchor = 0`` is the plain Kalman update. ``r_extra`` (M, 3),
-    optional: measurement variance added to ``r_diag`` per slot and axis (a measurement
-    known to be biased, e.g. the centroid of a partial view, is trusted less).
+    reach the velocity). ``anchor = 0`` is the plain Kalman update. ``r_extra``, optional:
+    measurement noise added to ``diag(r_diag)`` per slot, as per-axis variances (M, 3) or a
+    symmetric positive semi-definite (M, 3, 3) covariance (a measurement known to be
+    biased is trusted less: the centroid of a partial view, along the cut of the view;
+    see :func:`measurement_noise`).
 
     Slots where ``mask`` is false keep ``x``/``P`` bit for bit (their ``z`` is ignored, even
     if NaN). Shapes never change.
@@ -266,7 +278,6 @@ def update(x: Float[Array, "M 6"], P: Float[Array, "M 6 6"], z: Float[Array, "M 
         # plain vector loops instead of tiny (6,6) contractions: 5.9 -> 1.1 ms for 256 vmapped
         # settings x 32 tracks on the 2-core CPU (the same maths as batched 6x6 products).
         r = measurement_noise(fp, m, x.dtype, r_extra)
-        r = [r[:, i] for i in range(3)]
         z_safe = jnp.where(mask[:, None], z, x[:, :3])  # keep NaNs of unused rows out of the maths
         x_in = x
         if anchor is not None:

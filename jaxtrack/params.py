@@ -134,6 +134,10 @@ class FilterParams(_ParamGroup):
         n_ref``), whose visible-surface centroid is biased towards the visible side.
       face_gain: how much a truncated view is measured from its intact face instead of its
         centroid (0 = centroid only, the paper; see :func:`jaxtrack.tracks.face_anchored`).
+      cut_gain: the measurement noise along the cut of a view cut off on one side, in
+        units of the object's remembered half-extent along it (0 = none, the paper; see
+        :func:`jaxtrack.tracks.cut_noise`): the filter predicts the motion along the cut
+        and measures it across.
     """
 
     dt_nominal: Array = _f(1.0 / 45.0)
@@ -143,6 +147,7 @@ class FilterParams(_ParamGroup):
     p0_vel: Array = _f(9.0)
     view_gain: Array = _f(1.0)
     face_gain: Array = _f(1.0)
+    cut_gain: Array = _f(1.0)
 
 
 @pytree_dataclass

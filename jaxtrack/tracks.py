@@ -241,6 +241,30 @@ def face_anchored(meas: Measurement, box_lo: Float[Array, "M 3"], box_hi: Float[
     return meas.centroid + w * (face - meas.centroid), w
 
 
+def cut_noise(meas: Measurement, half: Float[Array, "M 3"], gain) -> Float[Array, "M 3 3"]:
+    """(M, 3, 3) measurement noise along the cut of a view cut off on one side.
+
+    The centroid of what a camera sees of an object cut off by its image border or by a
+    nearer surface (``edge_points``) lies off the object's centre along the cut, by an
+    amount between 0 and the object's half-extent there that the view itself does not
+    tell; across the cut it stays where a full view would put it (exactly so for an
+    object symmetric about the cut's direction). So the measurement gets a variance of
+    ``(gain * h)^2`` along the unit direction ``n`` from the centroid to its cut points
+    (``edge_centroid - centroid``), ``h = sum_i |n_i| * half_i`` the remembered half-extent
+    along ``n`` -- a rank-one ``(gain h)^2 n n^T``, and nothing across: the filter keeps
+    the measured motion across the cut and predicts along it, where the diagonal
+    partial-view noise of :func:`_update` would discount every axis alike. Zero for a
+    view with no cut points (or ``gain`` 0, the paper).
+    """
+    dtype = meas.centroid.dtype
+    d = meas.edge_centroid - meas.centroid
+    norm = jnp.linalg.norm(d, axis=-1, keepdims=True)
+    cut = ((meas.edge_points > 0) & (norm[:, 0] > 1e-6))[:, None]
+    n = jnp.where(cut, d / jnp.maximum(norm, 1e-9), 0.0)
+    sigma = jnp.asarray(gain, dtype) * jnp.sum(jnp.abs(n) * half, axis=-1)
+    return (sigma**2)[:, None, None] * n[:, :, None] * n[:, None, :]
+
+
 def robot_part(clusters: ClusterTable, pp) -> Bool[Array, "K"]:
     """(K,) clusters whose points all lie within ``margin + robot_shell`` of the robot
     (``PerceptionParams.robot_shell``; the margin is the table's per-cluster ``margin``,
@@ -390,7 +414,8 @@ def _measure(params: Params, state: TrackerState, pred, cost, gate, track_cluste
 
 def _update(params: Params, state: TrackerState, xp, Pp, meas: Measurement, measured, dt, since):
     """The Kalman update and the per-track bookkeeping of measured and coasting tracks
-    (before deaths and births): view-change re-anchoring, partial-view noise, remembered
+    (before deaths and births): view-change re-anchoring, partial-view noise (per axis, and
+    along the cut: :func:`cut_noise`), remembered
     extent and point count, hits, misses, age. Returns (TrackerState, the
     ``kalman.InnovationStats`` of the tracks confirmed before this frame and measured in it,
     from the same measurement and noise as the update)."""
@@ -405,7 +430,8 @@ def _update(params: Params, state: TrackerState, xp, Pp, meas: Measurement, meas
     partial = jnp.clip(1.0 - meas.n_points.astype(dtype) / jnp.maximum(n_ref, 1.0), 0.0, 1.0)
     z, w = face_anchored(meas, box_lo, box_hi, fp.face_gain, fp.r_diag)
     # what the face measurement leaves of the partial view's bias, plus its own noise
-    r_extra = ((1.0 - w) * gain * partial[:, None] * half) ** 2 + w**2 * jnp.asarray(fp.r_diag, dtype)
+    r_axes = ((1.0 - w) * gain * partial[:, None] * half) ** 2 + w**2 * jnp.asarray(fp.r_diag, dtype)
+    r_extra = r_axes[:, :, None] * jnp.eye(3, dtype=dtype) + cut_noise(meas, half, fp.cut_gain)
     xu, Pu = kalman.update(xp, Pp, z, measured, fp, anchor=anchor, r_extra=r_extra)
     stats = kalman.innovation_stats(xp, Pp, z, measured & (state.hits >= params.life.min_hits), fp,
                                     r_extra=r_extra)

@@ -233,3 +233,42 @@ def test_update_shape_errors_name_the_argument():
         kalman.update(x, P, z[:3], np.ones(4, bool), PARAMS)
     with pytest.raises(ValueError, match=r"mask \(5,\)"):
         kalman.update(x, P, z, np.ones(5, bool), PARAMS)
+
+
+def test_update_with_a_full_measurement_covariance_matches_filterpy(jit_update):
+    """``r_extra`` (M, 3, 3): the textbook update with R = diag(r_diag) + r_extra (filterpy,
+    float64) under jit, at the module's KF_TOL; a rank-one term along a direction n leaves
+    the update across n as it was and cuts the correction along n."""
+    x, P, z, _ = _random_batch(3)
+    rng = np.random.default_rng(4)
+    n = rng.normal(size=(M, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    s2 = rng.uniform(0.0, 5.0, size=M)
+    extra = (s2[:, None, None] * n[:, :, None] * n[:, None, :]).astype(np.float32)
+    mask = np.ones(M, bool)
+    xu, Pu = jit_update(x, P, z, mask, PARAMS, r_extra=extra)
+    for i in range(M):
+        kf = _filterpy(x[i], P[i])
+        kf.R = kf.R + extra[i].astype(np.float64)
+        kf.update(z[i].astype(np.float64))
+        np.testing.assert_allclose(np.asarray(xu[i]), kf.x, rtol=KF_TOL, atol=KF_TOL)
+        np.testing.assert_allclose(np.asarray(Pu[i]), kf.P, rtol=KF_TOL, atol=KF_TOL)
+    # per-axis variances (M, 3) are the diagonal special case
+    d = rng.uniform(0.0, 2.0, size=(M, 3)).astype(np.float32)
+    a = jit_update(x, P, z, mask, PARAMS, r_extra=d)
+    b = jit_update(x, P, z, mask, PARAMS, r_extra=d[:, :, None] * np.eye(3, dtype=np.float32))
+    for u, v in zip(a, b):
+        np.testing.assert_allclose(np.asarray(u), np.asarray(v), rtol=KF_TOL, atol=KF_TOL)
+
+
+def test_full_measurement_covariance_under_vmap(jit_update):
+    """vmap over settings with a (M, 3, 3) ``r_extra`` equals the per-setting loop."""
+    x, P, z, _ = _random_batch(5)
+    extra = np.broadcast_to(np.diag([0.5, 0.0, 0.0]).astype(np.float32), (M, 3, 3))
+    mask = np.ones(M, bool)
+    fps = jax.tree_util.tree_map(lambda *a: jnp.stack(a), PARAMS, PARAMS.replace(r_diag=jnp.full(3, 0.3)))
+    xs, Ps = jax.jit(jax.vmap(lambda fp: kalman.update(x, P, z, mask, fp, r_extra=extra)))(fps)
+    for k, fp in enumerate((PARAMS, PARAMS.replace(r_diag=jnp.full(3, 0.3)))):
+        xk, Pk = jit_update(x, P, z, mask, fp, r_extra=extra)
+        np.testing.assert_allclose(np.asarray(xs[k]), np.asarray(xk), rtol=KF_TOL, atol=KF_TOL)
+        np.testing.assert_allclose(np.asarray(Ps[k]), np.asarray(Pk), rtol=KF_TOL, atol=KF_TOL)
