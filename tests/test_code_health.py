@@ -14,11 +14,10 @@ MAX_FILE_LINES = 700
 MAX_FUNCTION_LINES = 80
 #: "path:qualified name" of functions over the limit when it was introduced.
 KNOWN_LONG = {
-    "io/assemble.py:FrameIterator.__init__", "io/assemble.py:FrameIterator._run", "io/replay.py:track_recording",
-    "metrics.py:evaluate", "metrics.py:clear_mot_jax", "robot/urdf.py:_parse", "sim/simulate.py:simulate",
+    "io/replay.py:track_recording", "metrics.py:evaluate", "metrics.py:clear_mot_jax", "robot/urdf.py:_parse",
     "tracks.py:step", "demo.py:run_demo",
     # merged together from three branches in one session (soak, background stage, live view)
-    "bench.py:_bench_case", "bench.py:run_soak",
+    "bench.py:run_soak",
 }
 KNOWN_LONG_FILES: set = set()
 
