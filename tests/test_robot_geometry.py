@@ -152,8 +152,7 @@ def test_exact_polytope_vs_trimesh(kind):
     mesh = trimesh.Trimesh(pts0).convex_hull
     pts = _samples(mesh, seed=8)
     xyz = [jnp.asarray(pts[:, k], jnp.float32) for k in range(3)]
-    o2, ins = jax.jit(hull_terms, static_argnums=(5, 6, 9))(*xyz, h.normal, h.offset, len(h.normal), h.edges,
-                                                            h.edge_c, h.edge_k, h.cones, h.cone_ginv)
+    o2, ins = jax.jit(hull_terms, static_argnums=5)(*xyz, h.normal, h.offset, len(h.normal), h.features)
     _compare(np.asarray(jnp.sqrt(o2) + ins), mesh, pts, CONVEX_MESH_TOL)
     o2, ins = hull_terms(*xyz, h.normal, h.offset, len(h.normal))
     lower = np.asarray(jnp.sqrt(o2) + ins)

@@ -21,7 +21,17 @@ from jax import lax
 from jaxtyping import Array, Bool, Float
 
 from ..types import Shapes
-from .geometry import PAD_OFFSET, Accumulator, box_terms, capsule_sdf, cylinder_sdf, grid_sdf, hull_terms, sphere_sdf
+from .geometry import (
+    PAD_OFFSET,
+    Accumulator,
+    HullFeatures,
+    box_terms,
+    capsule_sdf,
+    cylinder_sdf,
+    grid_sdf,
+    hull_terms,
+    sphere_sdf,
+)
 from .kinematics import Robot
 
 __all__ = [
@@ -107,8 +117,9 @@ def _eval(robot: Robot, P, points, exact: bool, per_link: bool):
         acc(l).add_split(*box_terms(x, y, z, c, R, h))
     for l, k, nrm, off in P["hull"]:
         if exact:
-            terms = hull_terms(x, y, z, nrm, off, nrm.shape[0], g.hull_edges[k], g.hull_edge_c[k],
-                               g.hull_edge_k[k], g.hull_cones[k], g.hull_cone_ginv[k])
+            features = HullFeatures(g.hull_edge_c[k], g.hull_edge_k[k], g.hull_cone_ginv[k],
+                                    edges=g.hull_edges[k], cones=g.hull_cones[k])
+            terms = hull_terms(x, y, z, nrm, off, nrm.shape[0], features)
         else:
             terms = hull_terms(x, y, z, nrm, off, nrm.shape[0])
         acc(l).add_split(*terms)

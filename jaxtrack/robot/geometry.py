@@ -28,6 +28,7 @@ from the winding number), cached on disk, looked up with trilinear interpolation
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import os
 from dataclasses import dataclass
@@ -44,6 +45,7 @@ from ..types import Shapes
 
 __all__ = [
     "HullData",
+    "HullFeatures",
     "GridData",
     "hull_data",
     "build_sdf_grid",
@@ -153,14 +155,29 @@ def box_terms(x, y, z, center, rotation, half):
     return o2, ins
 
 
-def hull_terms(x, y, z, normal, offset, nfaces: int, edges=(), edge_c=None, edge_k=None,  # noqa: PLR0913
-               cones=(), cone_ginv=None):
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True, eq=False)
+class HullFeatures:
+    """A convex polytope's exterior features for :func:`hull_terms` (a pytree).
+
+    ``edges`` static ((i, j), ...) face pairs with edge_c (E,) = n_i . n_j and edge_k (E,) =
+    1 / (1 - c^2); ``cones`` static ((a, b, c), ...) with cone_ginv (K,3,3) = inverse Gram
+    matrix of the three normals. ``edges`` and ``cones`` are pytree metadata (static under
+    jit); the arrays are leaves."""
+
+    edge_c: Optional[Array] = None
+    edge_k: Optional[Array] = None
+    cone_ginv: Optional[Array] = None
+    edges: tuple = dataclasses.field(default=(), metadata=dict(static=True))
+    cones: tuple = dataclasses.field(default=(), metadata=dict(static=True))
+
+
+def hull_terms(x, y, z, normal, offset, nfaces: int, features: Optional[HullFeatures] = None):
     """Convex polytope ``{p : n_f . p <= b_f}``: (o2, ins) with sdf = sqrt(o2) + ins.
 
-    normal (F,3), offset (F,) (only the first ``nfaces`` are used); ``edges`` static
-    ((i, j), ...) face pairs with edge_c (E,) = n_i . n_j and edge_k (E,) = 1 / (1 - c^2);
-    ``cones`` static ((a, b, c), ...) with cone_ginv (K,3,3) = inverse Gram matrix of the
-    three normals. Without edges/cones the exterior value is the max-plane lower bound.
+    normal (F,3), offset (F,) (only the first ``nfaces`` are used); ``features``: the edges
+    and vertex cones (:class:`HullFeatures`) that make the exterior value exact. Without
+    them (or with none listed) the exterior value is the max-plane lower bound.
     """
     s = [x * normal[f, 0] + y * normal[f, 1] + z * normal[f, 2] - offset[f] for f in range(nfaces)]
     lmax = s[0]
@@ -168,29 +185,42 @@ def hull_terms(x, y, z, normal, offset, nfaces: int, edges=(), edge_c=None, edge
         lmax = jnp.maximum(lmax, v)
     pos = jnp.maximum(lmax, 0.0)
     o2 = pos * pos
-    if edges or cones:
+    if features is not None and (features.edges or features.cones):
         s = list(lax.optimization_barrier(tuple(s)))  # materialise once; edges/cones reuse them
-        sq = {}
-        for e, (i, j) in enumerate(edges):
-            c, k = edge_c[e], edge_k[e]
-            si, sj = s[i], s[j]
-            for f, v in ((i, si), (j, sj)):
-                if f not in sq:
-                    sq[f] = v * v
-            ok = (si - c * sj >= 0.0) & (sj - c * si >= 0.0)
-            d2 = (sq[i] + sq[j] - 2.0 * c * si * sj) * k
-            o2 = jnp.maximum(o2, jnp.where(ok, d2, 0.0))
-        for m, (a, b, c) in enumerate(cones):
-            g = cone_ginv[m]
-            sa, sb, sc = s[a], s[b], s[c]
-            la = g[0, 0] * sa + g[0, 1] * sb + g[0, 2] * sc
-            lb = g[1, 0] * sa + g[1, 1] * sb + g[1, 2] * sc
-            lc = g[2, 0] * sa + g[2, 1] * sb + g[2, 2] * sc
-            ok = (la >= 0.0) & (lb >= 0.0) & (lc >= 0.0)
-            d2 = la * sa + lb * sb + lc * sc
-            o2 = jnp.maximum(o2, jnp.where(ok, d2, 0.0))
+        o2 = _cone_terms(s, features, _edge_terms(s, features, o2))
         o2 = jnp.where(lmax > 0.0, o2, 0.0)
     return o2, jnp.minimum(lmax, 0.0)
+
+
+def _edge_terms(s, features: HullFeatures, o2):
+    """``o2`` raised to the squared distance to each edge line whose normal wedge holds the
+    point (plane values ``s``)."""
+    sq = {}
+    for e, (i, j) in enumerate(features.edges):
+        c, k = features.edge_c[e], features.edge_k[e]
+        si, sj = s[i], s[j]
+        for f, v in ((i, si), (j, sj)):
+            if f not in sq:
+                sq[f] = v * v
+        ok = (si - c * sj >= 0.0) & (sj - c * si >= 0.0)
+        d2 = (sq[i] + sq[j] - 2.0 * c * si * sj) * k
+        o2 = jnp.maximum(o2, jnp.where(ok, d2, 0.0))
+    return o2
+
+
+def _cone_terms(s, features: HullFeatures, o2):
+    """``o2`` raised to the squared distance to each vertex whose simplicial normal cone
+    holds the point (plane values ``s``)."""
+    for m, (a, b, c) in enumerate(features.cones):
+        g = features.cone_ginv[m]
+        sa, sb, sc = s[a], s[b], s[c]
+        la = g[0, 0] * sa + g[0, 1] * sb + g[0, 2] * sc
+        lb = g[1, 0] * sa + g[1, 1] * sb + g[1, 2] * sc
+        lc = g[2, 0] * sa + g[2, 1] * sb + g[2, 2] * sc
+        ok = (la >= 0.0) & (lb >= 0.0) & (lc >= 0.0)
+        d2 = la * sa + lb * sb + lc * sc
+        o2 = jnp.maximum(o2, jnp.where(ok, d2, 0.0))
+    return o2
 
 
 def grid_sdf(lx, ly, lz, values, origin, cell):
@@ -271,6 +301,11 @@ class HullData:
     cone_ginv: np.ndarray
     center: np.ndarray
     radius: float
+
+    @property
+    def features(self) -> HullFeatures:
+        """The exterior features as :func:`hull_terms` takes them."""
+        return HullFeatures(self.edge_c, self.edge_k, self.cone_ginv, edges=self.edges, cones=self.cones)
 
 
 def hull_data(points: np.ndarray) -> HullData:
