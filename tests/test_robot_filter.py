@@ -8,7 +8,14 @@ import pytest
 import trimesh
 
 from conftest import shared_path
-from jaxtrack.robot import forward_kinematics, link_distances, load_robot, robot_signed_distance, self_filter
+from jaxtrack.robot import (
+    DistanceOptions,
+    forward_kinematics,
+    link_distances,
+    load_robot,
+    robot_signed_distance,
+    self_filter,
+)
 
 ENCLOSURE_TOL = 1e-5   # m: every real mesh vertex must be inside its link's primitives
 EXACT_TOL = 1e-6       # m: culled and dense evaluations are the same arithmetic
@@ -37,7 +44,7 @@ def _points(robot, n=N, seed=0):
     return jnp.asarray(np.concatenate([near, far]), jnp.float32), jnp.asarray(T)
 
 
-_filter = jax.jit(self_filter, static_argnames=("strategy", "capacity"))
+_filter = jax.jit(self_filter, static_argnames="options")
 _link_distances = jax.jit(link_distances)
 
 
@@ -95,8 +102,8 @@ def test_culled_equals_dense_near_the_robot(real, margin):
     assert real.geometry.needs_culling
     pts, T = _points(real, seed=2)
     valid = jnp.ones(N, bool)
-    k_c, d_c = _filter(real, T, pts, valid, margin, 1.0, strategy="auto", capacity=64)
-    k_d, d_d = _filter(real, T, pts, valid, margin, 1.0, strategy="dense")
+    k_c, d_c = _filter(real, T, pts, valid, margin, 1.0, options=DistanceOptions(strategy="auto", capacity=64))
+    k_d, d_d = _filter(real, T, pts, valid, margin, 1.0, options=DistanceOptions(strategy="dense"))
     np.testing.assert_array_equal(k_c, k_d)
     d_c, d_d = np.asarray(d_c), np.asarray(d_d)
     near = d_d <= margin + EXACT_BAND

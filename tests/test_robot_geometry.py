@@ -12,7 +12,7 @@ import pytest
 import trimesh
 
 from conftest import shared_path
-from jaxtrack.robot import link_distances, load_robot, robot_shapes, shapes_signed_distance
+from jaxtrack.robot import DistanceOptions, link_distances, load_robot, robot_shapes, shapes_signed_distance
 from jaxtrack.robot.geometry import hull_data, hull_terms, mesh_signed_distance
 from jaxtrack.types import Shapes
 
@@ -264,6 +264,6 @@ def test_robot_shapes_of_mesh_robot_enclose_it(real_robot):
     assert sh.hull_normal.shape[0] == 6
     pts = jnp.asarray(np.random.default_rng(1).uniform([-0.6, -0.6, -0.05], [0.6, 0.6, 0.9], (4000, 3)),
                       jnp.float32)
-    exact = robot_signed_distance(real_robot, T, pts, strategy="dense")
+    exact = robot_signed_distance(real_robot, T, pts, options=DistanceOptions(strategy="dense"))
     hull_lb = shapes_signed_distance(sh, pts)
     assert np.all(np.asarray(hull_lb)[np.asarray(exact) < -0.003] < 0)

@@ -10,11 +10,13 @@ Public interface (see the docstrings for shapes):
 * ``link_distances(robot, transforms, points)`` -> (N, L)
 * ``box_link_distances(robot, transforms, box_min, box_max, scale)`` -> (M, L) + closest points
 * ``self_filter(robot, transforms, points, valid, margin, scale)`` -> (keep, sdf)
+  (``options=DistanceOptions(strategy, band, capacity)``: how the distance is evaluated)
 """
 
 from .filter import (  # noqa: F401
                      CULL_CAPACITY,
                      EXACT_BAND,
+                     DistanceOptions,
                      box_link_distances,
                      link_distances,
                      robot_shapes,
@@ -51,4 +53,5 @@ __all__ = [
     "URDFWarning",
     "EXACT_BAND",
     "CULL_CAPACITY",
+    "DistanceOptions",
 ]

@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..timing import time_compiled
-from . import forward_kinematics, load_robot, self_filter
+from . import DistanceOptions, forward_kinematics, load_robot, self_filter
 from .geometry import capsule_sdf
 
 N_POINTS = 4 * 224 * 171
@@ -67,7 +67,7 @@ def main(argv=None):
         ms = _median_ms(f, (robot, T, pts, valid, m), a.repeats)
         print(f"  self_filter, {label:40s} {ms:7.3f} ms  ({N_POINTS / ms / 1e3:.0f} M points/s)")
         if robot.geometry.needs_culling:
-            g = lambda r, T, p, v, m: self_filter(r, T, p, v, m, strategy="dense")  # noqa: E731
+            g = lambda r, T, p, v, m: self_filter(r, T, p, v, m, options=DistanceOptions(strategy="dense"))  # noqa: E731
             print(f"    same without culling (strategy='dense')              "
                   f"{_median_ms(g, (robot, T, pts, valid, m), max(a.repeats // 10, 5)):7.3f} ms")
 

@@ -15,6 +15,8 @@ the returned distance is exact within ``margin + EXACT_BAND`` and a lower bound 
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import jax
 import jax.numpy as jnp
 from jax import lax
@@ -37,6 +39,7 @@ from .kinematics import Robot
 __all__ = [
     "EXACT_BAND",
     "CULL_CAPACITY",
+    "DistanceOptions",
     "robot_shapes",
     "robot_signed_distance",
     "link_distances",
@@ -50,6 +53,23 @@ EXACT_BAND = 0.05
 #: Points evaluated exactly per culling round.
 CULL_CAPACITY = 8192
 STRATEGIES = ("auto", "dense", "cull")
+
+
+@dataclass(frozen=True)
+class DistanceOptions:
+    """How the robot's signed distance is evaluated (static, hashable).
+
+    Attributes:
+      strategy: "auto" culls far points when the robot has exact polytopes or grids,
+        "dense" evaluates every solid exactly for every point, "cull" forces culling.
+      band: with culling the distance is exact within ``margin + band`` (m) of the robot
+        and a lower bound beyond.
+      capacity: points evaluated exactly per culling round.
+    """
+
+    strategy: str = "auto"
+    band: float = EXACT_BAND
+    capacity: int = CULL_CAPACITY
 
 
 def _link_scale(robot: Robot, scale, dtype):
@@ -198,34 +218,35 @@ def _use_cull(robot: Robot, strategy: str) -> bool:
     return strategy == "cull" or (strategy == "auto" and robot.geometry.needs_culling)
 
 
-def _signed_distance(robot, transforms, points, margin, scale, strategy, band, capacity):
+def _signed_distance(robot, transforms, points, margin, scale, options: DistanceOptions):
     points = jnp.asarray(points)
     if points.ndim != 2 or points.shape[-1] != 3:
         raise ValueError(f"points must have shape (N, 3), got {points.shape}")
     if robot.geometry.num_solids == 0:
         return jnp.full(points.shape[:1], jnp.inf, jnp.result_type(points.dtype, jnp.float32))
     P = _posed(robot, jnp.asarray(transforms), scale)
-    if not _use_cull(robot, strategy):
+    if not _use_cull(robot, options.strategy):
         return _eval(robot, P, points, exact=True, per_link=False)
     lb = _eval(robot, P, points, exact=False, per_link=False)
     # max(margin, 0): a grid's bounding-box bound is 0 (not negative) inside the box
-    near = lb <= jnp.maximum(jnp.asarray(margin, lb.dtype), 0.0) + band
-    return _culled(lambda q: _eval(robot, P, q, exact=True, per_link=False), near, points, lb, capacity)
+    near = lb <= jnp.maximum(jnp.asarray(margin, lb.dtype), 0.0) + options.band
+    return _culled(lambda q: _eval(robot, P, q, exact=True, per_link=False), near, points, lb, options.capacity)
 
 
 def robot_signed_distance(robot: Robot, transforms: Float[Array, "L 4 4"], points: Float[Array, "N 3"],
-                          margin=0.0, scale=1.0, *, strategy: str = "auto", band: float = EXACT_BAND,
-                          capacity: int = CULL_CAPACITY) -> Float[Array, "N"]:
+                          margin=0.0, scale=1.0, *, options: DistanceOptions = DistanceOptions()
+                          ) -> Float[Array, "N"]:
     """Signed distance (N,) from points (N,3) to the posed robot inflated by ``margin``:
     ``sdf(robot scaled by scale) - margin`` (a rounded inflation). +inf without geometry.
 
     transforms (L,4,4) from ``forward_kinematics``; margin () metres; scale () or (L,).
-    ``strategy``: "auto" culls far points when the robot has exact polytopes or grids,
-    "dense" evaluates every solid exactly for every point, "cull" forces culling. With
-    culling the value is exact within ``margin + band`` and a lower bound beyond.
+    ``options`` (static :class:`DistanceOptions`): the strategy ("auto" culls far points
+    when the robot has exact polytopes or grids, "dense" evaluates every solid exactly for
+    every point, "cull" forces culling), its band and its round size. With culling the
+    value is exact within ``margin + options.band`` and a lower bound beyond.
     """
     with jax.named_scope("robot_sdf"):
-        d = _signed_distance(robot, transforms, points, margin, scale, strategy, band, capacity)
+        d = _signed_distance(robot, transforms, points, margin, scale, options)
         return d - jnp.asarray(margin, d.dtype)
 
 
@@ -318,21 +339,22 @@ def box_link_distances(robot: Robot, transforms: Float[Array, "L 4 4"], box_min:
         return best_d, best_x, robot_pt
 
 
-def self_filter(robot: Robot, transforms: Float[Array, "L 4 4"], points: Float[Array, "N 3"],  # noqa: PLR0913
-                valid: Bool[Array, "N"], margin=0.02, scale=1.0, *, strategy: str = "auto",
-                band: float = EXACT_BAND, capacity: int = CULL_CAPACITY):
+def self_filter(robot: Robot, transforms: Float[Array, "L 4 4"], points: Float[Array, "N 3"],
+                valid: Bool[Array, "N"], margin=0.02, scale=1.0, *, options: DistanceOptions = DistanceOptions()):
     """Remove points on the robot: ``keep = valid & (sdf > margin)``.
 
     Args:
       transforms: (L,4,4) link poses; points (N,3) base frame; valid (N,) bool.
       margin: () or (N,) absolute padding in metres (traced); scale: () or (L,) per-link scale of
         the geometry about each link frame (traced). vmap over either for sweeps.
+      options: static :class:`DistanceOptions` (strategy, band, capacity; see
+        ``robot_signed_distance``).
     Returns:
       keep (N,) bool, sdf (N,) signed distance to the (scaled, un-padded) robot surface:
-      exact within ``margin + band``, a lower bound beyond (see ``robot_signed_distance``).
+      exact within ``margin + options.band``, a lower bound beyond (see ``robot_signed_distance``).
     """
     with jax.named_scope("self_filter"):
-        sdf = _signed_distance(robot, transforms, points, margin, scale, strategy, band, capacity)
+        sdf = _signed_distance(robot, transforms, points, margin, scale, options)
         keep = jnp.asarray(valid, bool) & (sdf > jnp.asarray(margin, sdf.dtype))
         return keep, sdf
 
