@@ -88,6 +88,7 @@ __all__ = [
     "neighbour_offsets",
     "POINT_BUCKETS",
     "VOXEL_BUCKETS",
+    "WorkBuckets",
 ]
 
 # Static work sizes tried in order; the first that holds the data is used (lax.switch).
@@ -98,6 +99,23 @@ BRIDGE_CANDIDATES = 8
 #: Robot distances sampled along each candidate pair's gap.
 BRIDGE_SAMPLES = 8
 VOXEL_BUCKETS: tuple[int, ...] = (512, 2048)
+
+
+@dataclass(frozen=True)
+class WorkBuckets:
+    """Static work sizes of :func:`cluster_points` (see the module docstring; hashable).
+
+    Attributes:
+      points: point buckets tried in order (the input size N is always appended).
+      voxels: voxel buckets tried in order (``config.max_voxels`` is always appended).
+    """
+
+    points: tuple[int, ...] = POINT_BUCKETS
+    voxels: tuple[int, ...] = VOXEL_BUCKETS
+
+    def __post_init__(self):
+        object.__setattr__(self, "points", tuple(int(b) for b in self.points))
+        object.__setattr__(self, "voxels", tuple(int(b) for b in self.voxels))
 
 _BIG = np.int32(np.iinfo(np.int32).max)
 
@@ -476,11 +494,10 @@ def _block_size(n: int) -> int:
     return 32
 
 
-def cluster_points(points: Float[Array, "N 3"], valid: Bool[Array, "N"], min_points,  # noqa: PLR0913
+def cluster_points(points: Float[Array, "N 3"], valid: Bool[Array, "N"], min_points,
                    config: Config, robot_distance: Optional[Float[Array, "N"]] = None,
                    source: Optional[Int[Array, "N"]] = None, *, edge: Optional[Bool[Array, "N"]] = None,
-                   point_buckets: Sequence[int] = POINT_BUCKETS,
-                   voxel_buckets: Sequence[int] = VOXEL_BUCKETS) -> ClusterResult:
+                   buckets: WorkBuckets = WorkBuckets()) -> ClusterResult:
     """Cluster a padded point cloud into K cluster slots (jittable; ``config`` static).
 
     Args:
@@ -496,7 +513,8 @@ def cluster_points(points: Float[Array, "N 3"], valid: Bool[Array, "N"], min_poi
       edge: optional (N,) bool, points on an edge of their view
         (:func:`jaxtrack.pipeline.view_edges`); the table counts them per cluster and
         averages them (``edge_points``, ``edge_centroid``; zero when None).
-      point_buckets, voxel_buckets: static work sizes (see module docstring).
+      buckets: static work sizes (:class:`WorkBuckets`: point and voxel buckets; see the
+        module docstring).
     Returns:
       ``ClusterResult`` (table of K = config.max_clusters slots, largest first; labels (N,);
       counts).
@@ -525,8 +543,8 @@ def cluster_points(points: Float[Array, "N 3"], valid: Bool[Array, "N"], min_poi
                 source = jnp.pad(source, (0, pad))
             act = valid.reshape(total, block).any(axis=1)
             rank, nact = _exclusive_count(act)
-        sizes = _buckets([-(-b // block) for b in point_buckets], total)
-        branches = [_compact_blocks(config, block=block, nblocks=s, voxel_buckets=voxel_buckets)
+        sizes = _buckets([-(-b // block) for b in buckets.points], total)
+        branches = [_compact_blocks(config, block=block, nblocks=s, voxel_buckets=buckets.voxels)
                     for s in sizes]
         table, voxels, labels, clustered, noise, dropped, clusters, outside_grid = lax.switch(
             _bucket_index(nact, sizes), branches, points, valid, rd, source, act, rank, min_points)

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from scipy import ndimage
 
 from jaxtrack import Config
-from jaxtrack.cluster import ClusterResult, cluster_points, label_voxels
+from jaxtrack.cluster import ClusterResult, WorkBuckets, cluster_points, label_voxels
 
 STRUCT = np.ones((3, 3, 3), bool)
 POS_TOL = 1e-4      # m: centroid / bbox / distance agreement with float64 numpy
@@ -141,8 +141,7 @@ BUCKETS = ((1024,), ())
 
 
 def run(cfg, pts, valid, min_points, rd=None, buckets=BUCKETS):
-    return cluster_points(pts, valid, min_points, cfg, rd, point_buckets=buckets[0],
-                          voxel_buckets=buckets[1])
+    return cluster_points(pts, valid, min_points, cfg, rd, buckets=WorkBuckets(*buckets))
 
 
 _JITTED = {}
