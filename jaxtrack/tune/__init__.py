@@ -35,7 +35,7 @@ works too). The toy data of the examples is :mod:`jaxtrack.sim.toy`.
 
 from ..sim.toy import toy_config, toy_recording
 from .cli import main
-from .fit import FitResult, fit
+from .fit import FitOptions, FitResult, fit
 from .objectives import OBJECTIVES, SHORT_LIFE, labelfree_scores
 from .program import ID_CAPACITY, PERCEPTION_CHUNK, perceive_recording, single_run
 from .report import plot_heatmap, ranked_table
@@ -70,6 +70,6 @@ __all__ = [
     "PERCEPTION_CHUNK", "SearchSpace", "SweepOptions", "SweepResult", "load_space", "parse_space", "stack_params",
     "with_base", "load_recordings", "touches_perception", "sweep", "aggregate", "rank_order", "single_run",
     "perceive_recording", "default_memory_budget", "init_distributed", "group_recordings", "ranked_table",
-    "plot_heatmap", "toy_recording", "toy_config", "main", "fit", "FitResult", "OBJECTIVES", "SHORT_LIFE",
+    "plot_heatmap", "toy_recording", "toy_config", "main", "fit", "FitOptions", "FitResult", "OBJECTIVES", "SHORT_LIFE",
     "labelfree_scores",
 ]

@@ -47,12 +47,29 @@ from . import program as prog
 from .objectives import log_volume
 from .space import _parse_key
 
-__all__ = ["FIT_FIELDS", "DEFAULT_FIT", "FitResult", "fit", "fit_keys", "nll_objective", "main"]
+__all__ = ["FIT_FIELDS", "DEFAULT_FIT", "FitOptions", "FitResult", "fit", "fit_keys", "nll_objective", "main"]
 
 #: the filter fields a fit may change (all positive variances).
 FIT_FIELDS = ("r_diag", "q_diag", "p0_pos", "p0_vel")
 #: what ``jaxtrack fit`` fits by default.
 DEFAULT_FIT = ("r_diag", "q_diag")
+
+
+@dataclass(frozen=True)
+class FitOptions:
+    """How :func:`fit` optimises.
+
+    Attributes:
+      steps: the most iterations (at least 1).
+      lr: Adam's step on the log-values (0.3 = about 30 % per step).
+      tol, patience: stop once the objective's relative change stayed below ``tol`` for
+        ``patience`` iterations in a row.
+    """
+
+    steps: int = 100
+    lr: float = 0.3
+    tol: float = 1e-4
+    patience: int = 5
 
 
 @dataclass
@@ -163,27 +180,38 @@ def _inputs(recs: Sequence[Recording], params: Params, config: Config, robot):
     return cl, vx, stamps, mask
 
 
-def fit(recordings: Sequence[Recording], params: Params, *, config: Config, robot=None,  # noqa: PLR0913
-        fields: Sequence[str] | str = DEFAULT_FIT, steps: int = 100, lr: float = 0.3, tol: float = 1e-4,
-        patience: int = 5, progress: bool = False) -> FitResult:
+def fit(recordings: Sequence[Recording], params: Params, *, config: Config, robot=None,
+        fields: Sequence[str] | str = DEFAULT_FIT, options: FitOptions = FitOptions(),
+        progress: bool = False) -> FitResult:
     """Fit the filter fields ``fields`` of ``params`` to ``recordings`` (no ground truth
-    needed); see the module docstring. ``lr``: Adam's step on the log-values (0.3 = about 30 %
-    per step); ``tol``/``patience``: the relative-change stop."""
-    import optax
-
-    if steps < 1:
-        raise UsageError(f"--steps must be at least 1, got {steps}")
+    needed); see the module docstring. ``options`` (:class:`FitOptions`): the step limit,
+    Adam's learning rate and the relative-change stop (``tol``/``patience``)."""
+    if options.steps < 1:
+        raise UsageError(f"--steps must be at least 1, got {options.steps}")
     recs = list(recordings)
     if not recs:
         raise UsageError("fit needs at least one recording")
     t0 = time.perf_counter()
     config = fit_config(config, recs)
     keys = fit_keys(fields, params)
-    theta = _initial_theta(params, keys)
     data = jax.tree_util.tree_map(jnp.asarray, _inputs(recs, params, config, robot))
-    f = nll_objective(params, keys, config)
+    history, best, best_per, converged = _descend(nll_objective(params, keys, config), _initial_theta(params, keys),
+                                                  data, options, progress)
+    fitted = jax.tree_util.tree_map(np.asarray, _with_theta(params, keys, best))
+    values = {k: np.asarray(fitted.get(name))[idx if idx is not None else slice(None)].tolist()
+              for k, name, idx in keys}
+    return FitResult(params=fitted, start=params, keys=tuple(k for k, _, _ in keys), values=values, history=history,
+                     steps=len(history), converged=converged, per_recording=best_per,
+                     wall_s=time.perf_counter() - t0)
+
+
+def _descend(f, theta, data, options: FitOptions, progress: bool):
+    """Adam on ``f(theta, *data) -> (value, per recording)`` until the step limit or the
+    relative-change stop: (history, best theta, its per-recording values, converged)."""
+    import optax
+
     vg = jax.jit(jax.value_and_grad(f, has_aux=True))
-    opt = optax.adam(lr)
+    opt = optax.adam(options.lr)
     state = opt.init(theta)
 
     @jax.jit
@@ -195,9 +223,9 @@ def fit(recordings: Sequence[Recording], params: Params, *, config: Config, robo
     if progress:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=steps, desc="fit", unit="step", file=sys.stderr)
+        bar = tqdm(total=options.steps, desc="fit", unit="step", file=sys.stderr)
     history, best, best_per, calm, converged = [], None, None, 0, False
-    for _ in range(steps):
+    for _ in range(options.steps):
         (val, per), grads = vg(theta, *data)
         val = float(val)
         if not np.isfinite(val):
@@ -206,23 +234,18 @@ def fit(recordings: Sequence[Recording], params: Params, *, config: Config, robo
         if best is None or val < history[int(np.argmin(history))]:
             best, best_per = theta, np.asarray(per)
         if history:
-            calm = calm + 1 if abs(val - history[-1]) <= tol * max(abs(history[-1]), 1e-12) else 0
+            calm = calm + 1 if abs(val - history[-1]) <= options.tol * max(abs(history[-1]), 1e-12) else 0
         history.append(val)
         if bar is not None:
             bar.set_postfix(nll=f"{val:.4f}")
             bar.update(1)
-        if calm >= patience:
+        if calm >= options.patience:
             converged = True
             break
         theta, state = apply(theta, grads, state)
     if bar is not None:
         bar.close()
-    fitted = jax.tree_util.tree_map(np.asarray, _with_theta(params, keys, best))
-    values = {k: np.asarray(fitted.get(name))[idx if idx is not None else slice(None)].tolist()
-              for k, name, idx in keys}
-    return FitResult(params=fitted, start=params, keys=tuple(k for k, _, _ in keys), values=values, history=history,
-                     steps=len(history), converged=converged, per_recording=best_per,
-                     wall_s=time.perf_counter() - t0)
+    return history, best, best_per, converged
 
 
 # --------------------------------------------------------------------------------------
@@ -270,8 +293,8 @@ def main(args) -> int:
 
         robot = load_robot(settings.robot)
     recs = load_recordings(list(args.recordings), robot=robot, progress=not quiet, need_truth=False)
-    res = fit(recs, settings.params, config=settings.config, robot=robot, fields=args.params, steps=args.steps,
-              lr=args.lr, tol=args.tol, progress=not quiet)
+    res = fit(recs, settings.params, config=settings.config, robot=robot, fields=args.params,
+              options=FitOptions(steps=args.steps, lr=args.lr, tol=args.tol), progress=not quiet)
     cmp = _compare(recs, res, settings, robot)
     names = [str(r.meta.get("name", i)) for i, r in enumerate(recs)]
     header = (f"jaxtrack fit: {', '.join(res.keys)} on {', '.join(names)}; label-free nll "
