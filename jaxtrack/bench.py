@@ -338,11 +338,11 @@ def bench_read(cameras: int, height: int, width: int, seconds: float = 4.0, repe
     import os
     import tempfile
 
-    from .io.synthetic import measure_read, write_synthetic
+    from .io.synthetic import SyntheticRig, measure_read, write_synthetic
 
     with tempfile.TemporaryDirectory(prefix="jaxtrack-bench-") as d:
         path = os.path.join(d, "read.mcap")
-        write_synthetic(path, seconds, cameras=cameras, height=height, width=width)
+        write_synthetic(path, seconds, rig=SyntheticRig(cameras=cameras, height=height, width=width))
         r = max((measure_read(path) for _ in range(repeats)), key=lambda m: m["frames_per_s"])
     keys = ("frames", "frames_per_s", "cpu_ms_per_frame", "main_thread_ms_per_frame")
     return {k: r[k] for k in keys} | {"repeats": repeats}

@@ -609,11 +609,11 @@ def test_four_camera_read_path_returns_every_frame_as_written(tmp_path):
     written (sin(t + j), at the frame's stamp, held after the last sample), no camera
     missing or reused, and ``measure_read`` counts the same frames.
     (Its speed is reported by ``jaxtrack bench``, not asserted here.)"""
-    from jaxtrack.io.synthetic import _scene, measure_read, write_synthetic
+    from jaxtrack.io.synthetic import SyntheticRig, _scene, measure_read, write_synthetic
 
     p = tmp_path / "s.mcap"
     cams, h, w, rate, n_distinct = 4, 171, 224, 45.0, 45
-    write_synthetic(p, 1.0, cameras=cams, height=h, width=w, rate=rate, n_distinct=n_distinct)
+    write_synthetic(p, 1.0, rig=SyntheticRig(cameras=cams, height=h, width=w, rate=rate), n_distinct=n_distinct)
     scene = _scene(cams, h, w, n_distinct)
     it = jio.iter_frames(p, progress=False)
     n = 0
@@ -641,12 +641,12 @@ def test_bench_reports_reading_throughput():
 
 @pytest.mark.slow
 def test_peak_memory_independent_of_length(tmp_path):
-    from jaxtrack.io.synthetic import _subprocess_measure, write_synthetic
+    from jaxtrack.io.synthetic import SyntheticRig, _subprocess_measure, write_synthetic
 
     rss = {}
     for s in (60.0, 600.0):
         p = tmp_path / f"m{int(s)}.mcap"
-        write_synthetic(p, s, cameras=1, height=12, width=16, compression="lz4", n_distinct=9)
+        write_synthetic(p, s, rig=SyntheticRig(cameras=1, height=12, width=16), compression="lz4", n_distinct=9)
         r = _subprocess_measure(p)
         assert r["frames"] == round(s * 45)
         rss[s] = r["peak_rss_mb"]

@@ -21,13 +21,14 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
 from ..cameras import look_at
 from .writer import RecordingWriter
 
-__all__ = ["write_synthetic", "measure_read", "main"]
+__all__ = ["SyntheticRig", "write_synthetic", "measure_read", "main"]
 
 
 def _scene(c, h, w, n_distinct, seed=0):
@@ -47,26 +48,50 @@ def _scene(c, h, w, n_distinct, seed=0):
     return frames
 
 
-def write_synthetic(path, seconds: float = 10.0, *, cameras: int = 4, height: int = 171, width: int = 224,  # noqa: PLR0913
-                    rate: float = 45.0, joints: int = 5, compression: str = "zstd", jitter_s: float = 0.002,
-                    n_distinct: int = 45, seed: int = 0) -> dict:
-    """Write a synthetic recording of ``seconds`` at ``rate`` Hz (constant memory; the image
-    content cycles through ``n_distinct`` frames). Camera stamps jitter by up to
-    ``jitter_s``. Returns the RecordingWriter summary."""
-    rng = np.random.default_rng(seed)
-    frames = _scene(cameras, height, width, n_distinct, seed)
-    fx = width / (2 * np.tan(np.radians(31)))
-    intr = np.tile([fx, fx, (width - 1) / 2, (height - 1) / 2], (cameras, 1))
+@dataclass(frozen=True)
+class SyntheticRig:
+    """The sensors a synthetic recording shows.
+
+    Attributes:
+      cameras: depth cameras on a ring looking at the scene; height, width: their image
+        size (pixels); rate: frames per second (cameras and joint states); joints: joint
+        count of the arm's state messages; jitter_s: camera stamps jitter by up to this (s).
+    """
+
+    cameras: int = 4
+    height: int = 171
+    width: int = 224
+    rate: float = 45.0
+    joints: int = 5
+    jitter_s: float = 0.002
+
+
+def _rig_calibration(rig: SyntheticRig):
+    """Intrinsics (C,4) and camera-to-base extrinsics (C,4,4) of the ring of cameras."""
+    fx = rig.width / (2 * np.tan(np.radians(31)))
+    intr = np.tile([fx, fx, (rig.width - 1) / 2, (rig.height - 1) / 2], (rig.cameras, 1))
     ext = np.stack([look_at([0.3 * np.cos(a), 0.3 * np.sin(a), 0.05], [0, 0, 1.5])
-                    for a in np.linspace(0, 2 * np.pi, cameras, endpoint=False)])
-    names = [f"joint{i + 1}" for i in range(joints)]
-    n = int(round(seconds * rate))
+                    for a in np.linspace(0, 2 * np.pi, rig.cameras, endpoint=False)])
+    return intr, ext
+
+
+def write_synthetic(path, seconds: float = 10.0, *, rig: SyntheticRig = SyntheticRig(), compression: str = "zstd",
+                    n_distinct: int = 45, seed: int = 0) -> dict:
+    """Write a synthetic recording of ``seconds`` (constant memory; the image content cycles
+    through ``n_distinct`` frames). ``rig`` (:class:`SyntheticRig`): the camera count,
+    image size, rate, joint count and camera stamp jitter. Returns the RecordingWriter
+    summary."""
+    rng = np.random.default_rng(seed)
+    frames = _scene(rig.cameras, rig.height, rig.width, n_distinct, seed)
+    intr, ext = _rig_calibration(rig)
+    names = [f"joint{i + 1}" for i in range(rig.joints)]
+    n = int(round(seconds * rig.rate))
     with RecordingWriter(path, intrinsics=intr, extrinsics=ext, joint_names=names,
                          start_ns=1_700_000_000_000_000_000, compression=compression) as w:
         for t in range(n):
-            s = t / rate
-            q = np.sin(s + np.arange(joints))
-            cam = s + rng.uniform(0, jitter_s, cameras) if jitter_s else None
+            s = t / rig.rate
+            q = np.sin(s + np.arange(rig.joints))
+            cam = s + rng.uniform(0, rig.jitter_s, rig.cameras) if rig.jitter_s else None
             w.write_frame(s, q, depth=frames[t % n_distinct], camera_stamps=cam)
     return w.close() | {"seconds": seconds}
 
