@@ -140,7 +140,7 @@ def _matched_ids(truth, tracks, include_tentative: bool = False):
     second frame to its first, which happens before a track is confirmed)."""
     from . import metrics
 
-    inp = metrics.clear_mot_inputs(truth, tracks, include_tentative=include_tentative)
+    inp = metrics.clear_mot_inputs(truth, tracks, metrics.Counting(include_tentative=include_tentative))
     ids_max = int(np.max(tracks.id)) + 1 if tracks.id.size else 1
     c = metrics.clear_mot_jax(inp["gt_pos"], inp["gt_valid"], inp["trk_pos"], inp["trk_id"], inp["trk_valid"],
                               id_capacity=max(ids_max, 1))

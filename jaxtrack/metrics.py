@@ -33,7 +33,8 @@ Who counts: a ground-truth object counts in a frame while it is ``present``, at 
 ``min_cluster_points`` — an object the tracker cannot see as a cluster is not a miss) and its
 position is finite. A track counts as a hypothesis, by the field's convention (as MOT
 benchmarks score online trackers), in the frames where it is confirmed and updated by a
-measurement (``status == TRACK_CONFIRMED``). ``include_tentative=True`` also counts tentative
+measurement (``status == TRACK_CONFIRMED``). :class:`Counting` sets these rules:
+``include_tentative=True`` also counts tentative
 tracks (fewer than ``min_hits`` matches; the paper reports every registered cluster from its
 first frame); ``include_coasting=True`` also counts confirmed tracks predicted without a
 measurement this frame (``TRACK_COASTING``) at their predicted position.
@@ -47,6 +48,7 @@ over all samples.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Optional
 
 import jax
@@ -60,6 +62,8 @@ __all__ = [
     "DEFAULT_THRESHOLD",
     "DEFAULT_MIN_VISIBLE",
     "MOTCounts",
+    "Counting",
+    "VelocityInputs",
     "truth_mask",
     "hypothesis_mask",
     "velocity_error_sums",
@@ -99,6 +103,23 @@ def truth_mask(truth: GroundTruth, use: str = "visible_centroid", min_visible: i
     valid = (np.asarray(truth.present, bool) & (np.asarray(truth.n_visible) >= min_visible)
              & np.all(np.isfinite(pos), axis=-1))
     return pos, valid
+
+
+@dataclasses.dataclass(frozen=True)
+class Counting:
+    """What counts as ground truth and as a hypothesis (see the module docstring).
+
+    Attributes:
+      use: ``"visible_centroid"`` or ``"center"`` (:func:`truth_mask`).
+      include_tentative, include_coasting: tentative / coasting tracks are hypotheses too
+        (:func:`hypothesis_mask`).
+      min_visible: points an object must show to count (:func:`truth_mask`).
+    """
+
+    use: str = "visible_centroid"
+    include_tentative: bool = False
+    include_coasting: bool = False
+    min_visible: int = DEFAULT_MIN_VISIBLE
 
 
 def hypothesis_mask(tracks: TrackTable, include_tentative: bool = False, include_coasting: bool = False,
@@ -167,17 +188,8 @@ def _distances(gt, hyp, threshold):
     return np.where(d <= threshold, d, np.nan)
 
 
-def evaluate(  # noqa: PLR0913
-    truth: GroundTruth,
-    tracks: TrackTable,
-    stamps,
-    threshold: float = DEFAULT_THRESHOLD,
-    settle: float = 1.0,
-    use: str = "visible_centroid",
-    include_tentative: bool = False,
-    include_coasting: bool = False,
-    min_visible: int = DEFAULT_MIN_VISIBLE,
-) -> dict:
+def evaluate(truth: GroundTruth, tracks: TrackTable, stamps, threshold: float = DEFAULT_THRESHOLD,
+             settle: float = 1.0, counting: Counting = Counting()) -> dict:
     """Score a tracked recording with py-motmetrics.
 
     Args:
@@ -185,8 +197,10 @@ def evaluate(  # noqa: PLR0913
       tracks: ``TrackTable`` stacked per frame (numpy or jax, leading T axis: id (T,M), ...).
       stamps: (T,) seconds.
       threshold: match distance (m); settle: seconds after an object's first match before
-        its velocity error counts; use, include_tentative, include_coasting, min_visible: see
-        the module docstring.
+        its velocity error counts.
+      counting: :class:`Counting` (``use``, ``include_tentative``, ``include_coasting``,
+        ``min_visible``): what counts as ground truth and as a hypothesis, e.g.
+        ``evaluate(truth, tracks, stamps, counting=Counting(include_tentative=True))``.
 
     Returns:
       dict with ``mota, motp, idf1, idp, idr, num_switches, num_fragmentations,
@@ -195,31 +209,58 @@ def evaluate(  # noqa: PLR0913
       per ground-truth object (``id, name, frames, matched, coverage, switches,
       fragmentations, motp, velocity_rmse, velocity_samples, first_match_time, track_ids``).
     """
-    import motmetrics as mm
-
     stamps = np.asarray(stamps, np.float64)
-    gt_pos, gt_valid = truth_mask(truth, use, min_visible)
-    hyp_ok = hypothesis_mask(tracks, include_tentative, include_coasting)
+    gt_pos, gt_valid = truth_mask(truth, counting.use, counting.min_visible)
+    hyp_ok = hypothesis_mask(tracks, counting.include_tentative, counting.include_coasting)
     tid = np.asarray(tracks.id)
-    tpos = np.asarray(tracks.position, np.float64)
-    T, O = gt_valid.shape
+    T = gt_valid.shape[0]
     if tid.shape[0] != T or stamps.shape[0] != T:
         raise ValueError(f"truth has {T} frames, tracks {tid.shape[0]}, stamps {stamps.shape[0]}: they must agree")
     oids = np.asarray(truth.ids)
+    acc = _accumulate(oids, gt_pos, gt_valid, tid, np.asarray(tracks.position, np.float64), hyp_ok, threshold)
+    out = _mm_summary(acc)
+    ev = acc.mot_events.reset_index()
+    matched, slot, dist = _matched_pairs(ev, oids, tid, hyp_ok)
+    est_v = np.take_along_axis(np.asarray(tracks.velocity, np.float64), slot[..., None], axis=1)
+    est_ok = np.take_along_axis(np.asarray(tracks.velocity_valid, bool), slot, axis=1)
+    sq, n = velocity_error_sums(stamps, matched, est_v, est_ok, np.asarray(truth.velocity, np.float64), settle)
+    vel = velocity_rmse(sq, n)
+    out["velocity_rmse"] = float(vel["overall"])
+    out["objects"] = [_object_report(truth, i, ev, gt_valid, matched, dist, vel, stamps) for i in range(len(oids))]
+    out["threshold"] = float(threshold)
+    out["settle"] = float(settle)
+    return out
+
+
+def _accumulate(oids, gt_pos, gt_valid, tid, tpos, hyp_ok, threshold):
+    """A py-motmetrics accumulator fed frame by frame with the counted objects and hypotheses."""
+    import motmetrics as mm
+
     acc = mm.MOTAccumulator(auto_id=True)
-    for t in range(T):
+    for t in range(gt_valid.shape[0]):
         o_sel = np.flatnonzero(gt_valid[t])
         h_sel = np.flatnonzero(hyp_ok[t])
         acc.update(oids[o_sel], tid[t, h_sel], _distances(gt_pos[t, o_sel], tpos[t, h_sel], threshold))
+    return acc
+
+
+def _mm_summary(acc) -> dict:
+    """py-motmetrics' overall scores of ``acc`` (counts as ints)."""
+    import motmetrics as mm
+
     names = ["mota", "motp", "idf1", "idp", "idr", "num_switches", "num_fragmentations", "num_false_positives",
              "num_misses", "num_matches", "num_objects", "num_predictions", "mostly_tracked", "mostly_lost"]
     summary = mm.metrics.create().compute(acc, metrics=names, name="all")
     out = {k: float(summary[k].iloc[0]) for k in names}
     for k in names[5:]:
         out[k] = int(out[k])
+    return out
 
-    # matched (object, hypothesis) per frame from the MATCH / SWITCH events
-    ev = acc.mot_events.reset_index()
+
+def _matched_pairs(ev, oids, tid, hyp_ok):
+    """Matched (object, hypothesis) per frame from the MATCH / SWITCH events ``ev``:
+    (matched (T,O) bool, slot (T,O) the matched track slot, dist (T,O) its distance)."""
+    T, O = tid.shape[0], len(oids)
     pairs = ev[ev.Type.isin(["MATCH", "SWITCH"])]
     row_of = {o: i for i, o in enumerate(oids.tolist())}
     matched = np.zeros((T, O), bool)
@@ -230,36 +271,37 @@ def evaluate(  # noqa: PLR0913
         matched[f, i] = True
         slot[f, i] = int(np.flatnonzero((tid[f] == h) & hyp_ok[f])[0])
         dist[f, i] = d
-    est_v = np.take_along_axis(np.asarray(tracks.velocity, np.float64), slot[..., None], axis=1)
-    est_ok = np.take_along_axis(np.asarray(tracks.velocity_valid, bool), slot, axis=1)
-    sq, n = velocity_error_sums(stamps, matched, est_v, est_ok, np.asarray(truth.velocity, np.float64), settle)
-    vel = velocity_rmse(sq, n)
-    out["velocity_rmse"] = float(vel["overall"])
-    objects = []
-    for i, o in enumerate(oids.tolist()):
-        e = ev[ev.OId == o]
-        frames = int(gt_valid[:, i].sum())
-        m = int(matched[:, i].sum())
-        first = np.flatnonzero(matched[:, i])
-        frag = 0
-        states = [matched[t, i] for t in range(T) if gt_valid[t, i]]
-        seen = False
-        for j, s in enumerate(states):  # runs of misses between two matches
-            if s and seen and not states[j - 1]:
-                frag += 1
-            seen |= s
-        objects.append(dict(
-            id=int(o), name=str(truth.names[i]) if len(truth.names) > i else str(o), frames=frames, matched=m,
-            coverage=m / frames if frames else float("nan"), switches=int((e.Type == "SWITCH").sum()),
-            fragmentations=frag, motp=float(dist[:, i].sum() / m) if m else float("nan"),
-            velocity_rmse=float(vel["per_object"][i]), velocity_samples=int(vel["samples"][i]),
-            first_match_time=float(stamps[first[0]]) if len(first) else float("nan"),
-            track_ids=sorted({int(h) for h in e[e.Type.isin(["MATCH", "SWITCH"])].HId.to_numpy()}),
-        ))
-    out["objects"] = objects
-    out["threshold"] = float(threshold)
-    out["settle"] = float(settle)
-    return out
+    return matched, slot, dist
+
+
+def _fragmentations(counted, matched) -> int:
+    """Runs of misses between two matches over the frames where the object counts."""
+    states = [matched[t] for t in range(len(counted)) if counted[t]]
+    frag, seen = 0, False
+    for j, s in enumerate(states):
+        if s and seen and not states[j - 1]:
+            frag += 1
+        seen |= s
+    return frag
+
+
+def _object_report(truth, i, ev, gt_valid, matched, dist, vel, stamps) -> dict:
+    """The per-object dict of :func:`evaluate` for the object of row ``i``: its events
+    ``ev``, the (T,O) counted / matched / distance arrays and the velocity errors ``vel``."""
+    o = np.asarray(truth.ids).tolist()[i]
+    counted, matched, dist = gt_valid[:, i], matched[:, i], dist[:, i]
+    e = ev[ev.OId == o]
+    frames = int(counted.sum())
+    m = int(matched.sum())
+    first = np.flatnonzero(matched)
+    return dict(
+        id=int(o), name=str(truth.names[i]) if len(truth.names) > i else str(o), frames=frames, matched=m,
+        coverage=m / frames if frames else float("nan"), switches=int((e.Type == "SWITCH").sum()),
+        fragmentations=_fragmentations(counted, matched), motp=float(dist.sum() / m) if m else float("nan"),
+        velocity_rmse=float(vel["per_object"][i]), velocity_samples=int(vel["samples"][i]),
+        first_match_time=float(stamps[first[0]]) if len(first) else float("nan"),
+        track_ids=sorted({int(h) for h in e[e.Type.isin(["MATCH", "SWITCH"])].HId.to_numpy()}),
+    )
 
 
 # --------------------------------------------------------------------------------------
@@ -302,19 +344,39 @@ class MOTCounts:
     matched_slot: Array
 
 
-def clear_mot_inputs(truth: GroundTruth, tracks: TrackTable, use: str = "visible_centroid",
-                     include_tentative: bool = False, include_coasting: bool = False,
-                     min_visible: int = DEFAULT_MIN_VISIBLE) -> dict:
-    """The arrays :func:`clear_mot_jax` takes, with the same counting rules as
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True, eq=False)
+class VelocityInputs:
+    """The velocity inputs of :func:`clear_mot_jax` (a pytree; every field may be traced).
+
+    stamps (T,) seconds; gt_vel (T,O,3) true velocities; trk_vel (T,M,3) track velocities,
+    trk_vel_valid (T,M) where they are estimated; settle: seconds after an object's first
+    match before its velocity error counts."""
+
+    stamps: Array
+    gt_vel: Array
+    trk_vel: Array
+    trk_vel_valid: Array
+    settle: Array | float = 1.0
+
+
+def clear_mot_inputs(truth: GroundTruth, tracks: TrackTable, counting: Counting = Counting(),
+                     stamps=None, settle: float = 1.0) -> dict:
+    """The arguments :func:`clear_mot_jax` takes, with the same counting rules as
     :func:`evaluate` (float32 / int32 / bool numpy; ``tracks`` may carry extra leading batch
-    axes before T)."""
-    gt_pos, gt_valid = truth_mask(truth, use, min_visible)
+    axes before T): ``gt_pos, gt_valid, trk_pos, trk_id, trk_valid`` and ``velocity``
+    (:class:`VelocityInputs` when ``stamps`` is given, else None: no velocity sums)."""
+    gt_pos, gt_valid = truth_mask(truth, counting.use, counting.min_visible)
+    velocity = None
+    if stamps is not None:
+        velocity = VelocityInputs(stamps=np.asarray(stamps), gt_vel=np.asarray(truth.velocity, np.float32),
+                                  trk_vel=np.asarray(tracks.velocity, np.float32),
+                                  trk_vel_valid=np.asarray(tracks.velocity_valid, bool), settle=settle)
     return dict(
         gt_pos=np.nan_to_num(gt_pos).astype(np.float32), gt_valid=gt_valid,
         trk_pos=np.asarray(tracks.position, np.float32), trk_id=np.asarray(tracks.id, np.int32),
-        trk_valid=hypothesis_mask(tracks, include_tentative, include_coasting),
-        gt_vel=np.asarray(truth.velocity, np.float32), trk_vel=np.asarray(tracks.velocity, np.float32),
-        trk_vel_valid=np.asarray(tracks.velocity_valid, bool),
+        trk_valid=hypothesis_mask(tracks, counting.include_tentative, counting.include_coasting),
+        velocity=velocity,
     )
 
 
@@ -337,7 +399,7 @@ def _greedy_pairs(dist, avail):
 
 
 @jax.named_scope("clear_mot")
-def clear_mot_jax(  # noqa: PLR0913
+def clear_mot_jax(
     gt_pos: Float[Array, "T O 3"],
     gt_valid: Bool[Array, "T O"],
     trk_pos: Float[Array, "T M 3"],
@@ -346,73 +408,78 @@ def clear_mot_jax(  # noqa: PLR0913
     threshold=DEFAULT_THRESHOLD,
     *,
     id_capacity: int = 256,
-    stamps: Optional[Float[Array, "T"]] = None,
-    gt_vel: Optional[Float[Array, "T O 3"]] = None,
-    trk_vel: Optional[Float[Array, "T M 3"]] = None,
-    trk_vel_valid: Optional[Bool[Array, "T M"]] = None,
-    settle=1.0,
+    velocity: Optional[VelocityInputs] = None,
 ) -> MOTCounts:
     """CLEAR MOT and IDF1 counts in one ``lax.scan`` over frames (jit/vmap friendly).
 
     ``id_capacity`` is static (the co-occurrence matrix's width: set it above the largest
     track id of the run; ids are taken modulo it and ``id_overflow`` counts the excess).
-    ``threshold`` and ``settle`` may be traced. The velocity sums are filled when
-    ``stamps, gt_vel, trk_vel, trk_vel_valid`` are given (zeros otherwise).
+    ``threshold`` and ``velocity`` (:class:`VelocityInputs`, settle included) may be traced.
+    The velocity sums are filled when ``velocity`` is given (zeros otherwise).
     Returns :class:`MOTCounts`; :func:`mot_summary` turns it into scores.
     """
     gt_pos = jnp.asarray(gt_pos, jnp.float32)
-    trk_pos = jnp.asarray(trk_pos, jnp.float32)
-    gt_valid = jnp.asarray(gt_valid, bool)
-    trk_valid = jnp.asarray(trk_valid, bool)
-    trk_id = jnp.asarray(trk_id, jnp.int32)
-    T, O, _ = gt_pos.shape
-    H = int(id_capacity)
-    thr = jnp.asarray(threshold, jnp.float32)
-    rows = jnp.arange(O)
-
-    def frame(carry, xs):
-        last_hyp, ever, pending = carry
-        gp, gv, tp, tid, tv = xs
-        dist = jnp.linalg.norm(gp[:, None, :] - tp[None, :, :], axis=-1)  # (O,M)
-        ok = gv[:, None] & tv[None, :] & (dist <= thr)
-        # 1. objects keep the hypothesis they were last matched to (first claimer wins)
-        claim = ok & (last_hyp[:, None] >= 0) & (tid[None, :] == last_hyp[:, None])
-        claim &= jnp.argmax(claim, axis=0)[None, :] == rows[:, None]
-        keep_slot = jnp.where(claim.any(axis=1), jnp.argmax(claim, axis=1), -1).astype(jnp.int32)
-        row_taken = keep_slot >= 0
-        col_taken = claim.any(axis=0)
-        # 2. nearest remaining pairs
-        new_slot = _greedy_pairs(dist, ok & ~row_taken[:, None] & ~col_taken[None, :])
-        slot = jnp.where(row_taken, keep_slot, new_slot)
-        matched = slot >= 0
-        sid = tid[jnp.maximum(slot, 0)]
-        switch = matched & ~row_taken & (last_hyp >= 0) & (last_hyp != sid)
-        d_m = jnp.where(matched, dist[rows, jnp.maximum(slot, 0)], 0.0)
-        frag = matched & pending
-        pending = jnp.where(gv, ~matched & (ever | matched), pending)
-        ever = ever | matched
-        last_hyp = jnp.where(matched, sid, last_hyp)
-        cooc = jnp.zeros((O, H), jnp.int32).at[:, jnp.mod(tid, H)].add(ok.astype(jnp.int32))
-        n_match = matched.sum()
-        out = dict(
-            objects=gv.sum(), predictions=tv.sum(), matched=n_match, switches=switch.sum(),
-            misses=gv.sum() - n_match, fps=tv.sum() - n_match, frag=frag.sum(),
-            overflow=(tv & (tid >= H)).sum(), dist=d_m.sum(), obj_frames=gv, obj_matched=matched,
-            obj_switch=switch, obj_frag=frag, obj_dist=d_m, cooc=cooc, slot=slot,
-        )
-        return (last_hyp, ever, pending), out
-
+    xs = (gt_pos, jnp.asarray(gt_valid, bool), jnp.asarray(trk_pos, jnp.float32), jnp.asarray(trk_id, jnp.int32),
+          jnp.asarray(trk_valid, bool))
+    O = gt_pos.shape[1]
+    step = functools.partial(_frame_counts, jnp.asarray(threshold, jnp.float32), int(id_capacity))
     init = (jnp.full((O,), -1, jnp.int32), jnp.zeros((O,), bool), jnp.zeros((O,), bool))
-    _, per = jax.lax.scan(frame, init, (gt_pos, gt_valid, trk_pos, trk_id, trk_valid))
-    slot = per["slot"]
+    _, per = jax.lax.scan(step, init, xs)
+    vsq, vn = _velocity_sums(per["slot"], velocity, O)
+    return _totals(per, vsq, vn)
+
+
+def _frame_counts(thr, H: int, carry, xs):
+    """One frame of :func:`clear_mot_jax`: match objects to hypotheses (an object keeps the
+    hypothesis it was last matched to, then nearest remaining pairs) and count.
+    carry: (last matched id (O,), ever matched (O,), missed since a match (O,))."""
+    last_hyp, ever, pending = carry
+    gp, gv, tp, tid, tv = xs
+    rows = jnp.arange(gp.shape[0])
+    dist = jnp.linalg.norm(gp[:, None, :] - tp[None, :, :], axis=-1)  # (O,M)
+    ok = gv[:, None] & tv[None, :] & (dist <= thr)
+    # 1. objects keep the hypothesis they were last matched to (first claimer wins)
+    claim = ok & (last_hyp[:, None] >= 0) & (tid[None, :] == last_hyp[:, None])
+    claim &= jnp.argmax(claim, axis=0)[None, :] == rows[:, None]
+    keep_slot = jnp.where(claim.any(axis=1), jnp.argmax(claim, axis=1), -1).astype(jnp.int32)
+    row_taken = keep_slot >= 0
+    col_taken = claim.any(axis=0)
+    # 2. nearest remaining pairs
+    new_slot = _greedy_pairs(dist, ok & ~row_taken[:, None] & ~col_taken[None, :])
+    slot = jnp.where(row_taken, keep_slot, new_slot)
     matched = slot >= 0
-    if stamps is not None and gt_vel is not None and trk_vel is not None and trk_vel_valid is not None:
-        s = jnp.maximum(slot, 0)
-        ev = jnp.take_along_axis(jnp.asarray(trk_vel, jnp.float32), s[..., None], axis=1)
-        eok = jnp.take_along_axis(jnp.asarray(trk_vel_valid, bool), s, axis=1)
-        vsq, vn = velocity_error_sums(stamps, matched, ev, eok, jnp.asarray(gt_vel, jnp.float32), settle)
-    else:
-        vsq, vn = jnp.zeros((O,), jnp.float32), jnp.zeros((O,), jnp.int32)
+    sid = tid[jnp.maximum(slot, 0)]
+    switch = matched & ~row_taken & (last_hyp >= 0) & (last_hyp != sid)
+    d_m = jnp.where(matched, dist[rows, jnp.maximum(slot, 0)], 0.0)
+    frag = matched & pending
+    pending = jnp.where(gv, ~matched & (ever | matched), pending)
+    ever = ever | matched
+    last_hyp = jnp.where(matched, sid, last_hyp)
+    cooc = jnp.zeros((gp.shape[0], H), jnp.int32).at[:, jnp.mod(tid, H)].add(ok.astype(jnp.int32))
+    n_match = matched.sum()
+    out = dict(
+        objects=gv.sum(), predictions=tv.sum(), matched=n_match, switches=switch.sum(),
+        misses=gv.sum() - n_match, fps=tv.sum() - n_match, frag=frag.sum(),
+        overflow=(tv & (tid >= H)).sum(), dist=d_m.sum(), obj_frames=gv, obj_matched=matched,
+        obj_switch=switch, obj_frag=frag, obj_dist=d_m, cooc=cooc, slot=slot,
+    )
+    return (last_hyp, ever, pending), out
+
+
+def _velocity_sums(slot, velocity: Optional[VelocityInputs], O: int):
+    """Per-object squared velocity errors and sample counts (O,) of the matched slots
+    (T,O); zeros without ``velocity``."""
+    if velocity is None:
+        return jnp.zeros((O,), jnp.float32), jnp.zeros((O,), jnp.int32)
+    s = jnp.maximum(slot, 0)
+    ev = jnp.take_along_axis(jnp.asarray(velocity.trk_vel, jnp.float32), s[..., None], axis=1)
+    eok = jnp.take_along_axis(jnp.asarray(velocity.trk_vel_valid, bool), s, axis=1)
+    return velocity_error_sums(velocity.stamps, slot >= 0, ev, eok, jnp.asarray(velocity.gt_vel, jnp.float32),
+                               velocity.settle)
+
+
+def _totals(per: dict, vsq, vn) -> MOTCounts:
+    """The per-frame counts ``per`` of the scan summed over frames into :class:`MOTCounts`."""
     i32 = lambda a: jnp.sum(a, axis=0).astype(jnp.int32)  # noqa: E731
     sw = i32(per["switches"])
     return MOTCounts(
@@ -423,7 +490,7 @@ def clear_mot_jax(  # noqa: PLR0913
         obj_frames=i32(per["obj_frames"]), obj_matched=i32(per["obj_matched"]),
         obj_switches=i32(per["obj_switch"]), obj_fragmentations=i32(per["obj_frag"]),
         obj_dist_sum=jnp.sum(per["obj_dist"], axis=0), vel_sq_sum=vsq, vel_count=vn,
-        cooc=i32(per["cooc"]), matched_slot=slot,
+        cooc=i32(per["cooc"]), matched_slot=per["slot"],
     )
 
 

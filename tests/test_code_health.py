@@ -14,7 +14,7 @@ MAX_FILE_LINES = 700
 MAX_FUNCTION_LINES = 80
 #: "path:qualified name" of functions over the limit when it was introduced.
 KNOWN_LONG = {
-    "io/replay.py:track_recording", "metrics.py:evaluate", "metrics.py:clear_mot_jax", "robot/urdf.py:_parse",
+    "io/replay.py:track_recording", "robot/urdf.py:_parse",
     "tracks.py:step", "demo.py:run_demo",
     # merged together from three branches in one session (soak, background stage, live view)
     "bench.py:run_soak",

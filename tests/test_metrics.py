@@ -9,6 +9,7 @@ import pytest
 
 from jaxtrack.metrics import (
     DEFAULT_THRESHOLD,
+    Counting,
     _distances,
     clear_mot_inputs,
     clear_mot_jax,
@@ -231,7 +232,7 @@ def _scripted_recording(T=90, dt=1 / 45):
 def test_evaluate_scripted_recording_and_agrees_with_jax_path():
     truth, tracks, stamps = _scripted_recording()
     T = len(stamps)
-    r = evaluate(truth, tracks, stamps, settle=1.0, include_tentative=True)
+    r = evaluate(truth, tracks, stamps, settle=1.0, counting=Counting(include_tentative=True))
     assert r["num_objects"] == 2 * T
     assert r["num_misses"] == 30          # object 1 before its track exists
     assert r["num_false_positives"] == 5  # the tentative ghost
@@ -246,11 +247,11 @@ def test_evaluate_scripted_recording_and_agrees_with_jax_path():
     n0, n1 = o0["velocity_samples"], o1["velocity_samples"]
     assert abs(r["velocity_rmse"] - np.sqrt(0.01 * n0 / (n0 + n1))) < VEL_TOL
     # confirmed-only scoring drops the ghost and the first tentative frames
-    rc = evaluate(truth, tracks, stamps, include_tentative=False)
+    rc = evaluate(truth, tracks, stamps, counting=Counting(include_tentative=False))
     assert rc["num_false_positives"] == 0 and rc["num_misses"] == 30 + 2 + 2
     # the jittable path on the same inputs
-    j = mot_summary(CLEAR(**clear_mot_inputs(truth, tracks, include_tentative=True), stamps=stamps, settle=1.0,
-                          id_capacity=8))
+    j = mot_summary(CLEAR(**clear_mot_inputs(truth, tracks, Counting(include_tentative=True), stamps=stamps,
+                                             settle=1.0), id_capacity=8))
     for k in COUNT_KEYS + ("mota", "idf1"):
         assert abs(float(j[k]) - r[k]) < SCORE_TOL, k
     assert abs(float(j["velocity_rmse"]) - r["velocity_rmse"]) < 1e-5

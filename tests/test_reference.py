@@ -11,7 +11,7 @@ import trimesh
 from conftest import PAPER_CONFIG, PAPER_PARAMS
 from jaxtrack import Config, Frame, GroundTruth, Shapes
 from jaxtrack.cameras import deproject_numpy
-from jaxtrack.metrics import evaluate
+from jaxtrack.metrics import Counting, evaluate
 from jaxtrack.reference import (
     HULL_EXACT_BAND,
     LINKAGE_FACTOR,
@@ -313,7 +313,7 @@ def test_reference_scores_perfectly_against_ground_truth(blob_run):
     table = stack_track_tables(res, cfg.max_tracks)
     assert table.id.shape == (T, cfg.max_tracks)
     # the paper's convention: every registered cluster counts from its first frame
-    r = evaluate(truth, table, stamps, settle=0.5, include_tentative=True)
+    r = evaluate(truth, table, stamps, settle=0.5, counting=Counting(include_tentative=True))
     assert (r["mota"], r["idf1"], r["num_switches"], r["num_false_positives"]) == (1.0, 1.0, 0, 0)
     assert r["velocity_rmse"] < VEL_TOL
 

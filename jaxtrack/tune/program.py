@@ -82,8 +82,8 @@ def _score(params: Params, tracks, counts, truth: ScoreInputs, scoring: Scoring)
     hyp = metrics.hypothesis_mask(tracks, xp=jnp) & truth.mask[:, None]
     mot = metrics.clear_mot_jax(
         truth.gt_pos, truth.gt_valid & truth.mask[:, None], tracks.position, tracks.id, hyp, scoring.threshold,
-        id_capacity=ID_CAPACITY, stamps=truth.stamps, gt_vel=truth.gt_vel, trk_vel=tracks.velocity,
-        trk_vel_valid=tracks.velocity_valid, settle=scoring.settle)
+        id_capacity=ID_CAPACITY, velocity=metrics.VelocityInputs(truth.stamps, truth.gt_vel, tracks.velocity,
+                                                                 tracks.velocity_valid, scoring.settle))
     return mot, labelfree_counts_jax(tracks, counts, truth.stamps, truth.mask, params.life.min_hits)
 
 
