@@ -42,6 +42,7 @@ Definitions used in the report (all distances in m, speeds in m/s):
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import json
@@ -56,7 +57,7 @@ import numpy as np
 from .capacity import fit_config, pad_frames
 from .jsonsafe import number as _finite
 
-__all__ = ["run_demo", "main", "report_table", "PHANTOM_ROBOT_DISTANCE", "NEAR_ROBOT_GAP", "TARGETS"]
+__all__ = ["run_demo", "DemoOptions", "main", "report_table", "PHANTOM_ROBOT_DISTANCE", "NEAR_ROBOT_GAP", "TARGETS"]
 
 #: a confirmed track whose cluster comes this close (m) to the robot surface and that matches
 #: no object is a phantom on the robot.
@@ -491,76 +492,131 @@ def default_config_for(scenario_name: str) -> str:
 # --------------------------------------------------------------------------------------
 
 
-def run_demo(out="demo_out", scenario: str = "paper", config: Optional[str] = None, seed: int = 0, *,  # noqa: PLR0913, PLR0915
-             recording: bool = True, plots: bool = True, progress: bool = True, frames: Optional[int] = None,
-             chunk: int = TRACK_CHUNK, robot=None) -> dict:
+@dataclasses.dataclass(frozen=True)
+class DemoOptions:
+    """How much of a demo runs and what it writes: ``frames`` (simulate only the first
+    ``frames``; None: all), ``chunk`` (frames per jitted tracker call), ``recording`` /
+    ``plots`` (write ``recording.mcap`` / the PNGs)."""
+
+    frames: Optional[int] = None
+    chunk: int = TRACK_CHUNK
+    recording: bool = True
+    plots: bool = True
+
+
+@contextlib.contextmanager
+def _timed(timing: dict, name: str, cpu: bool = False):
+    """``timing[name + "_s"]`` (and ``name + "_cpu_s"``) of the block."""
+    w, c = _now()
+    yield
+    timing[f"{name}_s"] = _now()[0] - w
+    if cpu:
+        timing[f"{name}_cpu_s"] = _now()[1] - c
+
+
+def run_demo(out="demo_out", scenario: str = "paper", config: Optional[str] = None, seed: int = 0, *,
+             progress: bool = True, robot=None, options: DemoOptions = DemoOptions()) -> dict:
     """Simulate ``scenario``, track it with ``config``, score, write files; return the report.
 
     Args:
       out: output directory (created). scenario: name in ``configs/scenarios`` or a YAML path.
       config: tracker YAML name/path (None: ``paper`` for the paper scenario, else ``default``).
-      seed: simulation noise seed. recording/plots: write ``recording.mcap`` / the PNGs.
-      progress: tqdm bars on stderr. frames: simulate only the first ``frames`` frames.
-      chunk: frames per jitted tracker call. robot: a ``Robot`` to use (default: load the
-        config's, else the scenario's robot).
+      seed: simulation noise seed. progress: tqdm bars on stderr. robot: a ``Robot`` to use
+        (default: load the config's, else the scenario's robot).
+      options: :class:`DemoOptions` (``frames``, ``chunk``, ``recording``, ``plots``), e.g.
+        ``run_demo(out, options=DemoOptions(chunk=20, plots=False))``.
 
     Returns:
       the report dict (also written to ``out/report.json``); keys: ``scenario, config, seed,
       frames, duration_s, metrics, objects, pendulum, phantoms, near_robot, speed_sweep,
       volume_stability, timing, files, targets``.
     """
-    from . import metrics
-    from .config import config_files, load_config
-    from .io.files import AtomicFile, check_outputs
-    from .io.writer import write_recording
+    from .io.files import AtomicFile
     from .pipeline import Tracker
-    from .plots import DEMO_FIGURES
-    from .sim.scenarios import load_scenario
-    from .sim.simulate import simulate
 
     w0, c0 = _now()
     timing = {}
+    sc, settings, outdir, robot = _prepare_demo(out, scenario, config, options, robot)
+    with _timed(timing, "simulate", cpu=True):
+        rec = _simulate_demo(sc, robot, seed, progress, options.frames)
+    with _timed(timing, "track", cpu=True):
+        tracker = Tracker(fit_config(settings.config, [rec]), settings.params, robot)
+        out_h = track_recording_stacked(tracker, rec, chunk=options.chunk, progress=progress)
+    timing["track_ms_per_frame_incl_compile"] = 1e3 * timing["track_s"] / len(rec)
+    with _timed(timing, "score"):
+        report, slot, ids, gaps = _score_demo(sc, settings, rec, tracker, out_h, seed)
+    with _timed(timing, "write"):
+        files = {"tracks_csv": str(outdir / "tracks.csv")}
+        write_tracks_csv(files["tracks_csv"], rec, out_h, ids, robot.link_names if robot is not None else ())
+        if options.recording:
+            from .io.writer import write_recording
+
+            files["recording"] = str(outdir / "recording.mcap")
+            write_recording(files["recording"], rec, progress=False)
+    if options.plots:
+        with _timed(timing, "plots"):
+            files.update(_demo_plots(outdir, sc, rec, out_h, (slot, gaps, report), robot, settings.params))
+    files["report"] = str(outdir / "report.json")
+    wall, cpu = _now()
+    timing["wall_s"], timing["cpu_s"] = wall - w0, cpu - c0
+    timing["peak_rss_mb"] = _peak_rss_mb()
+    report.update(timing=timing, files=files)
+    report["targets"] = _targets(report, sc.name)
+    with AtomicFile(outdir / "report.json", "w") as fh:
+        json.dump(report, fh, indent=1, allow_nan=False)
+    return report
+
+
+def _prepare_demo(out, scenario: str, config: Optional[str], options: DemoOptions, robot):
+    """Load the scenario, the tracker settings and (unless given) the config's, else the
+    scenario's robot; refuse to overwrite an input; create the output directory."""
+    from .config import config_files, load_config
+    from .io.files import check_outputs
+    from .plots import DEMO_FIGURES
+    from .sim.scenarios import load_scenario
+
     outdir = Path(out)
     sc = load_scenario(scenario)
     cfg_name = config if config is not None else default_config_for(sc.name)
     settings = load_config(cfg_name)
-    names = ["tracks.csv", "report.json"] + (["recording.mcap"] if recording else []) + (list(DEMO_FIGURES.values()) if plots else [])
+    names = (["tracks.csv", "report.json"] + (["recording.mcap"] if options.recording else [])
+             + (list(DEMO_FIGURES.values()) if options.plots else []))
     check_outputs({"--scenario": sc.source, "--config": config_files(cfg_name),
                    "robot": settings.robot if settings.robot and settings.robot.endswith(".urdf") else None},
                   {"--out": [outdir / n for n in names]})
     outdir.mkdir(parents=True, exist_ok=True)
-    if robot is None:
-        robot_name = settings.robot or sc.robot
-        if robot_name is not None:
-            from .robot import load_robot
+    if robot is None and (settings.robot or sc.robot) is not None:
+        from .robot import load_robot
 
-            robot = load_robot(robot_name)
+        robot = load_robot(settings.robot or sc.robot)
+    return sc, settings, outdir, robot
 
-    w, c = _now()
+
+def _simulate_demo(sc, robot, seed: int, progress: bool, frames: Optional[int]):
+    """The simulated recording (at least 2 frames), stamped from a realistic date."""
+    from .sim.simulate import simulate
+
     rec = simulate(sc, robot=robot, seed=seed, progress=progress, frames=frames)
     if rec.start_ns == 0:  # simulated: stamps from a realistic date, not 1 January 1970
         from .io.writer import SIM_EPOCH_NS
 
         rec = dataclasses.replace(rec, start_ns=SIM_EPOCH_NS)
-    timing["simulate_s"], timing["simulate_cpu_s"] = _now()[0] - w, _now()[1] - c
     if len(rec) < 2:
         from .errors import ScenarioError
 
         raise ScenarioError(f"scenario {sc.name!r} ({sc.source}): needs at least 2 frames, got {len(rec)}; "
                             "lengthen its duration")
+    return rec
 
-    w, c = _now()
-    tcfg = fit_config(settings.config, [rec])
-    tracker = Tracker(tcfg, settings.params, robot)
-    out_h = track_recording_stacked(tracker, rec, chunk=chunk, progress=progress)
-    timing["track_s"], timing["track_cpu_s"] = _now()[0] - w, _now()[1] - c
-    timing["track_ms_per_frame_incl_compile"] = 1e3 * timing["track_s"] / len(rec)
 
-    w, c = _now()
+def _score_demo(sc, settings, rec, tracker, out_h, seed: int):
+    """The report's scores and analyses: (report, slot (T,O), ids (T,O), true gaps)."""
+    from . import metrics
+
+    tcfg, p = tracker.config, settings.params
     ev = metrics.evaluate(rec.truth, out_h.tracks, rec.stamps, settle=SETTLE_S)
     slot, ids, counted = _matched_ids(rec.truth, out_h.tracks)
-    p = settings.params
-    gaps = _object_gaps(rec, sc, robot)
+    gaps = _object_gaps(rec, sc, tracker.robot)
     report = {
         "scenario": sc.name, "scenario_source": sc.source, "config": settings.source, "seed": int(seed),
         "frames": len(rec), "duration_s": float(rec.stamps[-1] - rec.stamps[0]) if len(rec) else 0.0,
@@ -570,44 +626,28 @@ def run_demo(out="demo_out", scenario: str = "paper", config: Optional[str] = No
         "objects": [{k: (_finite(v) if isinstance(v, float) else v) for k, v in o.items()} for o in ev["objects"]],
         "pendulum": pendulum_report(rec, sc, out_h, slot, ev),
         "phantoms": phantom_report(rec, out_h, slot),
-        "near_robot": near_robot_report(rec, sc, robot, ids, counted, gaps=gaps),
+        "near_robot": near_robot_report(rec, sc, tracker.robot, ids, counted, gaps=gaps),
         "clearance": clearance_report(out_h, slot, rec.truth.names),
         "speed_sweep": speed_sweep_report(rec, *_matched_ids(rec.truth, out_h.tracks, include_tentative=True)[1:],
-                                          p, tracker.config.gating),
-        "volume_stability": volume_stability(rec.truth, out_h.clusters, float(np.asarray(p.association.f_V)), float(np.asarray(p.association.f_n))),
+                                          p, tcfg.gating),
+        "volume_stability": volume_stability(rec.truth, out_h.clusters, float(np.asarray(p.association.f_V)),
+                                             float(np.asarray(p.association.f_n))),
         "dropped": {k: int(np.sum(getattr(out_h.counts, k))) for k in
                     ("voxels_dropped", "clusters_dropped", "tracks_dropped", "outside_grid")},
     }
-    timing["score_s"] = _now()[0] - w
+    return report, slot, ids, gaps
 
-    w, c = _now()
-    files = {}
-    files["tracks_csv"] = str(outdir / "tracks.csv")
-    write_tracks_csv(files["tracks_csv"], rec, out_h, ids, robot.link_names if robot is not None else ())
-    if recording:
-        files["recording"] = str(outdir / "recording.mcap")
-        write_recording(files["recording"], rec, progress=False)
-    timing["write_s"] = _now()[0] - w
 
-    if plots:
-        from . import plots as P
+def _demo_plots(outdir: Path, sc, rec, out_h, scored, robot, p) -> dict:
+    """The demo's figures and the distance-over-time plot (``scored``: slot, gaps, report)."""
+    from . import plots as P
 
-        w, c = _now()
-        files.update(P.demo_figures(outdir, rec, out_h, slot, report, robot=robot, params=p))
-        files["distance"] = P.distance_over_time(outdir / "distance.png", rec.stamps, out_h.tracks, slot,
-                                                 rec.truth.names, margin=float(np.asarray(p.perception.robot_margin)),
-                                                 true_gap=gaps, title=f"Distance to the robot (scenario {sc.name})")
-        timing["plots_s"] = _now()[0] - w
-    files["report"] = str(outdir / "report.json")
-    wall, cpu = _now()
-    timing["wall_s"], timing["cpu_s"] = wall - w0, cpu - c0
-    timing["peak_rss_mb"] = _peak_rss_mb()
-    report["timing"] = timing
-    report["files"] = files
-    report["targets"] = _targets(report, sc.name)
-    with AtomicFile(outdir / "report.json", "w") as fh:
-        json.dump(report, fh, indent=1, allow_nan=False)
-    return report
+    slot, gaps, report = scored
+    files = P.demo_figures(outdir, rec, out_h, slot, report, robot=robot, params=p)
+    files["distance"] = P.distance_over_time(outdir / "distance.png", rec.stamps, out_h.tracks, slot,
+                                             rec.truth.names, margin=float(np.asarray(p.perception.robot_margin)),
+                                             true_gap=gaps, title=f"Distance to the robot (scenario {sc.name})")
+    return files
 
 
 def report_table(report: dict) -> str:
@@ -647,8 +687,8 @@ def report_table(report: dict) -> str:
 
 def main(args) -> int:
     """``jaxtrack demo`` (arguments parsed by ``jaxtrack.cli``)."""
-    report = run_demo(out=args.out, scenario=args.scenario, config=args.config, seed=args.seed,
-                      recording=not args.no_recording, plots=not args.no_plots, progress=True)
+    report = run_demo(out=args.out, scenario=args.scenario, config=args.config, seed=args.seed, progress=True,
+                      options=DemoOptions(recording=not args.no_recording, plots=not args.no_plots))
     table = report_table(report)
     if args.json:
         print(table, file=sys.stderr)

@@ -15,7 +15,7 @@ MAX_FUNCTION_LINES = 80
 #: "path:qualified name" of functions over the limit when it was introduced.
 KNOWN_LONG = {
     "io/replay.py:track_recording", "robot/urdf.py:_parse",
-    "tracks.py:step", "demo.py:run_demo",
+    "tracks.py:step",
     # merged together from three branches in one session (soak, background stage, live view)
     "bench.py:run_soak",
 }

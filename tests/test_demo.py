@@ -50,7 +50,8 @@ def tiny_scenario(tmp_path_factory):
 @pytest.fixture(scope="module")
 def demo_run(tiny_scenario, tmp_path_factory):
     out = tmp_path_factory.mktemp("demo")
-    rep = demo.run_demo(out, scenario=str(tiny_scenario), config="paper", seed=3, progress=False, chunk=20)
+    rep = demo.run_demo(out, scenario=str(tiny_scenario), config="paper", seed=3, progress=False,
+                        options=demo.DemoOptions(chunk=20))
     return out, rep
 
 

@@ -31,7 +31,8 @@ def tiny_run(tmp_path_factory):
     d = tmp_path_factory.mktemp("ros")
     scen = d / "tiny.yaml"
     scen.write_text(yaml.safe_dump(dict(TINY, duration=0.8)))
-    rep = demo.run_demo(d / "demo", scenario=str(scen), config="paper", seed=3, progress=False, chunk=20, plots=False)
+    rep = demo.run_demo(d / "demo", scenario=str(scen), config="paper", seed=3, progress=False,
+                        options=demo.DemoOptions(chunk=20, plots=False))
     rec = rep["files"]["recording"]
     out, table = d / "tracks.mcap", d / "tracks.csv"
     rc = cli_main(["track", rec, "--config", "paper", "--out", str(out), "--format", "both", "--csv", str(table),
