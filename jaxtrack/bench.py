@@ -399,6 +399,20 @@ def run_soak(minutes: float, cases: dict | None = None, robot=None, config: Conf
     """
     if cases is None:
         robot, cases = bench_cases(segment)
+    tracker = _soak_tracker(cases, robot, config, params)
+    rng = np.random.default_rng(seed)
+    pool = list(cases.values())
+    t0 = time.perf_counter()
+    state, _ = tracker.step(tracker.init(), _soak_frame(pool[0], 0, 0.0, rng))
+    jax.block_until_ready(state)
+    compile_s = time.perf_counter() - t0
+    per_minute, k = _soak_loop(tracker, state, pool, minutes, segment, rng, progress)
+    return _soak_report(per_minute, minutes, k, compile_s, list(cases), segment)
+
+
+def _soak_tracker(cases: dict, robot, config: Config | None, params: Params | None):
+    """The tracker of the soak: the default config/params unless given, sized to the
+    cases' depth images."""
     if config is None or params is None:
         s = load_config("default")
         config, params = config or s.config, params or s.params
@@ -406,14 +420,11 @@ def run_soak(minutes: float, cases: dict | None = None, robot=None, config: Conf
     if first.depth is not None:
         c, h, w = first.depth.shape[1:]
         config = config.replace(num_cameras=c, image_height=h, image_width=w)
-    tracker = pipeline.Tracker(config, params, robot)
-    rng = np.random.default_rng(seed)
-    pool = list(cases.values())
-    state = tracker.init()
-    t0 = time.perf_counter()
-    state, _ = tracker.step(state, _soak_frame(pool[0], 0, 0.0, rng))
-    jax.block_until_ready(state)
-    compile_s = time.perf_counter() - t0
+    return pipeline.Tracker(config, params, robot)
+
+
+def _soak_loop(tracker, state, pool: list, minutes: float, segment: int, rng, progress: bool):
+    """Step the tracker in real time for ``minutes``: (per wall-clock minute stats, frames)."""
     period = 1.0 / 45.0
     bar = None
     if progress:
@@ -448,13 +459,18 @@ def run_soak(minutes: float, cases: dict | None = None, robot=None, config: Conf
             break
     if bar is not None:
         bar.close()
+    return per_minute, k
+
+
+def _soak_report(per_minute: list, minutes: float, k: int, compile_s: float, cases: list, segment: int) -> dict:
+    """The soak's report: first/last minute, drift, RSS growth and the targets."""
     first_m, last_m = per_minute[0], per_minute[-1]
     drift = last_m["median_ms"] / first_m["median_ms"] - 1.0
     growth = last_m["rss_mb"] / first_m["rss_mb"] - 1.0
     judged = len(per_minute) >= 2
     return {
         "backend": jax.default_backend(), "seconds": float(minutes * 60.0), "frames": k + 1, "compile_s": compile_s,
-        "cases": list(cases), "segment_frames": segment, "minutes": per_minute, "first": first_m, "last": last_m,
+        "cases": cases, "segment_frames": segment, "minutes": per_minute, "first": first_m, "last": last_m,
         "step_drift": drift, "rss_growth": growth,
         "targets": {
             "step_drift": {"value": drift, "target": f"within {SOAK_STEP_DRIFT_MAX:.0%}",

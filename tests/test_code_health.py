@@ -16,8 +16,6 @@ MAX_FUNCTION_LINES = 80
 KNOWN_LONG = {
     "io/replay.py:track_recording", "robot/urdf.py:_parse",
     "tracks.py:step",
-    # merged together from three branches in one session (soak, background stage, live view)
-    "bench.py:run_soak",
 }
 KNOWN_LONG_FILES: set = set()
 
