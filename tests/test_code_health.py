@@ -14,7 +14,7 @@ MAX_FILE_LINES = 700
 MAX_FUNCTION_LINES = 80
 #: "path:qualified name" of functions over the limit when it was introduced.
 KNOWN_LONG = {
-    "io/replay.py:track_recording", "robot/urdf.py:_parse",
+    "io/replay.py:track_recording",
     "tracks.py:step",
 }
 KNOWN_LONG_FILES: set = set()

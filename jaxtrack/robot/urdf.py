@@ -125,8 +125,21 @@ class _Parsed:
     solids: list = field(default_factory=list)
 
 
-def _parse(path: Path, text: str, package_map: Mapping[str, str], verbose: bool) -> _Parsed:  # noqa: PLR0915
-    from pytorch_kinematics.urdf_parser_py.urdf import URDF, Box, Capsule, Cylinder, Mesh, Sphere
+def _parse(path: Path, text: str, package_map: Mapping[str, str], verbose: bool) -> _Parsed:
+    urdf = _read_urdf(path, text, verbose)
+    link_map = {l.name: l for l in urdf.links}
+    if not link_map:
+        raise URDFError(f"{path}: the URDF has no links")
+    links, parent, joints = _kinematic_tree(path, urdf, link_map)
+    out = _Parsed(urdf.name or path.stem, links, parent, joints)
+    for li, name in enumerate(links):
+        out.solids.extend(_link_solids(path, li, name, link_map[name], package_map))
+    return out
+
+
+def _read_urdf(path: Path, text: str, verbose: bool):
+    """The urdf_parser_py model of ``text``; what the parser ignored becomes one URDFWarning."""
+    from pytorch_kinematics.urdf_parser_py.urdf import URDF
 
     messages: list[str] = []
     try:
@@ -141,11 +154,13 @@ def _parse(path: Path, text: str, package_map: Mapping[str, str], verbose: bool)
         warnings.warn(
             f"{path}: the URDF parser ignored {len(messages)} unsupported attribute(s)/tag(s) "
             "(harmless for kinematics and collision geometry):\n  " + "\n  ".join(shown) + more,
-            URDFWarning, stacklevel=4)
+            URDFWarning, stacklevel=5)
+    return urdf
 
-    link_map = {l.name: l for l in urdf.links}
-    if not link_map:
-        raise URDFError(f"{path}: the URDF has no links")
+
+def _kinematic_tree(path: Path, urdf, link_map: dict):
+    """Checked joints, then the links depth first from the single root: (links, parent
+    index per link, joint per link (None at the root))."""
     children: dict[str, list] = {}
     has_parent = {}
     for j in urdf.joints:
@@ -180,40 +195,44 @@ def _parse(path: Path, text: str, package_map: Mapping[str, str], verbose: bool)
     if len(links) != len(link_map):
         missing = sorted(set(link_map) - set(links))
         raise URDFError(f"{path}: links {missing} are not connected to the root {roots[0]!r}")
+    return links, parent, joints
 
-    out = _Parsed(urdf.name or path.stem, links, parent, joints)
-    for li, name in enumerate(links):
-        link = link_map[name]
-        elems, what = link.collisions, "collision"
-        if not elems and link.visuals:
-            warnings.warn(f"{path}: link {name!r} has no collision geometry; using its visual geometry",
-                          URDFWarning, stacklevel=4)
-            elems, what = link.visuals, "visual"
-        for k, e in enumerate(elems):
-            g = e.geometry
-            where = f"link {name!r} {what} #{k}"
-            pose = _pose(e.origin)
-            if isinstance(g, Sphere):
-                out.solids.append(_Solid("sphere", li, pose, (float(g.radius),), where=where))
-            elif isinstance(g, Box):
-                out.solids.append(_Solid("box", li, pose, tuple(float(v) for v in g.size), where=where))
-            elif isinstance(g, Capsule):
-                out.solids.append(_Solid("capsule", li, pose, (float(g.radius), float(g.length)), where=where))
-            elif isinstance(g, Cylinder):
-                out.solids.append(_Solid("cylinder", li, pose, (float(g.radius), float(g.length)), where=where))
-            elif isinstance(g, Mesh):
-                mpath = _resolve(g.filename, path, package_map, where)
-                if not mpath.is_file():
-                    raise URDFError(f"{path}: {where} mesh {g.filename!r} not found (looked for {mpath})")
-                scale = tuple(float(v) for v in (g.scale if g.scale is not None else (1.0, 1.0, 1.0)))
-                if len(scale) == 1:
-                    scale = scale * 3
-                out.solids.append(_Solid("mesh", li, pose, (), mpath, scale, where=where))
-            elif g is None:
-                raise URDFError(f"{path}: {where} has no geometry")
-            else:
-                raise URDFError(f"{path}: {where} has unsupported geometry {type(g).__name__}")
-    return out
+
+def _link_solids(path: Path, li: int, name: str, link, package_map: Mapping[str, str]) -> list:
+    """The solids of link ``li``: its collision geometry, else (with a warning) its visual one."""
+    elems, what = link.collisions, "collision"
+    if not elems and link.visuals:
+        warnings.warn(f"{path}: link {name!r} has no collision geometry; using its visual geometry",
+                      URDFWarning, stacklevel=5)
+        elems, what = link.visuals, "visual"
+    return [_solid(path, li, e, f"link {name!r} {what} #{k}", package_map) for k, e in enumerate(elems)]
+
+
+def _solid(path: Path, li: int, e, where: str, package_map: Mapping[str, str]) -> _Solid:
+    """One URDF collision/visual element of link ``li`` as a ``_Solid``."""
+    from pytorch_kinematics.urdf_parser_py.urdf import Box, Capsule, Cylinder, Mesh, Sphere
+
+    g = e.geometry
+    pose = _pose(e.origin)
+    if isinstance(g, Sphere):
+        return _Solid("sphere", li, pose, (float(g.radius),), where=where)
+    if isinstance(g, Box):
+        return _Solid("box", li, pose, tuple(float(v) for v in g.size), where=where)
+    if isinstance(g, Capsule):
+        return _Solid("capsule", li, pose, (float(g.radius), float(g.length)), where=where)
+    if isinstance(g, Cylinder):
+        return _Solid("cylinder", li, pose, (float(g.radius), float(g.length)), where=where)
+    if isinstance(g, Mesh):
+        mpath = _resolve(g.filename, path, package_map, where)
+        if not mpath.is_file():
+            raise URDFError(f"{path}: {where} mesh {g.filename!r} not found (looked for {mpath})")
+        scale = tuple(float(v) for v in (g.scale if g.scale is not None else (1.0, 1.0, 1.0)))
+        if len(scale) == 1:
+            scale = scale * 3
+        return _Solid("mesh", li, pose, (), mpath, scale, where=where)
+    if g is None:
+        raise URDFError(f"{path}: {where} has no geometry")
+    raise URDFError(f"{path}: {where} has unsupported geometry {type(g).__name__}")
 
 
 # --------------------------------------------------------------------------------------
