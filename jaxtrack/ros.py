@@ -206,7 +206,7 @@ def main(argv=None) -> int:  # pragma: no cover - needs a ROS 2 installation  # 
               "(e.g. `source /opt/ros/jazzy/setup.bash`)", file=sys.stderr)
         return 2
     from .config import load_config
-    from .io.replay import track_recording
+    from .io.replay import ReplayOptions, track_recording
     from .robot import load_robot
 
     settings = load_config(args.config)
@@ -253,7 +253,7 @@ def main(argv=None) -> int:  # pragma: no cover - needs a ROS 2 installation  # 
             kw = dict(camera_topics=args.depth_topics, cloud_topics=args.cloud_topics,
                       joint_topic=args.joint_topic, base_frame=args.base_frame)
             result.update(track_recording(src, (settings.config, settings.params), robot, progress=False,
-                                          predict=args.predict, on_frame=pub,
+                                          options=ReplayOptions(predict=args.predict, on_frame=pub),
                                           **{k: v for k, v in kw.items() if v is not None}))
         except Exception as exc:  # noqa: BLE001 - report and stop the node
             log.error(f"tracking stopped: {type(exc).__name__}: {exc}")

@@ -204,7 +204,7 @@ def test_marker_round_trip_delete_and_coasting():
 def test_node_core_assembles_a_live_stream_like_the_reader(tiny_run):
     from jaxtrack.config import load_config
     from jaxtrack.io.reader import McapSource
-    from jaxtrack.io.replay import track_recording
+    from jaxtrack.io.replay import ReplayOptions, track_recording
     from jaxtrack.robot import load_robot
     from jaxtrack.ros import LiveSource, Publisher
 
@@ -226,7 +226,7 @@ def test_node_core_assembles_a_live_stream_like_the_reader(tiny_run):
     th.start()
     s = load_config("paper")
     robot = load_robot(s.robot)
-    summary = track_recording(live, (s.config, s.params), robot, progress=False, on_frame=pub)
+    summary = track_recording(live, (s.config, s.params), robot, progress=False, options=ReplayOptions(on_frame=pub))
     th.join(10)
     assert summary["frames"] == tiny_run["report"]["frames"] and live.dropped == 0
     ref = {}

@@ -16,7 +16,8 @@ import contextlib
 import csv as _csv
 import os
 import time
-from typing import Optional
+from dataclasses import dataclass
+from typing import Callable, Optional
 
 import numpy as np
 
@@ -27,7 +28,7 @@ from .files import AtomicFile, check_outputs
 from .markers import step_records
 from .writer import TrackWriter, sigterm_as_interrupt
 
-__all__ = ["track_recording", "CSV_COLUMNS", "add_arguments", "read_options_from_args", "format_sources"]
+__all__ = ["track_recording", "ReplayOptions", "CSV_COLUMNS", "add_arguments", "read_options_from_args", "format_sources"]
 
 CSV_COLUMNS = ["frame", "stamp_ns", "t", "id", "status", "x", "y", "z", "vx", "vy", "vz", "velocity_valid",
                "n_points", "volume", "age", "min_robot_distance",
@@ -77,9 +78,63 @@ def csv_row(index: int, stamp_ns: int, t_rel: float, r: dict) -> list:
             *map(_f6, pred["position_std"] if pred else none3)]
 
 
-def track_recording(input, settings=None, robot=None, out=None, csv=None, progress: bool = True, *,  # noqa: PLR0913, PLR0915
-                    out_format: str = "json", predict: Optional[float] = None, live=None, pace: float = 0.0,
-                    on_frame=None, **read_kw) -> dict:
+@dataclass(frozen=True)
+class ReplayOptions:
+    """What runs alongside :func:`track_recording`'s tracking.
+
+    Attributes:
+      out_format: the ``TrackWriter`` format of ``out`` (``"ros2"`` CDR TrackArray +
+        MarkerArray, ``"json"`` JSON + Foxglove SceneUpdate, ``"both"``).
+      predict: seconds; adds each track's predicted position and its std at t + predict
+        to every output.
+      live: a ``jaxtrack.live.LiveView`` fed every frame (or None).
+      pace: replay pacing (``--rate``), 1.0 = real time by the recording's stamps, 0 = as
+        fast as possible.
+      on_frame: ``f(info, output, records, link_names)`` called after every frame with the
+        host ``Output`` and its ``markers.track_records`` (the ROS 2 node publishes from it).
+    """
+
+    out_format: str = "json"
+    predict: Optional[float] = None
+    live: object = None
+    pace: float = 0.0
+    on_frame: Optional[Callable] = None
+
+
+class _ReplayStats:
+    """What the replay loop measures and counts, frame by frame."""
+
+    def __init__(self):
+        self.times, self.stamps, self.seen = [], [], set()
+        self.host_times, self.live_times = [], []
+        self.max_alive = 0
+        self.dropped = {k: 0 for k in _DROP_COUNTS}
+        self.scenery = {k: 0 for k in _SCENERY_COUNTS}
+        self.first_step = None
+        self.interrupted = False
+
+    def step(self, dt: float, stamp_ns: int) -> None:
+        """One tracker step of ``dt`` s (the first, compiling one is kept apart)."""
+        if self.first_step is None:
+            self.first_step = dt
+        else:
+            self.times.append(dt)
+        self.stamps.append(stamp_ns)
+
+    def output(self, host) -> None:
+        """The alive tracks and the dropped / scenery counts of one host ``Output``."""
+        tr = host.tracks
+        alive = (tr.id >= 0) & (tr.status != 0)
+        self.seen.update(int(i) for i in tr.id[alive])
+        self.max_alive = max(self.max_alive, int(alive.sum()))
+        for k in _DROP_COUNTS:
+            self.dropped[k] += int(getattr(host.counts, k))
+        for k in _SCENERY_COUNTS:
+            self.scenery[k] += int(getattr(host.counts, k))
+
+
+def track_recording(input, settings=None, robot=None, out=None, csv=None, progress: bool = True, *,
+                    options: ReplayOptions = ReplayOptions(), **read_kw) -> dict:
     """Track a recording frame by frame.
 
     Args:
@@ -89,19 +144,13 @@ def track_recording(input, settings=None, robot=None, out=None, csv=None, progre
         the recording (a given ``Tracker`` must already match it).
       robot: a ``Robot`` (or name/URDF path) for the self-filter and the joint mapping;
         None = the config's ``robot:`` entry.
-      out: output ``.mcap`` for ``TrackWriter``, or None; out_format: its ``format``
-        (``"ros2"`` CDR TrackArray + MarkerArray, ``"json"`` JSON + Foxglove SceneUpdate,
-        ``"both"``).
+      out: output ``.mcap`` for ``TrackWriter``, or None (its format: ``options.out_format``).
       csv: output CSV of alive tracks per frame (columns ``CSV_COLUMNS``), or None.
-      predict: seconds; adds each track's predicted position and its std at t + predict
-        to every output. live: a ``jaxtrack.live.LiveView`` fed every frame (or None).
-      pace: replay pacing (``--rate``), 1.0 = real time by the recording's stamps, 0 = as fast as
-        possible. on_frame: ``f(info, output, records, link_names)`` called after every
-        frame with the host ``Output`` and its ``markers.track_records`` (the ROS 2 node
-        publishes from it).
       input may also be an open ``McapSource`` (e.g. ``jaxtrack.ros.LiveSource``).
-      progress: tqdm bar while reading. ``read_kw``: passed to ``iter_frames`` (topics,
-        tolerance, extrinsics, ...).
+      progress: tqdm bar while reading.
+      options: :class:`ReplayOptions` (``out_format``, ``predict``, ``live``, ``pace``,
+        ``on_frame``), e.g. ``track_recording(src, cfg, options=ReplayOptions(on_frame=f))``.
+      ``read_kw``: passed to ``iter_frames`` (topics, tolerance, extrinsics, ...).
 
     Returns:
       dict: frames, tracks_seen, max_alive, step_ms_median, step_ms_p99, step_ms_max,
@@ -113,16 +162,41 @@ def track_recording(input, settings=None, robot=None, out=None, csv=None, progre
       frame: records, writers, CSV), live_ms_median (per frame: handing the frame to the
       live view) and live (its counters) with ``live``.
     """
-    import jax
-
-    from ..pipeline import Tracker
-
-    t_wall = time.perf_counter()
     from ..config import config_files
 
+    t_wall = time.perf_counter()
     check_outputs({"INPUT": input if isinstance(input, (str, os.PathLike)) else None, "--config": config_files(settings) if isinstance(settings, (str, os.PathLike)) else None,
                    "--urdf": robot if isinstance(robot, (str, os.PathLike)) and str(robot).endswith(".urdf") else None},
                   {"--out": out, "--csv": csv})
+    it, tracker = _open_replay(input, settings, robot, progress, read_kw)
+    link_names = tuple(tracker.robot.link_names) if tracker.robot is not None else ()
+    ahead = None
+    if options.predict:
+        from ..clearance import predictor
+
+        ahead = predictor(tracker, float(options.predict))
+    state = tracker.init()
+    stats = _ReplayStats()
+    with contextlib.ExitStack() as stack:
+        stack.enter_context(sigterm_as_interrupt())
+        stack.callback(it.close)
+        # both outputs exist from the start, so an interrupt at any frame leaves the same
+        # frames in each; a frame's rows and messages are written with Ctrl-C held back
+        tw = None if out is None else stack.enter_context(TrackWriter(
+            out, it.base_frame, start_ns=it.start_ns or 0, metadata={"source": str(input)},
+            format=options.out_format, link_names=link_names))
+        writer = None if csv is None else _csv_writer(stack, csv)
+        try:
+            _replay_loop(it, tracker, state, (tw, writer, ahead, link_names), options, stats)
+        except KeyboardInterrupt:
+            stats.interrupted = True
+    return _replay_summary(input, stats, tracker, it, (out, tw, csv), options.live, t_wall)
+
+
+def _open_replay(input, settings, robot, progress: bool, read_kw: dict):
+    """The frame iterator of ``input`` and a tracker sized to it."""
+    from ..pipeline import Tracker
+
     given = settings if isinstance(settings, Tracker) else None
     robot_obj = given.robot if given is not None else robot
     if isinstance(robot_obj, str):
@@ -131,103 +205,83 @@ def track_recording(input, settings=None, robot=None, out=None, csv=None, progre
         robot_obj = load_robot(robot_obj)
     it = iter_frames(input, robot_obj if robot_obj is not None and hasattr(robot_obj, "joint_names") else None,
                      config=given.config if given is not None else None, progress=progress, **read_kw)
-    tracker = _make_tracker(settings, robot_obj, it.shape, it.max_points)
-    link_names = tuple(tracker.robot.link_names) if tracker.robot is not None else ()
-    ahead = None
-    if predict:
-        from ..clearance import predictor
+    return it, _make_tracker(settings, robot_obj, it.shape, it.max_points)
 
-        ahead = predictor(tracker, float(predict))
-    state = tracker.init()
-    times, stamps, seen = [], [], set()
-    host_times, live_times = [], []
-    wall0 = None
-    max_alive = 0
-    dropped = {k: 0 for k in _DROP_COUNTS}
-    scenery = {k: 0 for k in _SCENERY_COUNTS}
-    first_step = None
-    interrupted = False
-    with contextlib.ExitStack() as stack:
-        stack.enter_context(sigterm_as_interrupt())
-        stack.callback(it.close)
-        tw = writer = None
-        # both outputs exist from the start, so an interrupt at any frame leaves the same
-        # frames in each; a frame's rows and messages are written with Ctrl-C held back
-        if out is not None:
-            tw = stack.enter_context(TrackWriter(out, it.base_frame, start_ns=it.start_ns or 0,
-                                                 metadata={"source": str(input)}, format=out_format,
-                                                 link_names=link_names))
-        if csv is not None:
-            fh = stack.enter_context(AtomicFile(csv, "w", partial_ok=True, newline=""))
-            writer = _csv.writer(fh)
-            writer.writerow(CSV_COLUMNS)
-        try:
-            for frame, info in it:
-                if pace > 0:
-                    from ..live import pace as pace_to
 
-                    if wall0 is None:
-                        wall0, first_ns = time.perf_counter(), info.stamp_ns
-                    pace_to(first_ns, info.stamp_ns, wall0, pace)
-                t0 = time.perf_counter()
-                state, output = tracker.step(state, frame)
-                output = jax.block_until_ready(output)
-                dt = time.perf_counter() - t0
-                if first_step is None:
-                    first_step = dt
-                else:
-                    times.append(dt)
-                stamps.append(info.stamp_ns)
-                t1 = time.perf_counter()
-                host, host_state = jax.device_get((output, state))
-                records = step_records(host, host_state, link_names, None if ahead is None else ahead(state))
-                tr = host.tracks
-                alive = (tr.id >= 0) & (tr.status != 0)
-                seen.update(int(i) for i in tr.id[alive])
-                max_alive = max(max_alive, int(alive.sum()))
-                for k in _DROP_COUNTS:
-                    dropped[k] += int(getattr(host.counts, k))
-                for k in _SCENERY_COUNTS:
-                    scenery[k] += int(getattr(host.counts, k))
-                with deferred_interrupts():
-                    if tw is not None:
-                        tw.write(host, stamp_ns=info.stamp_ns, records=records)
-                    if writer is not None:
-                        t_rel = (info.stamp_ns - it.start_ns) * 1e-9
-                        for r in records:
-                            writer.writerow(csv_row(info.index, info.stamp_ns, t_rel, r))
-                if on_frame is not None:
-                    on_frame(info, host, records, link_names)
-                t2 = time.perf_counter()
-                if live is not None:
-                    live.publish(info.stamp_ns, frame, host, records)
-                    live_times.append(time.perf_counter() - t2)
-                host_times.append(t2 - t1)
-        except KeyboardInterrupt:
-            interrupted = True
-    ms = np.asarray(times) * 1e3
+def _csv_writer(stack: contextlib.ExitStack, csv):
+    """A CSV writer on ``csv`` (atomic, kept when interrupted) with the header written."""
+    fh = stack.enter_context(AtomicFile(csv, "w", partial_ok=True, newline=""))
+    writer = _csv.writer(fh)
+    writer.writerow(CSV_COLUMNS)
+    return writer
+
+
+def _replay_loop(it, tracker, state, sinks, options: ReplayOptions, stats: _ReplayStats) -> None:
+    """Step the tracker from ``state`` over every frame of ``it`` and hand each output to the ``sinks``
+    (track writer, CSV writer, predictor, link names), ``on_frame`` and the live view."""
+    import jax
+
+    tw, writer, ahead, link_names = sinks
+    live = options.live
+    wall0 = first_ns = None
+    for frame, info in it:
+        if options.pace > 0:
+            from ..live import pace as pace_to
+
+            if wall0 is None:
+                wall0, first_ns = time.perf_counter(), info.stamp_ns
+            pace_to(first_ns, info.stamp_ns, wall0, options.pace)
+        t0 = time.perf_counter()
+        state, output = tracker.step(state, frame)
+        output = jax.block_until_ready(output)
+        stats.step(time.perf_counter() - t0, info.stamp_ns)
+        t1 = time.perf_counter()
+        host, host_state = jax.device_get((output, state))
+        records = step_records(host, host_state, link_names, None if ahead is None else ahead(state))
+        stats.output(host)
+        with deferred_interrupts():
+            if tw is not None:
+                tw.write(host, stamp_ns=info.stamp_ns, records=records)
+            if writer is not None:
+                t_rel = (info.stamp_ns - it.start_ns) * 1e-9
+                for r in records:
+                    writer.writerow(csv_row(info.index, info.stamp_ns, t_rel, r))
+        if options.on_frame is not None:
+            options.on_frame(info, host, records, link_names)
+        t2 = time.perf_counter()
+        if live is not None:
+            live.publish(info.stamp_ns, frame, host, records)
+            stats.live_times.append(time.perf_counter() - t2)
+        stats.host_times.append(t2 - t1)
+
+
+def _replay_summary(input, stats: _ReplayStats, tracker, it, outputs, live, t_wall: float) -> dict:
+    """The dict :func:`track_recording` returns (``outputs``: out path, its writer, csv path)."""
+    out, tw, csv = outputs
+    ms = np.asarray(stats.times) * 1e3
+    stamps = stats.stamps
     period = float(np.median(np.diff(stamps))) * 1e-9 if len(stamps) > 1 else float("nan")
     return {
         "input": str(input),
         "frames": len(stamps),
-        "tracks_seen": len(seen),
-        "max_alive": max_alive,
+        "tracks_seen": len(stats.seen),
+        "max_alive": stats.max_alive,
         "step_ms_median": float(np.median(ms)) if ms.size else None,
         "step_ms_p99": float(np.percentile(ms, 99)) if ms.size else None,
         "step_ms_max": float(ms.max()) if ms.size else None,
-        "first_step_s": first_step,
+        "first_step_s": stats.first_step,
         "frame_period_ms": period * 1e3,
         "frames_over_period": int((ms > period * 1e3).sum()) if ms.size and np.isfinite(period) else 0,
         "wall_s": time.perf_counter() - t_wall,
-        "dropped": dropped,
-        "scenery_removed": {"background": repr(tracker.config.background), **scenery},
+        "dropped": stats.dropped,
+        "scenery_removed": {"background": repr(tracker.config.background), **stats.scenery},
         "read": it.stats.as_dict(),
-        "interrupted": interrupted,
+        "interrupted": stats.interrupted,
         "out": None if out is None else str(out),
         "out_files": [] if tw is None else [str(p) for p in tw.paths],
         "csv": None if csv is None else str(csv),
-        "host_ms_median": float(np.median(host_times) * 1e3) if host_times else None,
-        "live_ms_median": float(np.median(live_times) * 1e3) if live_times else None,
+        "host_ms_median": float(np.median(stats.host_times) * 1e3) if stats.host_times else None,
+        "live_ms_median": float(np.median(stats.live_times) * 1e3) if stats.live_times else None,
         "live": live.stats() if live is not None else None,
     }
 
@@ -390,10 +444,10 @@ def main(args) -> int:
     if bg is not None:
         config = config.replace(background=bg)
     try:
+        options = ReplayOptions(out_format=getattr(args, "format", "ros2"), predict=getattr(args, "predict", None),
+                                live=live, pace=getattr(args, "rate", 0.0))
         summary = track_recording(args.input, (config, settings.params), robot, out=args.out, csv=args.csv,
-                                  progress=not args.json, out_format=getattr(args, "format", "ros2"),
-                                  predict=getattr(args, "predict", None), live=live, pace=getattr(args, "rate", 0.0),
-                                  **kw)
+                                  progress=not args.json, options=options, **kw)
     finally:
         if live is not None:
             live.close()
