@@ -195,18 +195,16 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
-def main(argv=None) -> int:  # pragma: no cover - needs a ROS 2 installation  # noqa: PLR0915
+def main(argv=None) -> int:  # pragma: no cover - needs a ROS 2 installation
     args = build_parser().parse_args(argv)
     try:
         import rclpy
-        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
         from rosidl_runtime_py.utilities import get_message
     except ImportError:
         print("python -m jaxtrack.ros: error: rclpy not found; source your ROS 2 installation first "
               "(e.g. `source /opt/ros/jazzy/setup.bash`)", file=sys.stderr)
         return 2
     from .config import load_config
-    from .io.replay import ReplayOptions, track_recording
     from .robot import load_robot
 
     settings = load_config(args.config)
@@ -216,51 +214,16 @@ def main(argv=None) -> int:  # pragma: no cover - needs a ROS 2 installation  # 
     node = rclpy.create_node("jaxtrack")
     log = node.get_logger()
     time.sleep(args.discover)
-    advertised = dict((n, t[0]) for n, t in node.get_topic_names_and_types() if t and t[0] in READ_TYPES)
-    topics = {t: ty for t, ty in advertised.items()
-              if not ((ty == ros2.IMAGE and args.depth_topics is not None and t not in args.depth_topics)
-                      or (ty == ros2.POINT_CLOUD2 and args.cloud_topics is not None and t not in args.cloud_topics)
-                      or (ty == ros2.JOINT_STATE and args.joint_topic is not None and t != args.joint_topic))}
-    for t in (args.depth_topics or []) + (args.cloud_topics or []):
-        if t not in topics:
-            log.error(f"topic {t} is not advertised; advertised: {sorted(advertised)}")
-            return 2
+    topics = _chosen_topics(node, args)
+    if topics is None:
+        return 2
     src = LiveSource(topics)
-    latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL, reliability=ReliabilityPolicy.RELIABLE)
-    subs = []
-    for t, ty in topics.items():
-        qos = latched if t in STATIC_TOPICS else (qos_profile_sensor_data if ty in (ros2.IMAGE, ros2.POINT_CLOUD2) else 10)
-        subs.append(node.create_subscription(get_message(ty), t, lambda data, t=t: src.put(t, data), qos, raw=True))
-    try:
-        get_message(TRACK_ARRAY)
-        typed = True
-    except (AttributeError, ModuleNotFoundError, ValueError):
-        typed = False
-        log.warning("jaxtrack_msgs is not built in this workspace: tracks go to /jaxtrack/tracks_json (std_msgs/String)")
-    pubs = {}
-
-    def send(topic, type_name, cdr):
-        if topic not in pubs:
-            pubs[topic] = node.create_publisher(get_message(type_name), topic, 10)
-        pubs[topic].publish(cdr)  # rclpy publishes bytes as an already serialized message
-
+    subs = _subscribe(node, topics, src, get_message)  # noqa: F841 - held while spinning
+    typed = _tracks_typed(log, get_message)
     base = args.base_frame or (robot.base_link if robot is not None else "base_link")
-    pub = Publisher(send, base, typed)
+    pub = Publisher(_sender(node, get_message), base, typed)
     result = {}
-
-    def work():
-        try:
-            kw = dict(camera_topics=args.depth_topics, cloud_topics=args.cloud_topics,
-                      joint_topic=args.joint_topic, base_frame=args.base_frame)
-            result.update(track_recording(src, (settings.config, settings.params), robot, progress=False,
-                                          options=ReplayOptions(predict=args.predict, on_frame=pub),
-                                          **{k: v for k, v in kw.items() if v is not None}))
-        except Exception as exc:  # noqa: BLE001 - report and stop the node
-            log.error(f"tracking stopped: {type(exc).__name__}: {exc}")
-        finally:
-            rclpy.shutdown()
-
-    th = threading.Thread(target=work, daemon=True)
+    th = threading.Thread(target=_track_live, args=(rclpy, log, src, settings, robot, pub, args, result), daemon=True)
     th.start()
     log.info(f"jaxtrack: tracking {sorted(topics)}; publishing /jaxtrack/markers and "
              f"{'/jaxtrack/tracks' if typed else '/jaxtrack/tracks_json'}")
@@ -273,6 +236,71 @@ def main(argv=None) -> int:  # pragma: no cover - needs a ROS 2 installation  # 
         th.join(timeout=10)
     print(json.dumps({k: result.get(k) for k in ("frames", "tracks_seen", "step_ms_median")}, default=str))
     return 0
+
+
+def _chosen_topics(node, args) -> Optional[dict]:  # pragma: no cover - needs a ROS 2 installation
+    """{topic: type} of the advertised topics to read, narrowed by the arguments; None (after
+    logging an error) when a topic the arguments name is not advertised."""
+    advertised = dict((n, t[0]) for n, t in node.get_topic_names_and_types() if t and t[0] in READ_TYPES)
+    topics = {t: ty for t, ty in advertised.items()
+              if not ((ty == ros2.IMAGE and args.depth_topics is not None and t not in args.depth_topics)
+                      or (ty == ros2.POINT_CLOUD2 and args.cloud_topics is not None and t not in args.cloud_topics)
+                      or (ty == ros2.JOINT_STATE and args.joint_topic is not None and t != args.joint_topic))}
+    for t in (args.depth_topics or []) + (args.cloud_topics or []):
+        if t not in topics:
+            node.get_logger().error(f"topic {t} is not advertised; advertised: {sorted(advertised)}")
+            return None
+    return topics
+
+
+def _subscribe(node, topics: dict, src: LiveSource, get_message) -> list:  # pragma: no cover - needs ROS 2
+    """Raw subscriptions feeding ``src``: latched for static TF, sensor QoS for images and clouds."""
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+
+    latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL, reliability=ReliabilityPolicy.RELIABLE)
+    subs = []
+    for t, ty in topics.items():
+        qos = latched if t in STATIC_TOPICS else (qos_profile_sensor_data if ty in (ros2.IMAGE, ros2.POINT_CLOUD2) else 10)
+        subs.append(node.create_subscription(get_message(ty), t, lambda data, t=t: src.put(t, data), qos, raw=True))
+    return subs
+
+
+def _tracks_typed(log, get_message) -> bool:  # pragma: no cover - needs a ROS 2 installation
+    """Whether jaxtrack_msgs is built (TrackArray), else tracks go out as JSON strings."""
+    try:
+        get_message(TRACK_ARRAY)
+        return True
+    except (AttributeError, ModuleNotFoundError, ValueError):
+        log.warning("jaxtrack_msgs is not built in this workspace: tracks go to /jaxtrack/tracks_json (std_msgs/String)")
+        return False
+
+
+def _sender(node, get_message):  # pragma: no cover - needs a ROS 2 installation
+    """``send(topic, type_name, cdr)``: publish serialized bytes, a publisher per topic on first use."""
+    pubs = {}
+
+    def send(topic, type_name, cdr):
+        if topic not in pubs:
+            pubs[topic] = node.create_publisher(get_message(type_name), topic, 10)
+        pubs[topic].publish(cdr)  # rclpy publishes bytes as an already serialized message
+
+    return send
+
+
+def _track_live(rclpy, log, src, settings, robot, pub, args, result: dict) -> None:  # pragma: no cover
+    """The worker thread: track ``src`` until it ends, then shut rclpy down (ends the spin)."""
+    from .io.replay import ReplayOptions, track_recording
+
+    try:
+        kw = dict(camera_topics=args.depth_topics, cloud_topics=args.cloud_topics,
+                  joint_topic=args.joint_topic, base_frame=args.base_frame)
+        result.update(track_recording(src, (settings.config, settings.params), robot, progress=False,
+                                      options=ReplayOptions(predict=args.predict, on_frame=pub),
+                                      **{k: v for k, v in kw.items() if v is not None}))
+    except Exception as exc:  # noqa: BLE001 - report and stop the node
+        log.error(f"tracking stopped: {type(exc).__name__}: {exc}")
+    finally:
+        rclpy.shutdown()
 
 
 if __name__ == "__main__":  # pragma: no cover
