@@ -12,7 +12,7 @@ import pytest
 import trimesh
 
 from conftest import shared_path
-from jaxtrack.robot import link_distances, load_robot, robot_shapes, shapes_signed_distance
+from jaxtrack.robot import DistanceOptions, link_distances, load_robot, robot_shapes, shapes_signed_distance
 from jaxtrack.robot.geometry import hull_data, hull_terms, mesh_signed_distance
 from jaxtrack.types import Shapes
 
@@ -152,8 +152,7 @@ def test_exact_polytope_vs_trimesh(kind):
     mesh = trimesh.Trimesh(pts0).convex_hull
     pts = _samples(mesh, seed=8)
     xyz = [jnp.asarray(pts[:, k], jnp.float32) for k in range(3)]
-    o2, ins = jax.jit(hull_terms, static_argnums=(5, 6, 9))(*xyz, h.normal, h.offset, len(h.normal), h.edges,
-                                                            h.edge_c, h.edge_k, h.cones, h.cone_ginv)
+    o2, ins = jax.jit(hull_terms, static_argnums=5)(*xyz, h.normal, h.offset, len(h.normal), h.features)
     _compare(np.asarray(jnp.sqrt(o2) + ins), mesh, pts, CONVEX_MESH_TOL)
     o2, ins = hull_terms(*xyz, h.normal, h.offset, len(h.normal))
     lower = np.asarray(jnp.sqrt(o2) + ins)
@@ -265,6 +264,6 @@ def test_robot_shapes_of_mesh_robot_enclose_it(real_robot):
     assert sh.hull_normal.shape[0] == 6
     pts = jnp.asarray(np.random.default_rng(1).uniform([-0.6, -0.6, -0.05], [0.6, 0.6, 0.9], (4000, 3)),
                       jnp.float32)
-    exact = robot_signed_distance(real_robot, T, pts, strategy="dense")
+    exact = robot_signed_distance(real_robot, T, pts, options=DistanceOptions(strategy="dense"))
     hull_lb = shapes_signed_distance(sh, pts)
     assert np.all(np.asarray(hull_lb)[np.asarray(exact) < -0.003] < 0)
