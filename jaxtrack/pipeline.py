@@ -238,7 +238,7 @@ def perceive(params: Params, frame: Frame, *, config: Config, robot=None) -> Per
     return Perception(table, counts, voxels)
 
 
-def track(params: Params, state: TrackerState, clusters: ClusterTable, stamp, *, config: Config,  # noqa: PLR0913
+def track(params: Params, state: TrackerState, clusters: ClusterTable, stamp, *, config: Config,
           voxels: VoxelTable | None = None, hidden_fn=None) -> tuple[TrackerState, TrackTable, TrackCounts]:
     """Cluster table -> (new state, TrackTable, TrackCounts). Reads ``params.association``,
     ``params.filter`` and ``params.life``; ``voxels`` (the frame's VoxelTable) lets merged

@@ -359,8 +359,21 @@ def track_table(state: TrackerState, cluster: Int[Array, "M"], measured: Bool[Ar
     )
 
 
+@pytree_dataclass
+class Association:
+    """One frame's association: ``pred`` (M,3) the positions gated against, ``cost`` and
+    ``gate`` (M,K), ``track_cluster`` (M,) each track's assigned cluster (-1 none) and
+    ``cluster_used`` (K,)."""
+
+    pred: Float[Array, "M 3"]
+    cost: Float[Array, "M K"]
+    gate: Bool[Array, "M K"]
+    track_cluster: Int[Array, "M"]
+    cluster_used: Bool[Array, "K"]
+
+
 def _associate(params: Params, state: TrackerState, xp, Pp, since, clusters: ClusterTable, config: Config):
-    """Gates, cost and the one-to-one (or paper) assignment."""
+    """Gates, cost and the one-to-one (or paper) assignment (an :class:`Association`)."""
     ap = params.association
     if config.gating == "fixed":
         pred = associate.gating_position(state.z_last, xp[:, 3:], state.has_velocity, since)
@@ -375,15 +388,16 @@ def _associate(params: Params, state: TrackerState, xp, Pp, since, clusters: Clu
     # the filter's noise holds the association fixed per iteration, jaxtrack.tune.fit)
     cost = jax.lax.stop_gradient(cost)
     track_cluster, cluster_used = associate.assign(cost, gate, config.assignment)
-    return pred, cost, gate, track_cluster, cluster_used
+    return Association(pred, cost, gate, track_cluster, cluster_used)
 
 
-def _measure(params: Params, state: TrackerState, pred, cost, gate, track_cluster, cluster_used,  # noqa: PLR0913
-             clusters: ClusterTable, voxels: VoxelTable | None, config: Config):
+def _measure(params: Params, state: TrackerState, a: Association, clusters: ClusterTable,
+             voxels: VoxelTable | None, config: Config):
     """Per-track measurements after duplicates, merges and fragments. Returns
     (Measurement, used (K,), duplicate (M,), n_shared, n_fragments)."""
     dtype = state.x.dtype
     zero = jnp.asarray(0, jnp.int32)
+    pred, cost, gate, track_cluster, cluster_used = a.pred, a.cost, a.gate, a.track_cluster, a.cluster_used
     if not config.split_merges:
         return _direct(track_cluster, clusters, dtype), cluster_used, jnp.zeros_like(state.alive), zero, zero
     confirmed = state.alive & (state.hits >= params.life.min_hits)
@@ -454,7 +468,104 @@ def _update(params: Params, state: TrackerState, xp, Pp, meas: Measurement, meas
     ), stats
 
 
-def step(params: Params, state: TrackerState, clusters: ClusterTable, stamp, config: Config,  # noqa: PLR0913
+@pytree_dataclass
+class Prediction:
+    """One frame's prediction: ``x``/``P`` the predicted states of every slot (dead ones
+    unchanged), ``dt`` () the step (0 on the first frame or for a bad stamp), ``bad`` () the
+    stamp was non-finite or went backwards, ``stamp`` () the stamp kept, ``since`` (M,)
+    seconds since each track's last measurement."""
+
+    x: Float[Array, "M 6"]
+    P: Float[Array, "M 6 6"]
+    dt: Float[Array, ""]
+    bad: Bool[Array, ""]
+    stamp: Float[Array, ""]
+    since: Float[Array, "M"]
+
+
+def _predict(params: Params, state: TrackerState, stamp, config: Config) -> Prediction:
+    """The constant-velocity prediction to ``stamp``; a non-finite or backward stamp never
+    reaches the state (dt 0, the last stamp kept, counted as ``dt_invalid``)."""
+    dtype = state.x.dtype
+    stamp = jnp.asarray(stamp, dtype)
+    alive = state.alive
+    raw = stamp - state.last_stamp
+    bad = (state.frame_index > 0) & ~(jnp.isfinite(raw) & (raw >= 0))
+    dt = jnp.where((state.frame_index > 0) & ~bad, raw, 0.0)
+    stamp = jnp.where(jnp.isfinite(stamp), stamp, state.last_stamp)
+    xp, Pp = kalman.predict(state.x, state.P, dt, params.filter, config.q_model)
+    xp = jnp.where(alive[:, None], xp, state.x)
+    Pp = jnp.where(alive[:, None, None], Pp, state.P)
+    return Prediction(xp, Pp, dt, bad, stamp, state.since_update + dt)
+
+
+def _deaths(life, state: TrackerState, u: TrackerState, measured, duplicate, hid, dt):
+    """(died (M,), hidden (M,)): a track dies when its coast, less up to ``max_hidden`` of
+    it spent where only silent cameras could see it (``hid``), passes its limit, or when it
+    duplicates another track."""
+    alive = state.alive
+    limit = jnp.where(u.hits >= life.min_hits, life.max_coast, life.max_coast_tentative)
+    hidden_u = jnp.where(measured, 0.0, state.hidden + jnp.where(alive & hid, dt, 0.0))
+    counted = u.since_update - jnp.minimum(hidden_u, jnp.maximum(life.max_hidden, 0.0))
+    died = alive & ((counted > limit) | duplicate)
+    return died, hidden_u
+
+
+@pytree_dataclass
+class Births:
+    """This frame's births: ``born`` (M,) slots born, ``cluster`` (M,) each born slot's
+    cluster (-1 none), ``n_born`` (), ``n_dropped`` () candidates without a free slot."""
+
+    born: Bool[Array, "M"]
+    cluster: Int[Array, "M"]
+    n_born: Int[Array, ""]
+    n_dropped: Int[Array, ""]
+
+
+def _births_into(params: Params, state: TrackerState, u: TrackerState, clusters: ClusterTable, candidates,
+                 alive_after, hidden_u, stamp) -> tuple[TrackerState, Births]:
+    """New tracks in the free slots from the ``candidates`` clusters -- one per robot-bridge
+    group: its lowest candidate is born, the others fold into it -- and the next state."""
+    dtype = state.x.dtype
+    lead = bridge_leaders(clusters, candidates)
+    k = candidates.shape[0]
+    follower = candidates & (lead != jnp.arange(k, dtype=jnp.int32))
+    born_cluster, birth_rank, n_born, n_dropped = _births(~alive_after, candidates & ~follower)
+    born = born_cluster >= 0
+    b3 = born[:, None]
+    bm = _direct(born_cluster, clusters, dtype)
+    if clusters.group is not None:
+        slot_of = jnp.full((k,), -1, jnp.int32).at[jnp.where(born, born_cluster, k)].set(
+            jnp.arange(born.shape[0], dtype=jnp.int32), mode="drop")
+        bm = _with_fragments(bm, jnp.where(follower, slot_of[jnp.clip(lead, 0)], -1), clusters)
+    xb, Pb = kalman.init_state(bm.centroid, params.filter)
+    nb = jnp.maximum(bm.n_points, 1).astype(dtype)[:, None]
+    new_state = TrackerState(
+        x=jnp.where(b3, xb, u.x),
+        P=jnp.where(born[:, None, None], Pb, u.P),
+        z_last=jnp.where(b3, bm.centroid, u.z_last),
+        since_update=jnp.where(born, 0.0, u.since_update),
+        hidden=jnp.where(born | ~alive_after, 0.0, hidden_u),
+        volume=jnp.where(born, bm.volume, u.volume),
+        n_points=jnp.where(born, bm.n_points, u.n_points),
+        n_ref=jnp.where(born, bm.n_points.astype(dtype), u.n_ref),
+        box_lo=jnp.where(b3, _box_offsets(bm)[0], u.box_lo),
+        box_hi=jnp.where(b3, _box_offsets(bm)[1], u.box_hi),
+        view=jnp.where(b3, bm.camera_points.astype(dtype) / nb, u.view),
+        id=jnp.where(born, state.next_id + birth_rank, jnp.where(alive_after, state.id, -1)).astype(jnp.int32),
+        age=jnp.where(born, 0, u.age).astype(jnp.int32),
+        hits=jnp.where(born, 1, u.hits).astype(jnp.int32),
+        missed=jnp.where(born, 0, u.missed).astype(jnp.int32),
+        alive=alive_after | born,
+        has_velocity=jnp.where(born, False, u.has_velocity & alive_after),
+        next_id=(state.next_id + n_born).astype(jnp.int32),
+        frame_index=state.frame_index + 1,
+        last_stamp=stamp,
+    )
+    return new_state, Births(born, born_cluster, n_born, n_dropped)
+
+
+def step(params: Params, state: TrackerState, clusters: ClusterTable, stamp, config: Config,
          voxels: VoxelTable | None = None, hidden_fn=None) -> tuple[TrackerState, TrackTable, TrackCounts]:
     """Advance the track table by one frame.
 
@@ -474,96 +585,41 @@ def step(params: Params, state: TrackerState, clusters: ClusterTable, stamp, con
     Returns:
       (new state, TrackTable of the new state, TrackCounts).
     """
-    dtype = state.x.dtype
-    stamp = jnp.asarray(stamp, dtype)
-    alive = state.alive
-    fp, life = params.filter, params.life
+    life = params.life
     with jax.named_scope("tracks_predict"):
-        raw = stamp - state.last_stamp
-        bad = (state.frame_index > 0) & ~(jnp.isfinite(raw) & (raw >= 0))
-        dt = jnp.where((state.frame_index > 0) & ~bad, raw, 0.0)
-        stamp = jnp.where(jnp.isfinite(stamp), stamp, state.last_stamp)
-        xp, Pp = kalman.predict(state.x, state.P, dt, fp, config.q_model)
-        xp = jnp.where(alive[:, None], xp, state.x)
-        Pp = jnp.where(alive[:, None, None], Pp, state.P)
-        since = state.since_update + dt
-
+        pr = _predict(params, state, stamp, config)
     with jax.named_scope("tracks_associate"):
-        pred, cost, gate, track_cluster, cluster_used = _associate(params, state, xp, Pp, since, clusters, config)
-        meas, used, duplicate, n_shared, n_frag = _measure(params, state, pred, cost, gate, track_cluster, cluster_used,
-                                                clusters, voxels, config)
+        a = _associate(params, state, pr.x, pr.P, pr.since, clusters, config)
+        meas, used, duplicate, n_shared, n_frag = _measure(params, state, a, clusters, voxels, config)
         # a part of the robot neither starts a track nor confirms one (it may measure a
         # confirmed track: an object that reached the arm)
         part = robot_part(clusters, params.perception)
         on_part = (meas.cluster >= 0) & part[jnp.clip(meas.cluster, 0)]
-        measured = meas.has & alive & ~(on_part & (state.hits < params.life.min_hits))
-
+        measured = meas.has & state.alive & ~(on_part & (state.hits < life.min_hits))
     with jax.named_scope("tracks_update"):
-        u, innov = _update(params, state, xp, Pp, meas, measured, dt, since)
-        hits, since_u = u.hits, u.since_update
-
+        u, innov = _update(params, state, pr.x, pr.P, meas, measured, pr.dt, pr.since)
     with jax.named_scope("tracks_death"):
-        limit = jnp.where(hits >= life.min_hits, life.max_coast, life.max_coast_tentative)
-        hid = jnp.zeros_like(alive) if hidden_fn is None else jnp.asarray(hidden_fn(xp[:, :3]), bool)
-        hidden_u = jnp.where(measured, 0.0, state.hidden + jnp.where(alive & hid, dt, 0.0))
-        counted = since_u - jnp.minimum(hidden_u, jnp.maximum(life.max_hidden, 0.0))
-        died = alive & ((counted > limit) | duplicate)
-        alive_after = alive & ~died
-
+        hid = jnp.zeros_like(state.alive) if hidden_fn is None else jnp.asarray(hidden_fn(pr.x[:, :3]), bool)
+        died, hidden_u = _deaths(life, state, u, measured, duplicate, hid, pr.dt)
+        alive_after = state.alive & ~died
     with jax.named_scope("tracks_birth"):
-        candidates = clusters.valid & ~used & ~part
-        # one track per robot-bridge group: its lowest candidate is born, the others fold in
-        lead = bridge_leaders(clusters, candidates)
-        k = candidates.shape[0]
-        follower = candidates & (lead != jnp.arange(k, dtype=jnp.int32))
-        born_cluster, birth_rank, n_born, n_dropped = _births(~alive_after, candidates & ~follower)
-        born = born_cluster >= 0
-        b3 = born[:, None]
-        bm = _direct(born_cluster, clusters, dtype)
-        if clusters.group is not None:
-            slot_of = jnp.full((k,), -1, jnp.int32).at[jnp.where(born, born_cluster, k)].set(
-                jnp.arange(born.shape[0], dtype=jnp.int32), mode="drop")
-            bm = _with_fragments(bm, jnp.where(follower, slot_of[jnp.clip(lead, 0)], -1), clusters)
-        xb, Pb = kalman.init_state(bm.centroid, fp)
-        nb = jnp.maximum(bm.n_points, 1).astype(dtype)[:, None]
-        new_state = TrackerState(
-            x=jnp.where(b3, xb, u.x),
-            P=jnp.where(born[:, None, None], Pb, u.P),
-            z_last=jnp.where(b3, bm.centroid, u.z_last),
-            since_update=jnp.where(born, 0.0, since_u),
-            hidden=jnp.where(born | ~alive_after, 0.0, hidden_u),
-            volume=jnp.where(born, bm.volume, u.volume),
-            n_points=jnp.where(born, bm.n_points, u.n_points),
-            n_ref=jnp.where(born, bm.n_points.astype(dtype), u.n_ref),
-            box_lo=jnp.where(b3, _box_offsets(bm)[0], u.box_lo),
-            box_hi=jnp.where(b3, _box_offsets(bm)[1], u.box_hi),
-            view=jnp.where(b3, bm.camera_points.astype(dtype) / nb, u.view),
-            id=jnp.where(born, state.next_id + birth_rank, jnp.where(alive_after, state.id, -1)).astype(jnp.int32),
-            age=jnp.where(born, 0, u.age).astype(jnp.int32),
-            hits=jnp.where(born, 1, hits).astype(jnp.int32),
-            missed=jnp.where(born, 0, u.missed).astype(jnp.int32),
-            alive=alive_after | born,
-            has_velocity=jnp.where(born, False, u.has_velocity & alive_after),
-            next_id=(state.next_id + n_born).astype(jnp.int32),
-            frame_index=state.frame_index + 1,
-            last_stamp=stamp,
-        )
-
+        new_state, b = _births_into(params, state, u, clusters, clusters.valid & ~used & ~part, alive_after,
+                                    hidden_u, pr.stamp)
     with jax.named_scope("tracks_output"):
-        measured_out = born | (measured & alive_after)
-        cluster_out = jnp.where(born, born_cluster, jnp.where(alive_after, meas.cluster, -1))
+        measured_out = b.born | (measured & alive_after)
+        cluster_out = jnp.where(b.born, b.cluster, jnp.where(alive_after, meas.cluster, -1))
         table = track_table(new_state, cluster_out, measured_out, clusters, params)
         confirmed_out = new_state.alive & (new_state.hits >= life.min_hits)
         counts = TrackCounts(
             tracks_alive=jnp.sum(new_state.alive.astype(jnp.int32)),
-            tracks_born=n_born.astype(jnp.int32),
+            tracks_born=b.n_born.astype(jnp.int32),
             tracks_died=jnp.sum(died.astype(jnp.int32)),
-            tracks_dropped=n_dropped.astype(jnp.int32),
+            tracks_dropped=b.n_dropped.astype(jnp.int32),
             matched=jnp.sum(measured.astype(jnp.int32)),
             coasting=jnp.sum((confirmed_out & ~measured_out).astype(jnp.int32)),
             split=n_shared.astype(jnp.int32),
             fragments=n_frag.astype(jnp.int32),
-            dt_invalid=bad.astype(jnp.int32),
+            dt_invalid=pr.bad.astype(jnp.int32),
             duplicates=jnp.sum(duplicate.astype(jnp.int32)),
             innov_n=jnp.sum(innov.mask.astype(jnp.int32)),
             nis_sum=jnp.sum(innov.nis),

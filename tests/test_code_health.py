@@ -13,7 +13,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "jaxtrack"
 MAX_FILE_LINES = 700
 MAX_FUNCTION_LINES = 80
 #: "path:qualified name" of functions over the limit when it was introduced.
-KNOWN_LONG = {"tracks.py:step"}
+KNOWN_LONG: set = set()
 KNOWN_LONG_FILES: set = set()
 
 
