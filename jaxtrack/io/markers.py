@@ -30,6 +30,7 @@ the velocity block.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Optional, Sequence
 
 import numpy as np
@@ -246,18 +247,37 @@ def _quat_x_to(d) -> np.ndarray:
     return q / np.linalg.norm(q)
 
 
-def _marker(w: _Writer, stamp_ns, frame_id, ns, mid, mtype, action, pos=(0, 0, 0), quat=(0, 0, 0, 1),  # noqa: PLR0913
-            scale=(1, 1, 1), rgba=(1, 1, 1, 1), points=(), text=""):
+@dataclass(frozen=True)
+class MarkerLook:
+    """A ``visualization_msgs/Marker``'s geometry and look (the fields after ``action``).
+
+    Attributes:
+      pos, quat: the pose (position; orientation quaternion x, y, z, w); scale: the
+        ``scale`` vector (its meaning depends on the marker type); rgba: the colour (0..1);
+      points: the ``points`` of an ARROW / LINE_LIST (each (3,)); text: a TEXT marker's text.
+    """
+
+    pos: Sequence[float] = (0, 0, 0)
+    quat: Sequence[float] = (0, 0, 0, 1)
+    scale: Sequence[float] = (1, 1, 1)
+    rgba: Sequence[float] = (1, 1, 1, 1)
+    points: Sequence = ()
+    text: str = ""
+
+
+def _marker(w: _Writer, stamp_ns, frame_id, ns, mid, mtype, action, look: MarkerLook = MarkerLook()):
+    """One CDR ``visualization_msgs/Marker`` into ``w``: header, ``ns``, id ``mid``, type
+    ``mtype``, ``action``, and ``look`` (:class:`MarkerLook`: pose, scale, colour, points, text)."""
     w.header(stamp_ns, frame_id)
     w.string(ns)
     w.pack("iii", 4, int(mid), int(mtype), int(action))
-    _pose(w, pos, quat)
-    _vec(w, scale)
-    _color(w, rgba)
+    _pose(w, look.pos, look.quat)
+    _vec(w, look.scale)
+    _color(w, look.rgba)
     w.pack("iI", 4, 0, 0)          # lifetime 0 = forever (until DELETE)
     w.pack("B", 1, 0)              # frame_locked
-    w.pack("I", 4, len(points))
-    for p in points:
+    w.pack("I", 4, len(look.points))
+    for p in look.points:
         _vec(w, p)
     w.pack("I", 4, 0)              # colors
     w.string("")                   # texture_resource
@@ -265,7 +285,7 @@ def _marker(w: _Writer, stamp_ns, frame_id, ns, mid, mtype, action, pos=(0, 0, 0
     w.string("")                   # texture.format
     w.pack("I", 4, 0)              # texture.data
     w.pack("I", 4, 0)              # uv_coordinates
-    w.string(text)
+    w.string(look.text)
     w.string("")                   # mesh_resource
     w.string("")                   # mesh_file.filename
     w.pack("I", 4, 0)              # mesh_file.data
@@ -294,31 +314,32 @@ def marker_array(records: list, stamp_ns: int, frame_id: str = "base_link", stat
         alpha = 0.35 if coasting else 0.8
         p = np.asarray(r["position"], np.float64)
         diam = max((6.0 * r["volume"] / math.pi) ** (1 / 3), 0.03)
-        items.append(("track", tid, SPHERE, dict(pos=p, scale=(diam,) * 3, rgba=(*rgb, alpha))))
+        items.append(("track", tid, SPHERE, MarkerLook(pos=p, scale=(diam,) * 3, rgba=(*rgb, alpha))))
         if r.get("extent") is not None:
             lo, hi = p + r["extent"][0], p + r["extent"][1]
-            items.append(("box", tid, CUBE, dict(pos=(lo + hi) / 2, scale=np.maximum(hi - lo, 1e-3),
-                                                 rgba=(*rgb, 0.2 if not coasting else 0.1))))
+            items.append(("box", tid, CUBE, MarkerLook(pos=(lo + hi) / 2, scale=np.maximum(hi - lo, 1e-3),
+                                                       rgba=(*rgb, 0.2 if not coasting else 0.1))))
         v = np.asarray(r["velocity"], np.float64)
         speed = float(np.linalg.norm(v))
         if r["velocity_valid"] and speed > 1e-6:
-            items.append(("velocity", tid, ARROW, dict(points=(p, p + v * arrow_seconds), scale=(0.015, 0.03, 0.04),
-                                                        rgba=(*rgb, 1.0))))
+            items.append(("velocity", tid, ARROW, MarkerLook(points=(p, p + v * arrow_seconds),
+                                                              scale=(0.015, 0.03, 0.04), rgba=(*rgb, 1.0))))
         dist = r.get("min_robot_distance")
         label = f"{tid}  {speed:.2f} m/s" + ("" if dist is None else f"  {dist:.2f} m") + ("  coasting" if coasting else "")
-        items.append(("label", tid, TEXT, dict(pos=p + [0.0, 0.0, diam / 2 + 0.06], scale=(0.0, 0.0, 0.06),
-                                                rgba=(1.0, 1.0, 1.0, 1.0), text=label)))
+        items.append(("label", tid, TEXT, MarkerLook(pos=p + [0.0, 0.0, diam / 2 + 0.06], scale=(0.0, 0.0, 0.06),
+                                                      rgba=(1.0, 1.0, 1.0, 1.0), text=label)))
         if r.get("closest_point_object") is not None and r.get("closest_point_robot") is not None:
-            items.append(("clearance", tid, LINE_LIST, dict(points=(r["closest_point_object"], r["closest_point_robot"]),
-                                                             scale=(0.005, 0.0, 0.0), rgba=(1.0, 0.2, 0.2, 0.9))))
+            items.append(("clearance", tid, LINE_LIST,
+                          MarkerLook(points=(r["closest_point_object"], r["closest_point_robot"]),
+                                     scale=(0.005, 0.0, 0.0), rgba=(1.0, 0.2, 0.2, 0.9))))
     now = {(ns, tid) for ns, tid, _, _ in items}
     gone = sorted(state.shown - now) if state is not None else []
     w = _Writer()
     w.pack("I", 4, len(items) + len(gone))
     for ns, tid in gone:
         _marker(w, stamp_ns, frame_id, ns, tid, SPHERE, DELETE)
-    for ns, tid, mtype, kw in items:
-        _marker(w, stamp_ns, frame_id, ns, tid, mtype, ADD, **kw)
+    for ns, tid, mtype, look in items:
+        _marker(w, stamp_ns, frame_id, ns, tid, mtype, ADD, look)
     if state is not None:
         state.shown = now
     return w.done()
