@@ -494,7 +494,7 @@ def test_track_writer_json_schema_and_scene(tmp_path):
     import jsonschema
 
     p = tmp_path / "tracks.mcap"
-    with jio.TrackWriter(p, "base_link", start_ns=START_NS, cloud=True) as tw:
+    with jio.TrackWriter(p, "base_link", start_ns=START_NS, options=jio.TrackFileOptions(cloud=True)) as tw:
         for i in range(5):
             tw.write(_output(stamp=i / 45, seed=i), points=np.ones((10, 3)), valid=np.arange(10) < 6)
     assert not (tmp_path / "tracks.mcap.tmp").exists()
@@ -553,7 +553,7 @@ _CHILD = textwrap.dedent("""
     from test_io import _output
     from jaxtrack import io as jio
     mode, path = sys.argv[1], sys.argv[2]
-    tw = jio.TrackWriter(path, chunk_size=2048)
+    tw = jio.TrackWriter(path, options=jio.TrackFileOptions(chunk_size=2048))
     with jio.sigterm_as_interrupt():
         for i in range(100000):
             tw.write(_output(stamp=i * 0.01))

@@ -27,7 +27,10 @@ from .errors import (  # noqa: F401
 from .policy import SourceStats  # noqa: F401
 from .reader import McapSource, Source, TopicInfo, open_source, recover_mcap  # noqa: F401
 from .writer import (  # noqa: F401
+    CameraCalibration,
+    RecordingEncoding,
     RecordingWriter,
+    TrackFileOptions,
     TrackWriter,
     scene_update,
     sigterm_as_interrupt,

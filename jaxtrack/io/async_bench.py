@@ -85,10 +85,11 @@ def main() -> None:
 def _write_rig(path, rec, deliver):
     """``rec`` (a 90 Hz simulation) as a recording where camera c publishes frame t only where
     ``deliver[t, c]``, each image stamped at its own capture time; joints at 90 Hz."""
-    from .writer import RecordingWriter, _truth_frame
+    from .writer import CameraCalibration, RecordingWriter, _truth_frame
 
-    with RecordingWriter(path, intrinsics=rec.intrinsics, extrinsics=rec.extrinsics, camera_frames=rec.camera_frames,
-                         joint_names=rec.joint_names, base_frame=rec.base_frame, start_ns=rec.start_ns) as w:
+    cameras = CameraCalibration(rec.intrinsics, rec.extrinsics, rec.camera_frames)
+    with RecordingWriter(path, cameras, joint_names=rec.joint_names, base_frame=rec.base_frame,
+                         start_ns=rec.start_ns) as w:
         for t in range(len(rec)):
             w.write_frame(rec.stamps[t], rec.joints[t], depth=rec.depth[t], camera_valid=deliver[t],
                           truth=_truth_frame(rec.truth, t))

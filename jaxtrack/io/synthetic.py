@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..cameras import look_at
-from .writer import RecordingWriter
+from .writer import CameraCalibration, RecordingEncoding, RecordingWriter
 
 __all__ = ["SyntheticRig", "write_synthetic", "measure_read", "main"]
 
@@ -86,8 +86,8 @@ def write_synthetic(path, seconds: float = 10.0, *, rig: SyntheticRig = Syntheti
     intr, ext = _rig_calibration(rig)
     names = [f"joint{i + 1}" for i in range(rig.joints)]
     n = int(round(seconds * rig.rate))
-    with RecordingWriter(path, intrinsics=intr, extrinsics=ext, joint_names=names,
-                         start_ns=1_700_000_000_000_000_000, compression=compression) as w:
+    with RecordingWriter(path, CameraCalibration(intr, ext), joint_names=names, start_ns=1_700_000_000_000_000_000,
+                         encoding=RecordingEncoding(compression=compression)) as w:
         for t in range(n):
             s = t / rig.rate
             q = np.sin(s + np.arange(rig.joints))

@@ -31,6 +31,7 @@ import json
 import math
 import signal
 import weakref
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional, Sequence
 
@@ -44,7 +45,8 @@ from .assemble import RECORDING_METADATA, TRUTH_TOPIC
 from .errors import JaxtrackIOError
 from .files import AtomicFile
 
-__all__ = ["McapOut", "RecordingWriter", "write_recording", "TrackWriter", "tracks_message",
+__all__ = ["McapOut", "CameraCalibration", "RecordingEncoding", "RecordingWriter", "write_recording",
+           "TrackFileOptions", "TrackWriter", "tracks_message",
            "scene_update", "TRACKS_SCHEMA", "SCENE_UPDATE_SCHEMA", "SIM_EPOCH_NS", "qos_profile",
            "TRACKS_TOPIC", "SCENE_TOPIC", "CLOUD_TOPIC", "MARKERS_TOPIC", "FORMATS", "json_sibling",
            "sigterm_as_interrupt"]
@@ -202,6 +204,36 @@ class McapOut:
 # Recordings
 # --------------------------------------------------------------------------------------
 
+@dataclass(frozen=True)
+class CameraCalibration:
+    """The depth camera rig of a recording.
+
+    Attributes:
+      intrinsics: (C, 4) fx, fy, cx, cy per camera, or None (no cameras);
+      extrinsics: (C, 4, 4) camera-to-base transforms (written once on ``/tf_static``);
+      frames: C camera frame ids (default ``camera{i}_depth_optical_frame``).
+    """
+
+    intrinsics: Optional[np.ndarray] = None
+    extrinsics: Optional[np.ndarray] = None
+    frames: Sequence[str] = ()
+
+
+@dataclass(frozen=True)
+class RecordingEncoding:
+    """How a recording is encoded.
+
+    Attributes:
+      depth: ``"16UC1"`` (millimetres by default, see the module docstring) or ``"32FC1"``
+        (metres, lossless); depth_scale: metres per ``16UC1`` unit; compression: MCAP chunk
+        compression, ``"zstd"``, ``"lz4"`` or ``"none"``.
+    """
+
+    depth: str = "16UC1"
+    depth_scale: float = 0.001
+    compression: Optional[str] = "zstd"
+
+
 class RecordingWriter:
     """Stream a recording frame by frame into a ROS 2 MCAP (constant memory).
 
@@ -213,22 +245,24 @@ class RecordingWriter:
     channel carries rosbag2's ``offered_qos_profiles`` (``/tf_static`` transient-local).
 
     Args:
-      path: output ``.mcap``; intrinsics (C, 4); extrinsics (C, 4, 4) camera-to-base;
-      camera_frames: C frame ids (default ``camera{i}_depth_optical_frame``);
-      joint_names: J names; base_frame; start_ns: absolute ns of t = 0;
-      depth_encoding: ``"16UC1"`` (mm, default) or ``"32FC1"`` (m); meta: JSON-able dict.
+      path: output ``.mcap``; cameras: the rig (:class:`CameraCalibration`: intrinsics,
+        extrinsics, frame ids; default none, joint states only); joint_names: J names;
+      base_frame; start_ns: absolute ns of t = 0; encoding: depth encoding and compression
+        (:class:`RecordingEncoding`, default ``16UC1`` mm, zstd); meta: JSON-able dict.
     """
 
-    def __init__(self, path, *, intrinsics=None, extrinsics=None, camera_frames=(), joint_names=(),  # noqa: PLR0913
-                 base_frame="base_link", start_ns=0, depth_encoding="16UC1", depth_scale=0.001,
-                 compression="zstd", meta=None, image_shape=None):
+    def __init__(self, path, cameras: Optional[CameraCalibration] = None, *, joint_names: Sequence[str] = (),
+                 base_frame: str = "base_link", start_ns: int = 0,
+                 encoding: RecordingEncoding = RecordingEncoding(), meta: Optional[dict] = None):
+        cameras = cameras or CameraCalibration()
+        depth_encoding = encoding.depth
         if depth_encoding not in ("16UC1", "32FC1"):
             raise JaxtrackIOError(f"depth_encoding must be '16UC1' or '32FC1', got {depth_encoding!r}")
-        self.out = McapOut(path, compression)
-        self.depth_encoding, self.depth_scale = depth_encoding, float(depth_scale)
-        self.intrinsics = None if intrinsics is None else np.asarray(intrinsics, np.float64)
+        self.out = McapOut(path, encoding.compression)
+        self.depth_encoding, self.depth_scale = depth_encoding, float(encoding.depth_scale)
+        self.intrinsics = None if cameras.intrinsics is None else np.asarray(cameras.intrinsics, np.float64)
         c = 0 if self.intrinsics is None else len(self.intrinsics)
-        self.camera_frames = tuple(camera_frames) or tuple(f"camera{i}_depth_optical_frame" for i in range(c))
+        self.camera_frames = tuple(cameras.frames) or tuple(f"camera{i}_depth_optical_frame" for i in range(c))
         self.joint_names = tuple(joint_names)
         self.base_frame = base_frame
         self.start_ns = int(start_ns)
@@ -247,7 +281,7 @@ class RecordingWriter:
             "depth_encoding": depth_encoding, "meta": json.dumps(meta or {}, default=str),
         })
         if c:
-            ex = np.asarray(extrinsics, np.float64)
+            ex = np.asarray(cameras.extrinsics, np.float64)
             tfs = []
             for i in range(c):
                 t, q = ex[i, :3, 3], ros2.matrix_to_quat(ex[i, :3, :3])
@@ -327,11 +361,10 @@ def write_recording(path, recording, *, depth_encoding: str = "16UC1", compressi
         from tqdm.auto import tqdm
 
         it = tqdm(it, desc=f"writing {Path(path).name}", unit="frame", leave=False)
-    with RecordingWriter(path, intrinsics=rec.intrinsics if rec.depth is not None else None,
-                         extrinsics=rec.extrinsics, camera_frames=rec.camera_frames,
-                         joint_names=rec.joint_names, base_frame=rec.base_frame,
+    cameras = CameraCalibration(rec.intrinsics if rec.depth is not None else None, rec.extrinsics, rec.camera_frames)
+    with RecordingWriter(path, cameras, joint_names=rec.joint_names, base_frame=rec.base_frame,
                          start_ns=rec.start_ns if start_ns is None else start_ns,
-                         depth_encoding=depth_encoding, compression=compression, meta=rec.meta) as w:
+                         encoding=RecordingEncoding(depth_encoding, compression=compression), meta=rec.meta) as w:
         cam_stamps = getattr(rec, "camera_stamps", None)
         for i in it:
             cam_ok = None if rec.camera_valid is None else rec.camera_valid[i]
@@ -538,6 +571,23 @@ def json_sibling(path) -> Path:
     return p.with_name((p.stem if p.suffix == ".mcap" else p.name) + ".json.mcap")
 
 
+@dataclass(frozen=True)
+class TrackFileOptions:
+    """The output options of a track file.
+
+    Attributes:
+      scene: write the ``/jaxtrack/scene`` topic (JSON file); cloud: write the points
+        passed to ``TrackWriter.write`` to ``/jaxtrack/points``; compression: MCAP chunk
+        compression (``"zstd"``, ``"lz4"``, ``"none"``); chunk_size: MCAP chunk bytes (small =
+        less lost on SIGKILL).
+    """
+
+    scene: bool = True
+    cloud: bool = False
+    compression: Optional[str] = "zstd"
+    chunk_size: int = 64 * 1024
+
+
 class TrackWriter:
     """Write tracker output, one frame at a time, to MCAP (atomically, see the module
     docstring), in one message encoding per file so that rosbag2 accepts it.
@@ -548,20 +598,22 @@ class TrackWriter:
     and RViz read them. ``format="json"``: ``/jaxtrack/tracks`` (JSON, schema
     ``TRACKS_SCHEMA``) and ``/jaxtrack/scene`` (``foxglove.SceneUpdate`` JSON) for Foxglove.
     ``format="both"``: the ROS 2 file at ``path`` and the JSON one at ``json_sibling(path)``.
-    With ``cloud=True`` the points passed to ``write`` go to ``/jaxtrack/points``
+    With ``options.cloud`` the points passed to ``write`` go to ``/jaxtrack/points``
     (``sensor_msgs/msg/PointCloud2``, base frame) in the CDR file (in the JSON file if
     that is the only one).
 
     Args:
       path: output ``.mcap``. base_frame: frame_id of everything written. start_ns: absolute
-        ns of stamp 0. scene: the JSON scene topic. link_names: the robot's link names
-        (``robot.link_names``) for the per-link distances. chunk_size: MCAP chunk bytes
-        (small = less lost on SIGKILL).
+        ns of stamp 0. format: ``FORMATS``. link_names: the robot's link names
+        (``robot.link_names``) for the per-link distances. metadata: a ``jaxtrack.tracks``
+        MCAP metadata record (str -> str). options: :class:`TrackFileOptions` (scene topic,
+        cloud topic, compression, chunk size).
     """
 
-    def __init__(self, path, base_frame: str = "base_link", *, start_ns: int = 0, scene: bool = True,  # noqa: PLR0913
-                 cloud: bool = False, compression: str = "zstd", chunk_size: int = 64 * 1024,
-                 metadata: Optional[dict] = None, format: str = "json", link_names: Sequence[str] = ()):
+    def __init__(self, path, base_frame: str = "base_link", *, start_ns: int = 0, format: str = "json",
+                 link_names: Sequence[str] = (), metadata: Optional[dict] = None,
+                 options: TrackFileOptions = TrackFileOptions()):
+        scene, cloud, compression, chunk_size = options.scene, options.cloud, options.compression, options.chunk_size
         if format not in FORMATS:
             raise JaxtrackIOError(f"track output format must be one of {FORMATS}, got {format!r}")
         self.base_frame, self.start_ns = base_frame, int(start_ns)
@@ -601,7 +653,7 @@ class TrackWriter:
               extent=None, records=None) -> list:
         """Write one frame's ``Output`` (numpy or jax arrays). ``stamp_ns`` defaults to
         ``start_ns + output.stamp * 1e9``. ``points`` (N, 3) base frame + ``valid`` (N,):
-        the cloud to show (with ``cloud=True``). ``prediction``, ``extent``: see
+        the cloud to show (with ``options.cloud``). ``prediction``, ``extent``: see
         ``markers.track_records`` (or pass ``records``). Returns the track records."""
         output = _host(output)
         if stamp_ns is None:
