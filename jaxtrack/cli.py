@@ -34,6 +34,9 @@ def _add_tuning(sub) -> None:
                    help="rank on each recording's scores averaged (default) or on scores pooled over the recordings")
     u.add_argument("--objective", choices=("nll", "nis", "prediction", "stability"), default=None,
                    help="rank by a label-free objective (no ground truth needed) instead of the space's rank")
+    u.add_argument("--agreement", action="store_true",
+                   help="also compare each label-free objective's pick with the truth-best per recording "
+                        "(needs ground truth; writes agreement.csv / .json / .png)")
     _add_common(u)
 
     f = sub.add_parser("fit", help="gradient fit of the Kalman filter's noise on the innovation likelihood "

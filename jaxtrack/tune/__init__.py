@@ -20,6 +20,8 @@ Modules:
 * :mod:`jaxtrack.tune.report` — the ranked table, heatmaps and output files.
 * :mod:`jaxtrack.tune.objectives` — the label-free objectives (innovation NLL, NIS,
   prediction error, stability) for recordings without ground truth.
+* :mod:`jaxtrack.tune.agreement` — each label-free objective's pick against the
+  truth-best on recordings with ground truth (``jaxtrack tune --agreement``).
 * :mod:`jaxtrack.tune.fit` — ``jaxtrack fit``: a gradient fit of the filter's noise on the
   innovation likelihood (``tune.fit``).
 * :mod:`jaxtrack.tune.cli` — ``jaxtrack tune``.
@@ -34,6 +36,7 @@ works too). The toy data of the examples is :mod:`jaxtrack.sim.toy`.
 """
 
 from ..sim.toy import toy_config, toy_recording
+from .agreement import Agreement, Target, agreement, agreement_of, plot_agreement
 from .cli import main
 from .fit import FitResult, fit
 from .objectives import OBJECTIVES, SHORT_LIFE, labelfree_scores
@@ -71,5 +74,5 @@ __all__ = [
     "with_base", "load_recordings", "touches_perception", "sweep", "aggregate", "rank_order", "single_run",
     "perceive_recording", "default_memory_budget", "init_distributed", "group_recordings", "ranked_table",
     "plot_heatmap", "toy_recording", "toy_config", "main", "fit", "FitResult", "OBJECTIVES", "SHORT_LIFE",
-    "labelfree_scores",
+    "labelfree_scores", "agreement", "agreement_of", "Agreement", "Target", "plot_agreement",
 ]

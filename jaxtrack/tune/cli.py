@@ -1,11 +1,14 @@
 """``jaxtrack tune RECORDINGS... --space FILE [--config FILE] [--out DIR] [--holdout NAME]
-[--rank-by mean|pooled] [--objective nll|nis|prediction|stability] [--json]``.
+[--rank-by mean|pooled] [--objective nll|nis|prediction|stability] [--agreement] [--json]``.
 
 Writes ``DIR/results.csv`` (ranked), ``DIR/best.yaml`` (the best setting as a tracker
 config), ``DIR/mota_heatmap.png``, ``DIR/velocity_rmse.png`` (with ground truth),
 ``DIR/OBJECTIVE_heatmap.png`` (a label-free ranking) and ``DIR/results.json``. With
 ``--objective`` the recordings need no ground truth; where they have it, the MOT scores are
-reported beside the objective (never used for the ranking).
+reported beside the objective (never used for the ranking). ``--agreement`` (recordings with
+ground truth) adds, per recording, each label-free objective's pick against the truth-best
+(:mod:`jaxtrack.tune.agreement`): printed as a table, in ``results.json`` under
+``agreement``, and as ``DIR/agreement.csv``, ``DIR/agreement.json``, ``DIR/agreement.png``.
 Setting 0 of the report is the base config (prepended to the space) so the table says how
 much the sweep gains. The timing compares the sweep with one ordinary run of the first
 recording (``single_run``; disable with JAXTRACK_TUNE_BASELINE=0). With several processes
@@ -25,6 +28,7 @@ import numpy as np
 from .. import jsonsafe
 from ..config import load_config
 from ..errors import UsageError
+from .agreement import AGREEMENT_FILES, agreement_of, format_agreement, write_agreement
 from .objectives import OBJECTIVES
 from .program import single_run
 from .report import LABEL_FREE_TABLE, heatmap_metrics, score_dict, write_outputs
@@ -87,6 +91,15 @@ def _report(res, holdout: list, timing: dict, distributed: bool) -> dict:
     return jsonsafe.tree(report)
 
 
+def _agreement(res, report: dict):
+    """The objectives' picks against the truth-best (``--agreement``), into ``report``."""
+    if not res.has_truth.any():
+        raise UsageError("--agreement compares with the ground truth, and no recording has any")
+    ag = agreement_of(res)
+    report["agreement"] = ag.to_json()
+    return ag
+
+
 def _fmt(v) -> str:
     return "n/a" if v is None or not np.isfinite(v) else f"{v:.4g}"
 
@@ -134,8 +147,10 @@ def main(args) -> int:
 
     objective = getattr(args, "objective", None)
     rank = OBJECTIVES[objective] if objective else ()
+    agree = bool(getattr(args, "agreement", False))
     outputs = [Path(args.out) / n for n in ("results.csv", "best.yaml", "results.json",
-                                            *(f for _, f in heatmap_metrics(rank, True)))] if args.out else []
+                                            *(f for _, f in heatmap_metrics(rank, True)),
+                                            *(AGREEMENT_FILES if agree else ()))] if args.out else []
     check_outputs({"RECORDINGS": [r for r in [*args.recordings, getattr(args, "holdout", None)] if r and Path(r).exists()],
                    "--space": args.space if Path(args.space).exists() else None, "--config": config_files(args.config)},
                   {"--out": outputs})
@@ -143,14 +158,20 @@ def main(args) -> int:
     res = sweep(recs, space, config=settings.config, robot=robot, holdout=holdout,
                 options=SweepOptions(rank_by=rank_by, objective=objective), progress=lead)
     report = _report(res, holdout, _timing(res, recs, settings, robot), distributed)
+    ag = _agreement(res, report) if agree else None
     if not lead:
         return 0
     header = (f"jaxtrack tune: best of {len(space)} settings of {space.source}\n"
               f"recordings: {', '.join(res.names)}" + (f" (held out: {', '.join(holdout)})" if holdout else "")
               + f"; ranked by {', '.join(res.space.rank)} ({res.rank_by})\n" + ", ".join(f"{k}={v}" for k, v in report["best"]["train"].items()))
+    if ag is not None:
+        report["agreement"]["files"] = write_agreement(ag, args.out)
     write_outputs(res, report, settings, args.out, header)
     if quiet:
         print(json.dumps(report, indent=2))
     else:
         _print_summary(res, report)
+        if ag is not None:
+            print("\nagreement of the label-free objectives with the ground truth, per recording:")
+            print(format_agreement(ag))
     return 0
