@@ -1,4 +1,4 @@
-"""``jaxtrack`` command line: demo, track, info, bench, tune, fit.
+"""``jaxtrack`` command line: demo, track, info, bench, tune, agreement, fit.
 
 Each subcommand lives in the module named after it; this file only parses arguments and
 turns the library's errors into one readable line and an exit code (see ``main``).
@@ -21,14 +21,19 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print the result as JSON on stdout")
 
 
+def _add_sweep_inputs(p: argparse.ArgumentParser, out: str) -> None:
+    """The recordings, ``--space``, ``--config`` and ``--out`` of ``tune`` and ``agreement``."""
+    p.add_argument("recordings", nargs="+", help="scenario names (simulated) or .mcap recordings")
+    p.add_argument("--space", required=True, help="search-space YAML (a path or a name in configs/spaces)")
+    p.add_argument("--config", default=None, help="base tracker YAML (default: configs/default.yaml)")
+    p.add_argument("--out", default=out, help=f"output directory (default {out})")
+
+
 def _add_tuning(sub) -> None:
-    """The ``tune`` and ``fit`` subcommands."""
+    """The ``tune``, ``agreement`` and ``fit`` subcommands."""
     u = sub.add_parser("tune", help="sweep tracking parameters over recordings (MOT scores with ground truth, "
                                     "label-free objectives without)")
-    u.add_argument("recordings", nargs="+", help="scenario names (simulated) or .mcap recordings")
-    u.add_argument("--space", required=True, help="search-space YAML")
-    u.add_argument("--config", default=None, help="base tracker YAML (default: configs/default.yaml)")
-    u.add_argument("--out", default="tune_out", help="output directory")
+    _add_sweep_inputs(u, "tune_out")
     u.add_argument("--holdout", default=None, help="a recording to hold out and score the best setting on")
     u.add_argument("--rank-by", choices=("mean", "pooled"), default="mean",
                    help="rank on each recording's scores averaged (default) or on scores pooled over the recordings")
@@ -38,6 +43,11 @@ def _add_tuning(sub) -> None:
                    help="also compare each label-free objective's pick with the truth-best per recording "
                         "(needs ground truth; writes agreement.csv / .json / .png)")
     _add_common(u)
+
+    a = sub.add_parser("agreement", help="each label-free objective's pick against the truth-best, per recording "
+                                         "(recordings with ground truth; each swept on its own)")
+    _add_sweep_inputs(a, "agreement_out")
+    _add_common(a)
 
     f = sub.add_parser("fit", help="gradient fit of the Kalman filter's noise on the innovation likelihood "
                                    "(no ground truth needed)")
@@ -163,6 +173,8 @@ def _main(argv) -> int:
                 from .io.info import main as run
             elif args.command == "bench":
                 from .bench import main as run
+            elif args.command == "agreement":
+                from .tune.agreement import main as run
             elif args.command == "fit":
                 from .tune.fit import main as run
             else:

@@ -2,6 +2,7 @@
 hand-made per-recording table (oracle by hand) and end to end on a short toy sweep (the
 sweep's own per-setting scores, and the command line)."""
 
+import importlib
 import json
 import types
 
@@ -9,7 +10,7 @@ import numpy as np
 import pytest
 import yaml
 
-from jaxtrack import tune
+from jaxtrack import jsonsafe, tune
 from jaxtrack.sim.toy import toy_config, toy_recording
 from jaxtrack.tune.agreement import Target, agreement_rows, format_agreement, write_agreement
 from jaxtrack.types import Params
@@ -80,28 +81,34 @@ def test_agreement_target_recording_mask_and_summary():
     json.dumps(ag.to_json(), allow_nan=False)
 
 
+TOYS = {"a": dict(seed=0), "b": dict(seed=1)}
+
+
+def _toy(name):
+    return toy_recording(50, seed=TOYS[name]["seed"], name=name)
+
+
 @pytest.fixture(scope="module")
-def toy_sweep():
-    recs = [toy_recording(50, seed=0, name="a"), toy_recording(50, seed=1, name="b")]
-    # the command line's space below (the base prepended): one compilation serves both tests
+def toy_agreement():
+    # the command line's space below (the base prepended); one recording a sweep, the second
+    # loaded only when its turn comes: one compilation serves every test of this file
     space = tune.with_base(tune.parse_space(yaml.safe_load(SPACE_YAML), Params()), Params())
-    return tune.sweep(recs, space, config=toy_config())
+    return tune.agreement([_toy("a"), lambda: _toy("b")], space, config=toy_config())
 
 
-def test_agreement_of_a_sweep_reads_its_per_setting_scores(toy_sweep, tmp_path):
-    res = toy_sweep
-    ag = tune.agreement_of(res)
-    assert len(ag.rows) == 2 * 5 and len(res.space) == 5
-    per = res.per_recording
+def test_agreement_reads_each_sweeps_per_setting_scores(toy_agreement, tmp_path):
+    ag = toy_agreement
+    assert len(ag.rows) == 2 * 5 and [s.names for s in ag.sweeps] == [["a"], ["b"]]
     for row in ag.rows:
-        r = res.names.index(row["recording"])
+        res = ag.sweeps[["a", "b"].index(row["recording"])]
+        per = {k: v[:, 0] for k, v in res.per_recording.items()}
         keys = {"truth": ("idf1", "velocity_rmse"), **tune.OBJECTIVES}[row["objective"]]
-        v = per[keys[0]][:, r]
         if row["objective"] != "truth":   # the objective's own best (lower is better for every objective)
-            assert v[row["pick"]] == np.nanmin(v)
-        assert row["velocity_rmse"] == per["velocity_rmse"][row["pick"], r]
-        assert row["best_velocity_rmse"] == np.nanmin(per["velocity_rmse"][:, r])
-        assert row["best_idf1"] == np.nanmax(per["idf1"][:, r])
+            assert per[keys[0]][row["pick"]] == np.nanmin(per[keys[0]])
+        assert row["velocity_rmse"] == per["velocity_rmse"][row["pick"]]
+        assert row["idf1"] == per["idf1"][row["pick"]]
+        assert row["best_velocity_rmse"] == np.nanmin(per["velocity_rmse"])
+        assert row["best_idf1"] == np.nanmax(per["idf1"])
         assert row["values"] == {k: tune.space.display_value(x) for k, x in res.space.settings[row["pick"]].items()}
     files = write_agreement(ag, tmp_path)
     assert [p.split("/")[-1] for p in files] == ["agreement.csv", "agreement.json", "agreement.png"]
@@ -109,25 +116,47 @@ def test_agreement_of_a_sweep_reads_its_per_setting_scores(toy_sweep, tmp_path):
     assert not list(tmp_path.glob("*.tmp"))
 
 
-def test_cli_tune_agreement(tmp_path, capsys, monkeypatch, toy_sweep):
-    """``jaxtrack tune --agreement`` prints the table and writes its files (toy recordings:
-    the simulation is replaced by the toy's, the sweep and the files are the real ones)."""
+@pytest.fixture
+def toy_cli(tmp_path, monkeypatch):
+    """The command lines on the toy recordings (the simulation replaced by the toy's; the
+    sweeps and the files are the real ones)."""
     from jaxtrack.tune import cli
 
-    recs = {"a": toy_recording(50, seed=0, name="a"), "b": toy_recording(50, seed=1, name="b")}
-    monkeypatch.setattr(cli, "load_recordings", lambda sources, **kw: [recs[s] for s in sources])
+    sweep = importlib.import_module("jaxtrack.tune.sweep")   # jaxtrack.tune.sweep is the function
+    load = lambda sources, **kw: [_toy(s) for s in sources]  # noqa: E731
+    monkeypatch.setattr(cli, "load_recordings", load)
+    monkeypatch.setattr(sweep, "load_recordings", load)
     monkeypatch.setattr(cli, "load_config", lambda path: types.SimpleNamespace(
         config=toy_config(), params=Params(), robot=None))
     monkeypatch.setenv("JAXTRACK_TUNE_BASELINE", "0")
     space = tmp_path / "s.yaml"
     space.write_text(SPACE_YAML)
+    return space
+
+
+def test_cli_tune_agreement(toy_cli, tmp_path, capsys, toy_agreement):
+    from jaxtrack.tune import cli
+
     out = tmp_path / "out"
-    args = types.SimpleNamespace(recordings=["a", "b"], space=str(space), config=None, out=str(out), holdout=None,
+    args = types.SimpleNamespace(recordings=["a"], space=str(toy_cli), config=None, out=str(out), holdout=None,
                                  rank_by="mean", objective=None, agreement=True, json=False)
     assert cli.main(args) == 0
     text = capsys.readouterr().out
     assert "agreement of the label-free objectives" in text and "best label-free objective:" in text
     report = json.loads((out / "results.json").read_text())
-    assert len(report["agreement"]["rows"]) == 10 and (out / "agreement.png").exists()
-    # setting 0 is the base config prepended by the command line: 5 settings
-    assert max(r["pick"] for r in report["agreement"]["rows"]) < 5
+    rows = [r for r in toy_agreement.rows if r["recording"] == "a"]
+    assert [(r["objective"], r["pick"], r["passed"]) for r in report["agreement"]["rows"]] == \
+        [(r["objective"], r["pick"], r["passed"]) for r in rows]
+    assert (out / "agreement.png").exists() and (out / "agreement.csv").exists()
+
+
+def test_cli_jaxtrack_agreement(toy_cli, tmp_path, capsys, toy_agreement):
+    from jaxtrack.cli import main
+
+    out = tmp_path / "ag"
+    assert main(["agreement", "a", "b", "--space", str(toy_cli), "--out", str(out), "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["settings"] == 5 and report["summary"] == jsonsafe.tree(toy_agreement.summary)
+    assert sorted(p.name for p in out.iterdir()) == ["agreement.csv", "agreement.json", "agreement.png"]
+    # an output over an input is refused (exit 2, one line)
+    assert main(["agreement", "a", "--space", str(out / "agreement.json"), "--out", str(out)]) == 2

@@ -32,7 +32,8 @@ over the settings; otherwise every setting runs the full fused step.
 
 The name ``jaxtrack.tune.sweep`` is the function; its module is
 ``importlib.import_module("jaxtrack.tune.sweep")`` (``from jaxtrack.tune.sweep import ...``
-works too). The toy data of the examples is :mod:`jaxtrack.sim.toy`.
+works too); likewise ``jaxtrack.tune.agreement``. The toy data of the examples is
+:mod:`jaxtrack.sim.toy`.
 """
 
 from ..sim.toy import toy_config, toy_recording

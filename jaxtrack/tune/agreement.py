@@ -26,16 +26,24 @@ Per recording and objective:
 
 The row ``truth`` (:data:`TRUTH_RANK`: IDF1, then velocity RMSE) is the truth's own single
 pick, scored the same way: it shows how far one setting can meet both bests at once.
-A recording without ground truth has no row. ``jaxtrack tune ... --agreement`` prints the
-table and writes ``agreement.csv``, ``agreement.json`` and ``agreement.png`` (atomically).
+A recording without ground truth has no row.
+
+Command line: ``jaxtrack tune RECORDINGS... --space FILE --agreement`` (one sweep, so one
+camera rig) prints the table beside the sweep's and writes ``agreement.csv``,
+``agreement.json`` and ``agreement.png`` (atomically) with its outputs;
+``jaxtrack agreement RECORDINGS... --space FILE [--config FILE] [--out DIR] [--json]``
+sweeps each recording on its own (simulating a scenario only when its turn
+comes, so rigs may differ) and writes the same three files. Both prepend the base config as
+setting 0, like ``jaxtrack tune``.
 """
 
 from __future__ import annotations
 
 import json
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Optional, Sequence
+from typing import Optional, Sequence
 
 import numpy as np
 
@@ -123,14 +131,14 @@ class Agreement:
       rows: one dict per (recording, objective) (:func:`agreement_rows`), each with the
         pick's swept values under ``values``.
       objectives: the label-free objectives compared (the ``truth`` row comes on top).
-      target: the :class:`Target`; sweep: the SweepResult it was read from (None if built
-        from rows).
+      target: the :class:`Target`; sweeps: the SweepResults it was read from (empty if
+        built from rows).
     """
 
     rows: list
     objectives: tuple
     target: Target = Target()
-    sweep: Any = field(default=None, repr=False)
+    sweeps: list = field(default_factory=list, repr=False)
 
     @property
     def table(self):
@@ -174,24 +182,35 @@ class Agreement:
                               "summary": self.summary, "rows": self.rows})
 
 
-def agreement_of(result, objectives: Optional[Sequence[str]] = None, target: Target = Target()) -> Agreement:
-    """A :class:`~jaxtrack.tune.sweep.SweepResult` (with ground truth on some recordings) ->
+def agreement_of(results, objectives: Optional[Sequence[str]] = None, target: Target = Target()) -> Agreement:
+    """A :class:`~jaxtrack.tune.sweep.SweepResult` (with ground truth on some recordings), or
+    a list of them (e.g. one per camera rig: a sweep needs one frame shape), ->
     :class:`Agreement` (see the module docstring)."""
+    results = list(results) if isinstance(results, (list, tuple)) else [results]
     objectives = tuple(OBJECTIVES) if objectives is None else tuple(objectives)
-    rows = agreement_rows(result.per_recording, result.names, objectives, target, result.has_truth)
-    for row in rows:
-        row["values"] = {k: display_value(v) for k, v in result.space.settings[row["pick"]].items()}
-    return Agreement(rows=rows, objectives=objectives, target=target, sweep=result)
+    rows = []
+    for res in results:
+        part = agreement_rows(res.per_recording, res.names, objectives, target, res.has_truth)
+        for row in part:
+            row["values"] = {k: display_value(v) for k, v in res.space.settings[row["pick"]].items()}
+        rows += part
+    return Agreement(rows=rows, objectives=objectives, target=target, sweeps=results)
 
 
 def agreement(recordings: Sequence, space, *, config, robot=None, objectives: Optional[Sequence[str]] = None,
               target: Target = Target(), options=None, progress: bool = False) -> Agreement:
-    """Sweep ``space`` over ``recordings`` (with ground truth; ``tune.sweep``) and compare
-    each objective's pick with the truth-best (:func:`agreement_of`)."""
+    """Sweep ``space`` over each recording of ``recordings`` (with ground truth; one
+    ``tune.sweep`` each, so recordings of different camera rigs mix; a recording may also be
+    a zero-argument callable returning one, loaded only when its turn comes) and compare each
+    objective's pick with the truth-best (:func:`agreement_of`)."""
     from .sweep import sweep
 
-    res = sweep(recordings, space, config=config, robot=robot, options=options, progress=progress)
-    return agreement_of(res, objectives, target)
+    results = []
+    for rec in recordings:
+        rec = rec() if callable(rec) else rec
+        results.append(sweep([rec], space, config=config, robot=robot, options=options, progress=progress))
+        del rec
+    return agreement_of(results, objectives, target)
 
 
 # --------------------------------------------------------------------------------------
@@ -253,8 +272,8 @@ def plot_agreement(ag: Agreement, path) -> str:
             ax.set_yscale("log")
             ax.legend(fontsize=8, ncol=len(objs), loc="upper left")
     axes[-1].set_xticks(x, names, rotation=30, ha="right")
-    axes[0].set_title(f"each objective's pick vs the truth-best (dashed: the target; "
-                      f"{len(ag.sweep.space) if ag.sweep is not None else '?'} settings)", fontsize=10)
+    axes[0].set_title("each objective's pick vs the truth-best (dashed: the target"
+                      + (f"; {len(ag.sweeps[0].space)} settings)" if ag.sweeps else ")"), fontsize=10)
     fig.tight_layout()
     write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
     plt.close(fig)
@@ -272,3 +291,51 @@ def write_agreement(ag: Agreement, out) -> list:
     write_atomic(js, lambda tmp: tmp.write_text(body))
     plot_agreement(ag, png)
     return [str(csv), str(js), str(png)]
+
+
+# --------------------------------------------------------------------------------------
+# Command line: jaxtrack agreement
+# --------------------------------------------------------------------------------------
+
+
+def _run(args, space, settings, robot) -> Agreement:
+    """The study of ``jaxtrack agreement``: each recording loaded (simulated) when its turn comes."""
+    from .cli import source_name
+    from .sweep import load_recordings
+
+    def loader(src):
+        def load():
+            rec = load_recordings([src], robot=robot, progress=not args.json)[0]
+            rec.meta["name"] = source_name(src)
+            return rec
+        return load
+
+    return agreement([loader(s) for s in args.recordings], space, config=settings.config, robot=robot,
+                     progress=not args.json)
+
+
+def main(args) -> int:
+    """Run ``jaxtrack agreement`` for parsed ``args`` (see the module docstring); returns 0."""
+    from ..config import config_files
+    from ..io.files import check_outputs
+    from .cli import base_inputs
+
+    check_outputs({"RECORDINGS": [r for r in args.recordings if Path(r).exists()],
+                   "--space": args.space if Path(args.space).exists() else None,
+                   "--config": config_files(args.config)},
+                  {"--out": [Path(args.out) / n for n in AGREEMENT_FILES]})
+    t0 = time.perf_counter()
+    settings, space, robot = base_inputs(args.config, args.space)
+    ag = _run(args, space, settings, robot)
+    wall = time.perf_counter() - t0
+    files = write_agreement(ag, args.out)
+    if args.json:
+        print(json.dumps(jsonsafe.tree({**ag.to_json(), "settings": len(space), "wall_s": wall, "files": files}),
+                         indent=2, allow_nan=False))
+        return 0
+    print(format_agreement(ag))
+    sweep_s = sum(r.timing["perception_s"] + r.timing["sweep_s"] for r in ag.sweeps)
+    print(f"\n{len(space)} settings x {len(ag.sweeps)} recordings in {wall:.0f} s (loading / simulating included; "
+          f"perception + sweep {sweep_s:.0f} s, compile {sum(r.timing['compile_s'] for r in ag.sweeps):.0f} s)")
+    print(f"wrote {', '.join(files)}")
+    return 0

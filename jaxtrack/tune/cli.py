@@ -38,28 +38,35 @@ from .sweep import RANK_BY, SweepOptions, init_distributed, load_recordings, swe
 __all__ = ["main"]
 
 
-def _name(source) -> str:
+def source_name(source) -> str:
+    """A recording's name in the tables: an ``.mcap``'s stem, else the source as given."""
     s = str(source)
     return Path(s).stem if s.endswith(".mcap") else s
 
 
-def _inputs(args, progress: bool):
-    """(settings, space with the base as setting 0, robot, recordings, held-out names)."""
-    settings = load_config(args.config)
-    space = with_base(load_space(args.space, settings.params), settings.params)
+def base_inputs(config, space) -> tuple:
+    """``--config`` and ``--space`` -> (settings, space with the base as setting 0, robot)."""
+    settings = load_config(config)
+    space = with_base(load_space(space, settings.params), settings.params)
     robot = None
     if settings.robot:
         from ..robot import load_robot
 
         robot = load_robot(settings.robot)
+    return settings, space, robot
+
+
+def _inputs(args, progress: bool):
+    """(settings, space with the base as setting 0, robot, recordings, held-out names)."""
+    settings, space, robot = base_inputs(args.config, args.space)
     sources = list(args.recordings)
     holdout = getattr(args, "holdout", None)
     if holdout and holdout not in sources:
         sources.append(holdout)
     recs = load_recordings(sources, robot=robot, progress=progress, need_truth=False)
     for r, s in zip(recs, sources):
-        r.meta["name"] = _name(s)
-    return settings, space, robot, recs, [_name(holdout)] if holdout else []
+        r.meta["name"] = source_name(s)
+    return settings, space, robot, recs, [source_name(holdout)] if holdout else []
 
 
 def _timing(res, recs, settings, robot) -> dict:
