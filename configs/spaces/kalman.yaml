@@ -1,7 +1,7 @@
 # Kalman filter noise (tracking only). A scalar fills every entry of the slice:
 # "q_diag[3:]" is the velocity block of Q (per nominal period), r_diag the measurement noise (m^2).
 # The paper's R = I_3 means a 1 m standard deviation on a centroid measured to millimetres.
-# 5 x 5 x 3 = 75 settings. Run: jaxtrack tune paper --space kalman --config paper
+# 6 x 6 x 3 = 108 settings. Run: jaxtrack tune paper --space kalman --config paper
 name: kalman
 description: process noise Q (position and velocity blocks) and measurement noise R
 mode: grid
