@@ -1,9 +1,9 @@
-# The agreement study (jaxtrack tune --agreement): how close each label-free objective's pick
+# The agreement study (jaxtrack agreement): how close each label-free objective's pick
 # comes to the truth-best on every simulated scenario. A 5 x 5 log grid over the filter's
 # noise around the default config (measurement noise R, velocity block of Q; the position
 # block of Q stays at the config's): small enough to sweep every scenario on a laptop CPU.
-# Run: jaxtrack tune paper crossing near_robot merge occlusion handover fragment workcell async_rig
-#        --space agreement --agreement
+# Run: jaxtrack agreement paper crossing near_robot merge occlusion handover fragment workcell async_rig
+#        --space agreement --config default
 name: agreement
 description: R and the velocity block of Q, 5 x 5 log grid (the objectives' agreement with the truth)
 mode: grid
