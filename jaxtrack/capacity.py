@@ -17,6 +17,7 @@ from typing import Optional, Sequence
 import jax
 import numpy as np
 
+from .errors import UsageError
 from .types import Config, Frame, Recording
 
 __all__ = ["recording_name", "fit_config", "fit_config_to_shape", "pad_last", "pad_frames", "pad_points", "stacked_frames"]
@@ -38,16 +39,18 @@ def fit_config(config: Config, recordings: Sequence[Recording]) -> Config:
     """``config`` with its input capacities taken from ``recordings``: their common depth
     image shape ``(C, H, W)`` and the largest point-cloud capacity ``N``.
 
-    Raises ValueError (naming the recordings) when they differ in depth shape or when some
-    carry point clouds and others do not."""
+    Raises UsageError (a ValueError; the CLI prints it as one line and exits 2), naming the
+    recordings, when they differ in depth shape or when some carry point clouds and others
+    do not: one sweep runs one compiled program, so its recordings share one rig shape
+    (``jaxtrack agreement`` runs one sweep per recording)."""
     recs = list(recordings)
     depth = {None if r.depth is None else tuple(r.depth.shape[1:]) for r in recs}
     if len(depth) > 1:
-        raise ValueError("recordings differ in depth image shape (C, H, W): " + ", ".join(
+        raise UsageError("recordings differ in depth image shape (C, H, W): " + ", ".join(
             f"{recording_name(r, f'recording {i}')}: {None if r.depth is None else r.depth.shape[1:]}" for i, r in enumerate(recs)))
     npts = max((r.points.shape[1] for r in recs if r.points is not None), default=0)
     if npts and any(r.points is None for r in recs):
-        raise ValueError("some recordings carry point clouds and some do not: "
+        raise UsageError("some recordings carry point clouds and some do not: "
                          + ", ".join(recording_name(r, f"recording {i}") for i, r in enumerate(recs)))
     return fit_config_to_shape(config, depth.pop() if depth else None, npts)
 

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from jaxtrack import capacity, jsonsafe, timing
+from jaxtrack.errors import UsageError
 from jaxtrack.sim.toy import toy_config, toy_recording
 
 
@@ -31,9 +32,9 @@ def test_fit_config_takes_capacities_from_the_recordings():
     assert capacity.fit_config(toy_config(), [a, wider]).max_points == 600
     depth = dataclasses.replace(a, depth=np.zeros((20, 2, 4, 5), np.float32), intrinsics=np.ones((2, 4)),
                                 extrinsics=np.tile(np.eye(4), (2, 1, 1)))
-    with pytest.raises(ValueError, match="depth image shape.*a: .*b: None"):
+    with pytest.raises(UsageError, match="depth image shape.*a: .*b: None"):   # one line and exit 2 in the CLI
         capacity.fit_config(toy_config(), [depth, b])
-    with pytest.raises(ValueError, match="some recordings carry point clouds and some do not: a, b"):
+    with pytest.raises(UsageError, match="some recordings carry point clouds and some do not: a, b"):
         capacity.fit_config(toy_config(), [a, dataclasses.replace(b, points=None, valid=None)])
     c = capacity.fit_config_to_shape(toy_config(), (2, 4, 5), 0)
     assert (c.num_cameras, c.image_height, c.image_width, c.max_points) == (2, 4, 5, 0)
