@@ -161,12 +161,32 @@ def _inv3(s):
 
 
 def _innovation_entries(P, r):
-    """``S = P_pos + R`` as nested lists of (M,) arrays (symmetrised); ``r`` is the diagonal
-    of R (a sequence of 3) or R itself (an (M, 3, 3) array)."""
+    """``S = P_pos + diag(r)`` as nested lists of (M,) arrays (symmetrised)."""
     e = [[P[:, i, j] for j in range(3)] for i in range(3)]
-    full = getattr(r, "ndim", 1) == 3
-    rij = (lambda i, j: r[:, i, j]) if full else (lambda i, j: r[i] if i == j else 0.0)
-    return [[0.5 * (e[i][j] + e[j][i]) + rij(i, j) for j in range(3)] for i in range(3)]
+    return [[0.5 * (e[i][j] + e[j][i]) + (r[i] if i == j else 0.0) for j in range(3)] for i in range(3)]
+
+
+def _with_rank_one(S, g, det, u):
+    """``S + u u^T``, its inverse and determinant from ``S``'s inverse ``g`` and determinant
+    (Sherman-Morrison and the matrix determinant lemma; nested lists of (M,) arrays, ``u``
+    (M, 3)). A large noise along one direction (the cut of a partial view) then never goes
+    through the closed-form 3x3 inverse, which in float32 loses most of its digits when
+    one eigenvalue dwarfs the others along a direction that is not an axis."""
+    ul = [u[:, i] for i in range(3)]
+    gu = [g[i][0] * ul[0] + g[i][1] * ul[1] + g[i][2] * ul[2] for i in range(3)]
+    c = 1.0 + ul[0] * gu[0] + ul[1] * gu[1] + ul[2] * gu[2]
+    S1 = [[S[i][j] + ul[i] * ul[j] for j in range(3)] for i in range(3)]
+    g1 = [[g[i][j] - gu[i] * gu[j] / c for j in range(3)] for i in range(3)]
+    return S1, g1, det * c
+
+
+def _noise_inverse(P, r, r_cut):
+    """(S entries, S^-1 entries, det S) of ``S = P_pos + diag(r) + r_cut r_cut^T``."""
+    S = _innovation_entries(P, r)
+    g, det = _inv3(S)
+    if r_cut is None:
+        return S, g, det
+    return _with_rank_one(S, g, det, jnp.asarray(r_cut, P.dtype))
 
 
 def innovation_inverse(P: Float[Array, "M 6 6"], fp: FilterParams
@@ -180,19 +200,13 @@ def innovation_inverse(P: Float[Array, "M 6 6"], fp: FilterParams
 
 
 def measurement_noise(fp: FilterParams, m: int, dtype=jnp.float32,
-                      r_extra: Float[Array, "M 3"] | Float[Array, "M 3 3"] | None = None) -> Float[Array, "M 3 3"]:
-    """The measurement covariance R (M, 3, 3) of every slot (what :func:`update` and
-    :func:`innovation_stats` use): ``diag(r_diag)`` plus ``r_extra``, either per-axis
-    variances (M, 3), clipped at 0, or a symmetric positive semi-definite (M, 3, 3) matrix
-    (noise along a direction: the centroid of a view cut off by an image border or a nearer
-    surface is biased along the cut, not across it)."""
+                      r_extra: Float[Array, "M 3"] | None = None) -> Float[Array, "M 3"]:
+    """The measurement variance of every slot and axis: ``r_diag`` plus ``r_extra`` (M, 3)
+    clipped at 0 (what :func:`update` and :func:`innovation_stats` use)."""
     r = jnp.broadcast_to(jnp.asarray(fp.r_diag, dtype), (m, 3))
-    if r_extra is not None and jnp.ndim(r_extra) == 2:
+    if r_extra is not None:
         r = r + jnp.maximum(jnp.asarray(r_extra, dtype), 0.0)
-    R = r[:, :, None] * jnp.eye(3, dtype=dtype)
-    if r_extra is not None and jnp.ndim(r_extra) == 3:
-        R = R + jnp.asarray(r_extra, dtype)
-    return R
+    return r
 
 
 @pytree_dataclass
@@ -221,19 +235,20 @@ class InnovationStats:
 
 def innovation_stats(x: Float[Array, "M 6"], P: Float[Array, "M 6 6"], z: Float[Array, "M 3"],
                      mask: Bool[Array, "M"], fp: FilterParams,
-                     r_extra: Float[Array, "M 3"] | Float[Array, "M 3 3"] | None = None) -> InnovationStats:
+                     r_extra: Float[Array, "M 3"] | None = None,
+                     r_cut: Float[Array, "M 3"] | None = None) -> InnovationStats:
     """Innovation statistics of the predicted slots ``x``/``P`` against measurements ``z``
     where ``mask`` is true (see :class:`InnovationStats`); pure, jittable, vmappable and
     differentiable in ``fp`` (unmeasured slots, even with NaN ``z``, give zeros and zero
-    gradients). ``r_extra`` as in :func:`update` (the innovation is taken before any
-    re-anchoring: ``z - H x_pred``)."""
+    gradients). ``r_extra`` and ``r_cut`` as in :func:`update` (the innovation is taken
+    before any re-anchoring: ``z - H x_pred``)."""
     m = jnp.shape(x)[0]
     dtype = x.dtype
     r = measurement_noise(fp, m, dtype, r_extra)
     eye6 = jnp.eye(6, dtype=dtype)
     P_safe = jnp.where(mask[:, None, None], P, eye6)  # keep unmeasured slots' maths finite
-    Sl = _innovation_entries(P_safe, r)
-    g, det = _inv3(Sl)
+    cut = None if r_cut is None else jnp.where(mask[:, None], r_cut, 0.0)
+    Sl, g, det = _noise_inverse(P_safe, [r[:, i] for i in range(3)], cut)
     y = jnp.where(mask[:, None], z - x[:, :3], 0.0)
     yl = [y[:, i] for i in range(3)]
     nis = sum(yl[i] * g[i][j] * yl[j] for i in range(3) for j in range(3))
@@ -250,19 +265,19 @@ def innovation_stats(x: Float[Array, "M 6"], P: Float[Array, "M 6 6"], z: Float[
 
 def update(x: Float[Array, "M 6"], P: Float[Array, "M 6 6"], z: Float[Array, "M 3"],
            mask: Bool[Array, "M"], fp: FilterParams,
-           anchor: Float[Array, "M"] | None = None,
-           r_extra: Float[Array, "M 3"] | Float[Array, "M 3 3"] | None = None
-           ) -> tuple[Float[Array, "M 6"], Float[Array, "M 6 6"]]:
+           anchor: Float[Array, "M"] | None = None, r_extra: Float[Array, "M 3"] | None = None,
+           r_cut: Float[Array, "M 3"] | None = None) -> tuple[Float[Array, "M 6"], Float[Array, "M 6 6"]]:
     """Update the slots where ``mask`` is true with their centroid measurement ``z`` (M, 3).
 
     ``anchor`` (M,) in [0, 1], optional: that fraction of the innovation ``z - p`` moves the
     position before the update without entering the gain (re-anchoring: a jump of the
     visible-surface centroid that comes from a change of view, not from motion, must not
-    reach the velocity). ``anchor = 0`` is the plain Kalman update. ``r_extra``, optional:
-    measurement noise added to ``diag(r_diag)`` per slot, as per-axis variances (M, 3) or a
-    symmetric positive semi-definite (M, 3, 3) covariance (a measurement known to be
-    biased is trusted less: the centroid of a partial view, along the cut of the view;
-    see :func:`measurement_noise`).
+    reach the velocity). ``anchor = 0`` is the plain Kalman update. ``r_extra`` (M, 3),
+    optional: measurement variance added to ``r_diag`` per slot and axis (a measurement
+    known to be biased, e.g. the centroid of a partial view, is trusted less). ``r_cut``
+    (M, 3), optional: a vector ``u`` whose rank-one ``u u^T`` is added to R (noise along
+    one direction: the centroid of a view cut off on one side is biased along the cut;
+    :func:`jaxtrack.tracks.cut_noise`), inverted exactly by Sherman-Morrison.
 
     Slots where ``mask`` is false keep ``x``/``P`` bit for bit (their ``z`` is ignored, even
     if NaN). Shapes never change.
@@ -278,13 +293,14 @@ def update(x: Float[Array, "M 6"], P: Float[Array, "M 6 6"], z: Float[Array, "M 
         # plain vector loops instead of tiny (6,6) contractions: 5.9 -> 1.1 ms for 256 vmapped
         # settings x 32 tracks on the 2-core CPU (the same maths as batched 6x6 products).
         r = measurement_noise(fp, m, x.dtype, r_extra)
+        r = [r[:, i] for i in range(3)]
         z_safe = jnp.where(mask[:, None], z, x[:, :3])  # keep NaNs of unused rows out of the maths
         x_in = x
         if anchor is not None:
             w = jnp.where(mask, jnp.clip(jnp.asarray(anchor, x.dtype), 0.0, 1.0), 0.0)[:, None]
             x_in = x.at[:, :3].add(w * (z_safe - x[:, :3]))
         e = [[P[:, i, j] for j in range(6)] for i in range(6)]
-        g, _ = _inv3(_innovation_entries(P, r))
+        _, g, _ = _noise_inverse(P, r, None if r_cut is None else jnp.where(mask[:, None], r_cut, 0.0))
         k = [[e[i][0] * g[0][j] + e[i][1] * g[1][j] + e[i][2] * g[2][j] for j in range(3)] for i in range(6)]
         y = [z_safe[:, j] - x_in[:, j] for j in range(3)]
         xu = jnp.stack([x_in[:, i] + k[i][0] * y[0] + k[i][1] * y[1] + k[i][2] * y[2] for i in range(6)], axis=-1)

@@ -241,28 +241,32 @@ def face_anchored(meas: Measurement, box_lo: Float[Array, "M 3"], box_hi: Float[
     return meas.centroid + w * (face - meas.centroid), w
 
 
-def cut_noise(meas: Measurement, half: Float[Array, "M 3"], gain) -> Float[Array, "M 3 3"]:
-    """(M, 3, 3) measurement noise along the cut of a view cut off on one side.
+def cut_noise(meas: Measurement, half: Float[Array, "M 3"], gain, w: Float[Array, "M 3"] | None = None
+              ) -> Float[Array, "M 3"]:
+    """(M, 3) the measurement noise along the cut of a view cut off on one side, as the
+    vector ``u`` of a rank-one covariance ``u u^T`` (``kalman.update``'s ``r_cut``).
 
     The centroid of what a camera sees of an object cut off by its image border or by a
     nearer surface (``edge_points``) lies off the object's centre along the cut, by an
     amount between 0 and the object's half-extent there that the view itself does not
     tell; across the cut it stays where a full view would put it (exactly so for an
-    object symmetric about the cut's direction). So the measurement gets a variance of
-    ``(gain * h)^2`` along the unit direction ``n`` from the centroid to its cut points
-    (``edge_centroid - centroid``), ``h = sum_i |n_i| * half_i`` the remembered half-extent
-    along ``n`` -- a rank-one ``(gain h)^2 n n^T``, and nothing across: the filter keeps
-    the measured motion across the cut and predicts along it, where the diagonal
-    partial-view noise of :func:`_update` would discount every axis alike. Zero for a
-    view with no cut points (or ``gain`` 0, the paper).
+    object symmetric about the cut's direction). So ``u = gain * h * n``: ``n`` the unit
+    direction from the centroid to its cut points (``edge_centroid - centroid``), ``h =
+    sum_i |n_i| (1 - w_i) half_i`` the remembered half-extent along ``n`` less what the
+    face measurement (:func:`face_anchored`, weights ``w``) already took from the intact
+    side. The filter then trusts the measurement little along ``n`` and as before across
+    it (exactly so when ``n`` is an eigenvector of the rest of the innovation covariance).
+    Zero for a view with no cut points, cut points on the centroid, or ``gain`` 0 (the
+    paper).
     """
     dtype = meas.centroid.dtype
     d = meas.edge_centroid - meas.centroid
-    norm = jnp.linalg.norm(d, axis=-1, keepdims=True)
-    cut = ((meas.edge_points > 0) & (norm[:, 0] > 1e-6))[:, None]
-    n = jnp.where(cut, d / jnp.maximum(norm, 1e-9), 0.0)
-    sigma = jnp.asarray(gain, dtype) * jnp.sum(jnp.abs(n) * half, axis=-1)
-    return (sigma**2)[:, None, None] * n[:, :, None] * n[:, None, :]
+    d2 = jnp.sum(d * d, axis=-1, keepdims=True)
+    cut = (meas.edge_points[:, None] > 0) & (d2 > 1e-12)
+    n = jnp.where(cut, d, 0.0) * jax.lax.rsqrt(jnp.where(cut, d2, 1.0))   # safe under grad at d = 0
+    keep = 1.0 if w is None else 1.0 - w
+    h = jnp.sum(jnp.abs(n) * keep * half, axis=-1, keepdims=True)
+    return jnp.asarray(gain, dtype) * h * n
 
 
 def robot_part(clusters: ClusterTable, pp) -> Bool[Array, "K"]:
@@ -445,10 +449,10 @@ def _update(params: Params, state: TrackerState, xp, Pp, meas: Measurement, meas
     z, w = face_anchored(meas, box_lo, box_hi, fp.face_gain, fp.r_diag)
     # what the face measurement leaves of the partial view's bias, plus its own noise
     r_axes = ((1.0 - w) * gain * partial[:, None] * half) ** 2 + w**2 * jnp.asarray(fp.r_diag, dtype)
-    r_extra = r_axes[:, :, None] * jnp.eye(3, dtype=dtype) + cut_noise(meas, half, fp.cut_gain)
-    xu, Pu = kalman.update(xp, Pp, z, measured, fp, anchor=anchor, r_extra=r_extra)
+    r_cut = cut_noise(meas, half, fp.cut_gain, w)
+    xu, Pu = kalman.update(xp, Pp, z, measured, fp, anchor=anchor, r_extra=r_axes, r_cut=r_cut)
     stats = kalman.innovation_stats(xp, Pp, z, measured & (state.hits >= params.life.min_hits), fp,
-                                    r_extra=r_extra)
+                                    r_extra=r_axes, r_cut=r_cut)
     m3 = measured[:, None]
     n_m = jnp.maximum(meas.n_points, 1).astype(dtype)[:, None]
     return dataclasses.replace(

@@ -235,40 +235,63 @@ def test_update_shape_errors_name_the_argument():
         kalman.update(x, P, z, np.ones(5, bool), PARAMS)
 
 
-def test_update_with_a_full_measurement_covariance_matches_filterpy(jit_update):
-    """``r_extra`` (M, 3, 3): the textbook update with R = diag(r_diag) + r_extra (filterpy,
-    float64) under jit, at the module's KF_TOL; a rank-one term along a direction n leaves
-    the update across n as it was and cuts the correction along n."""
+
+def test_update_with_a_rank_one_noise_matches_filterpy(jit_update):
+    """``r_cut`` u (M, 3): the textbook update with R = diag(r_diag) + u u^T (filterpy,
+    float64) under jit, at the module's KF_TOL."""
     x, P, z, _ = _random_batch(3)
     rng = np.random.default_rng(4)
-    n = rng.normal(size=(M, 3))
-    n /= np.linalg.norm(n, axis=1, keepdims=True)
-    s2 = rng.uniform(0.0, 5.0, size=M)
-    extra = (s2[:, None, None] * n[:, :, None] * n[:, None, :]).astype(np.float32)
+    u = (rng.normal(size=(M, 3)) * rng.uniform(0.0, 2.0, size=(M, 1))).astype(np.float32)
     mask = np.ones(M, bool)
-    xu, Pu = jit_update(x, P, z, mask, PARAMS, r_extra=extra)
+    xu, Pu = jit_update(x, P, z, mask, PARAMS, r_cut=u)
     for i in range(M):
         kf = _filterpy(x[i], P[i])
-        kf.R = kf.R + extra[i].astype(np.float64)
+        kf.R = kf.R + np.outer(u[i], u[i]).astype(np.float64)
         kf.update(z[i].astype(np.float64))
         np.testing.assert_allclose(np.asarray(xu[i]), kf.x, rtol=KF_TOL, atol=KF_TOL)
         np.testing.assert_allclose(np.asarray(Pu[i]), kf.P, rtol=KF_TOL, atol=KF_TOL)
-    # per-axis variances (M, 3) are the diagonal special case
-    d = rng.uniform(0.0, 2.0, size=(M, 3)).astype(np.float32)
-    a = jit_update(x, P, z, mask, PARAMS, r_extra=d)
-    b = jit_update(x, P, z, mask, PARAMS, r_extra=d[:, :, None] * np.eye(3, dtype=np.float32))
-    for u, v in zip(a, b):
-        np.testing.assert_allclose(np.asarray(u), np.asarray(v), rtol=KF_TOL, atol=KF_TOL)
 
 
-def test_full_measurement_covariance_under_vmap(jit_update):
-    """vmap over settings with a (M, 3, 3) ``r_extra`` equals the per-setting loop."""
+# a cut view's noise: millimetre P and R, a 0.5 m standard deviation along a diagonal: float32
+# relative error of the position correction and of NIS / log det against float64
+ILL_REL_TOL = 1e-3
+
+
+def test_rank_one_noise_is_exact_where_a_closed_form_inverse_is_not():
+    """R = 1e-6 I + u u^T with |u| = 0.5 m along (1,1,1)/sqrt(3) and P_pos = 2e-6 I: the
+    float32 update and innovation statistics against numpy float64 (a closed-form 3x3
+    inverse of S in float32 gets NIS wrong by a factor of 20 here)."""
+    fp = PARAMS.replace(r_diag=jnp.full(3, 1e-6))
+    P = np.diag([2e-6, 2e-6, 2e-6, 0.1, 0.1, 0.1])[None].astype(np.float32)
+    P[0, 0, 3] = P[0, 3, 0] = 1e-5
+    x = np.zeros((1, 6), np.float32)
+    z = np.array([[1e-3, -5e-4, 2e-3]], np.float32)
+    u = (0.5 * np.ones((1, 3)) / np.sqrt(3.0)).astype(np.float32)
+    on = np.ones(1, bool)
+    xu, _ = jax.jit(kalman.update)(x, P, z, on, fp, r_cut=u)
+    st = jax.jit(kalman.innovation_stats)(x, P, z, on, fp, None, u)
+    P64 = P[0].astype(np.float64)
+    S = P64[:3, :3] + 1e-6 * np.eye(3) + np.outer(u[0], u[0]).astype(np.float64)
+    K = P64[:, :3] @ np.linalg.inv(S)
+    dx = K @ z[0].astype(np.float64)
+    np.testing.assert_allclose(np.asarray(xu[0]), dx, rtol=ILL_REL_TOL, atol=1e-9)
+    nis = float(z[0] @ np.linalg.solve(S, z[0].astype(np.float64)))
+    np.testing.assert_allclose(float(st.nis[0]), nis, rtol=ILL_REL_TOL)
+    logdet = np.linalg.slogdet(S)[1]
+    np.testing.assert_allclose(2.0 * float(st.nll[0]) - float(st.nis[0]) - 3.0 * np.log(2 * np.pi), logdet,
+                               rtol=ILL_REL_TOL)
+    np.testing.assert_allclose(np.asarray(st.S[0]), S, rtol=1e-5, atol=1e-9)
+
+
+def test_rank_one_noise_under_vmap(jit_update):
+    """vmap over settings with ``r_cut`` equals the per-setting loop."""
     x, P, z, _ = _random_batch(5)
-    extra = np.broadcast_to(np.diag([0.5, 0.0, 0.0]).astype(np.float32), (M, 3, 3))
+    u = np.broadcast_to(np.array([0.7, 0.0, 0.0], np.float32), (M, 3))
     mask = np.ones(M, bool)
-    fps = jax.tree_util.tree_map(lambda *a: jnp.stack(a), PARAMS, PARAMS.replace(r_diag=jnp.full(3, 0.3)))
-    xs, Ps = jax.jit(jax.vmap(lambda fp: kalman.update(x, P, z, mask, fp, r_extra=extra)))(fps)
-    for k, fp in enumerate((PARAMS, PARAMS.replace(r_diag=jnp.full(3, 0.3)))):
-        xk, Pk = jit_update(x, P, z, mask, fp, r_extra=extra)
+    settings = (PARAMS, PARAMS.replace(r_diag=jnp.full(3, 0.3)))
+    fps = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *settings)
+    xs, Ps = jax.jit(jax.vmap(lambda fp: kalman.update(x, P, z, mask, fp, r_cut=u)))(fps)
+    for k, fp in enumerate(settings):
+        xk, Pk = jit_update(x, P, z, mask, fp, r_cut=u)
         np.testing.assert_allclose(np.asarray(xs[k]), np.asarray(xk), rtol=KF_TOL, atol=KF_TOL)
         np.testing.assert_allclose(np.asarray(Ps[k]), np.asarray(Pk), rtol=KF_TOL, atol=KF_TOL)

@@ -415,9 +415,9 @@ def test_a_sliver_is_measured_from_its_intact_face():
 @SETTINGS
 @given(seed=st.integers(0, 10_000), gain=st.floats(0.0, 2.0))
 def test_cut_noise_matches_rule(seed, gain):
-    """``tracks.cut_noise`` against a float64 loop of its rule: ``(gain h)^2 n n^T`` with n
-    the unit direction to the cut points and h the half-extent along it; 0 without cut
-    points. Tolerance 1e-6 m^2 (float32 of O(0.01) variances)."""
+    """``tracks.cut_noise`` against a float64 loop of its rule: ``u = gain h n`` with n the
+    unit direction to the cut points and h the half-extent along it less the face weights'
+    share; 0 without cut points. Tolerance 1e-6 m (float32 of O(0.1) values)."""
     rng = np.random.default_rng(seed)
     m = 6
     c = rng.uniform(-1, 1, (m, 3))
@@ -425,14 +425,24 @@ def test_cut_noise_matches_rule(seed, gain):
     ec[0] = c[0]                                     # cut points on the centroid: no direction
     ne = rng.integers(0, 3, m)
     half = rng.uniform(0.01, 0.2, (m, 3))
-    R = jax.jit(tracks.cut_noise)(_meas(c, c - 0.1, c + 0.1, ec, ne), jnp.asarray(half, jnp.float32), gain)
+    w = rng.uniform(0.0, 1.0, (m, 3))
+    u = jax.jit(tracks.cut_noise)(_meas(c, c - 0.1, c + 0.1, ec, ne), jnp.asarray(half, jnp.float32), gain,
+                                  jnp.asarray(w, jnp.float32))
     for i in range(m):
         d = ec[i] - c[i]
-        want = np.zeros((3, 3))
+        want = np.zeros(3)
         if ne[i] > 0 and np.linalg.norm(d) > 1e-6:
             n = d / np.linalg.norm(d)
-            want = (gain * np.sum(np.abs(n) * half[i])) ** 2 * np.outer(n, n)
-        np.testing.assert_allclose(np.asarray(R[i]), want, atol=1e-6)
+            want = gain * np.sum(np.abs(n) * (1 - w[i]) * half[i]) * n
+        np.testing.assert_allclose(np.asarray(u[i]), want, atol=1e-6)
+
+
+def test_cut_noise_has_finite_gradients_at_a_degenerate_cut():
+    """Cut points on the centroid (no direction): zero noise and finite gradients."""
+    meas = _meas(np.zeros((1, 3)), -np.full((1, 3), 0.05), np.full((1, 3), 0.05), np.zeros((1, 3)), [5])
+    g = jax.grad(lambda ec: jnp.sum(tracks.cut_noise(dataclasses.replace(meas, edge_centroid=ec),
+                                                     jnp.full((1, 3), 0.08), 1.0) ** 2))(meas.edge_centroid)
+    assert np.all(np.isfinite(np.asarray(g)))
 
 
 def test_cut_noise_keeps_the_motion_across_the_cut():
@@ -445,9 +455,9 @@ def test_cut_noise_keeps_the_motion_across_the_cut():
     P = jnp.diag(jnp.array([1e-4, 1e-4, 1e-4, 0.1, 0.1, 0.1]))[None]
     z = jnp.array([[0.03, 0.03, 0.0]])
     meas = _meas(np.zeros((1, 3)), -np.full((1, 3), 0.05), np.full((1, 3), 0.05), np.array([[0.05, 0.0, 0.0]]), [20])
-    extra = tracks.cut_noise(meas, jnp.full((1, 3), 0.08), 1.0)
+    u = tracks.cut_noise(meas, jnp.full((1, 3), 0.08), 1.0)
     on = jnp.ones(1, bool)
-    xu, _ = jax.jit(kalman.update)(x, P, z, on, fp, r_extra=extra)
+    xu, _ = jax.jit(kalman.update)(x, P, z, on, fp, r_cut=u)
     xp, _ = jax.jit(kalman.update)(x, P, z, on, fp)
     assert abs(float(xu[0, 0])) < 1e-3 < abs(float(xp[0, 0]))
     np.testing.assert_allclose(float(xu[0, 1]), float(xp[0, 1]), atol=1e-6)
