@@ -99,7 +99,11 @@ def test_interrupt_where_python_drops_exceptions_is_delivered_after_it(where):
 
 
 def test_deferred_interrupts_wait_for_the_end_of_the_block():
+    """The interrupt is held to the end of the block, then raised, and the handler that was
+    there before comes back (Python's default; SIG_IGN when the shell started the run in the
+    background, as POSIX shells do without job control)."""
     done = []
+    before = signal.getsignal(signal.SIGINT)
     with pytest.raises(KeyboardInterrupt), deferred_interrupts():
         os.kill(os.getpid(), signal.SIGINT)
         time.sleep(0.05)
@@ -108,7 +112,7 @@ def test_deferred_interrupts_wait_for_the_end_of_the_block():
             time.sleep(0.01)
         done.append("second write")
     assert done == ["first write", "second write"]
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert signal.getsignal(signal.SIGINT) is before
 
 
 def _sha(p) -> str:
