@@ -216,7 +216,7 @@ class InnovationStats:
     Attributes:
       mask: (M,) the slots the statistics are for.
       y: (M, 3) innovation ``z - H x_pred`` (m).
-      S: (M, 3, 3) its covariance ``H P_pred H^T + R`` (+ ``r_extra``).
+      S: (M, 3, 3) its covariance ``H P_pred H^T + R`` (+ ``r_extra`` and ``r_cut r_cut^T``).
       nis: (M,) normalised innovation squared ``y^T S^-1 y`` (chi-square(3) for a
         consistent filter).
       nll: (M,) Gaussian negative log-likelihood ``0.5 (nis + ln det S + 3 ln 2 pi)``.
