@@ -203,6 +203,17 @@ def _remembered_box(state: TrackerState, meas: Measurement, dt, memory):
     return jnp.minimum(lo, decay * state.box_lo), jnp.maximum(hi, decay * state.box_hi)
 
 
+def cut_direction(meas: Measurement) -> Float[Array, "M 3"]:
+    """(M, 3) the unit direction from each measurement's centroid to its cut points
+    (``edge_centroid - centroid``: where the view is cut off); 0 without cut points or with
+    them on the centroid (gradient-safe there). The one direction :func:`face_anchored` and
+    :func:`cut_noise` read."""
+    d = meas.edge_centroid - meas.centroid
+    d2 = jnp.sum(d * d, axis=-1, keepdims=True)
+    cut = (meas.edge_points[:, None] > 0) & (d2 > 1e-12)
+    return jnp.where(cut, d, 0.0) * jax.lax.rsqrt(jnp.where(cut, d2, 1.0))
+
+
 def face_anchored(meas: Measurement, box_lo: Float[Array, "M 3"], box_hi: Float[Array, "M 3"],
                   gain, r_diag) -> tuple[Float[Array, "M 3"], Float[Array, "M 3"]]:
     """The position measured from a view cut off on one side, per axis, and the weight
@@ -229,10 +240,9 @@ def face_anchored(meas: Measurement, box_lo: Float[Array, "M 3"], box_hi: Float[
     shrank), near 1 along the cut of a sliver.
     """
     dtype = meas.centroid.dtype
-    d = meas.edge_centroid - meas.centroid
-    u = jnp.abs(d) / jnp.maximum(jnp.linalg.norm(d, axis=-1, keepdims=True), 1e-9)
-    u = jnp.where((meas.edge_points > 0)[:, None], u, 0.0)
-    face = jnp.where(d < 0, meas.bbox_max - box_hi, meas.bbox_min - box_lo)
+    n = cut_direction(meas)
+    u = jnp.abs(n)
+    face = jnp.where(n < 0, meas.bbox_max - box_hi, meas.bbox_min - box_lo)
     s2 = jnp.broadcast_to(jnp.asarray(r_diag, dtype), face.shape)
     d2 = (face - meas.centroid) ** 2
     b2 = (0.5 * jnp.maximum((box_hi - box_lo) - (meas.bbox_max - meas.bbox_min), 0.0)) ** 2
@@ -260,10 +270,7 @@ def cut_noise(meas: Measurement, half: Float[Array, "M 3"], gain, w: Float[Array
     paper).
     """
     dtype = meas.centroid.dtype
-    d = meas.edge_centroid - meas.centroid
-    d2 = jnp.sum(d * d, axis=-1, keepdims=True)
-    cut = (meas.edge_points[:, None] > 0) & (d2 > 1e-12)
-    n = jnp.where(cut, d, 0.0) * jax.lax.rsqrt(jnp.where(cut, d2, 1.0))   # safe under grad at d = 0
+    n = cut_direction(meas)
     keep = 1.0 if w is None else 1.0 - w
     h = jnp.sum(jnp.abs(n) * keep * half, axis=-1, keepdims=True)
     return jnp.asarray(gain, dtype) * h * n
