@@ -34,34 +34,48 @@ def _device_frames(rec: Recording, n: int) -> list[Frame]:
 
 
 def stage_functions(config: Config, robot):
-    """Each pipeline stage jitted alone, with the same code the fused step runs."""
+    """Each pipeline stage jitted alone, with the same code the fused step runs: the N-sized
+    front end (``pipeline.candidates``) with the compaction into a bucket of ``points``
+    (static; :func:`_buckets_used` gives the fused step's), then the self-filter and the
+    clustering on that bucket (``jaxtrack.compact``), and the tracker."""
     from . import cluster as _cluster
     from . import tracks as _tracks
 
-    def cuts(params, frame):
-        points, _, in_range, in_crop, _, z = pipeline.cut_points(params.perception, frame, config=config, edges=True)
-        return points, in_range & in_crop, pipeline.robot_margins(params.perception, z)
+    def cuts(params, frame, points: int):
+        from . import compact
 
-    def self_filter(params, frame, points, cand, margin, robot):
+        c = pipeline.candidates(params.perception, frame, config=config)
+        x, y, z, cand, margin, code = compact.gather(c.candidate, (c.x, c.y, c.z, c.candidate, c.margin, c.code),
+                                                     points)
+        return jnp.stack([x, y, z], axis=-1), cand, margin, code
+
+    def self_filter(params, frame, points, cand, margin, code, robot):
         from .robot import forward_kinematics
-        from .robot import self_filter as sf
 
         t = forward_kinematics(robot, frame.joints)
-        return sf(robot, t, points, cand, margin, params.perception.robot_scale)
+        return pipeline._filter_candidates(params.perception, frame, config, robot, t, (points, cand, margin, code),
+                                           full=False)
 
-    def cluster(params, points, keep, sdf):
-        return _cluster.cluster_points(points, keep, params.perception.min_cluster_points, config, robot_distance=sdf,
-                                       source=_cluster.point_sources(config))
+    def cluster(params, points, keep, sdf, code):
+        return _cluster.cluster_candidates(points, keep, sdf, code, params.perception.min_cluster_points, config)
 
     def track(params, state, table, stamp, voxels):
         return _tracks.step(params, state, table, stamp, config, voxels=voxels)
 
     return {
-        "deproject_and_cuts": jax.jit(cuts),
+        "deproject_and_cuts": jax.jit(cuts, static_argnums=2),
         "self_filter": jax.jit(self_filter),
         "cluster": jax.jit(cluster),
         "track": jax.jit(track),
     }
+
+
+def _buckets_used(config: Config, params: Params, frames: list) -> list[int]:
+    """The bucket (points) the fused step compacts each frame's candidates into."""
+    from . import compact
+
+    fn = jax.jit(lambda p, f: pipeline.candidates(p.perception, f, config=config).candidate)
+    return [compact.bucket_points(compact.active_blocks(fn(params, fr)), config.total_points) for fr in frames]
 
 
 def _background_stage(config: Config, params: Params, robot, frames):
@@ -86,18 +100,19 @@ def _stages(config: Config, params: Params, robot, tracker, sub: list) -> tuple[
     from .peers import kept_points
 
     st = stage_functions(config, robot)
-    cut_out = [st["deproject_and_cuts"](params, fr) for fr in sub]
-    stages = {"deproject_and_cuts": time_calls(st["deproject_and_cuts"], [(params, fr) for fr in sub])}
+    cut_args = [(params, fr, p) for fr, p in zip(sub, _buckets_used(config, params, sub))]
+    stages = {"deproject_and_cuts": time_calls(st["deproject_and_cuts"], cut_args)}
+    bucket = [st["deproject_and_cuts"](*a) for a in cut_args]
     if robot is not None:
-        sf_args = [(params, fr, p, k, m, robot) for fr, (p, k, m) in zip(sub, cut_out)]
+        sf_args = [(params, fr, p, k, m, code, robot) for fr, (p, k, m, code) in zip(sub, bucket)]
         stages["self_filter"] = time_calls(st["self_filter"], sf_args)
         sf_out = [st["self_filter"](*a) for a in sf_args]
     else:
-        sf_out = [(k, jnp.full(k.shape, jnp.inf)) for _, k, _ in cut_out]
-    cl_args = [(params, p, k, sdf) for (p, _, _), (k, sdf) in zip(cut_out, sf_out)]
+        sf_out = [(k, jnp.full(k.shape, jnp.inf)) for _, k, _, _ in bucket]
+    cl_args = [(params, p, k, sdf, code) for (p, _, _, code), (k, sdf) in zip(bucket, sf_out)]
     stages["cluster"] = time_calls(st["cluster"], cl_args)
     stages["background"] = time_calls(_background_stage(config, params, robot, sub),
-                                      [(params, p, k) for (p, _, _), (k, _) in zip(cut_out, sf_out)])
+                                      [(params, p, k) for (p, _, _, _), (k, _) in zip(bucket, sf_out)])
     res = [st["cluster"](*a) for a in cl_args]
     tr_args, s = [], tracker.init()
     for fr, r in zip(sub, res):
@@ -105,7 +120,7 @@ def _stages(config: Config, params: Params, robot, tracker, sub: list) -> tuple[
         tr_args.append((params, s, r.table, fr.stamp, vx))
         s = st["track"](params, s, r.table, fr.stamp, vx)[0]
     stages["track"] = time_calls(st["track"], tr_args)
-    return stages, [kept_points(p, k) for (p, _, _), (k, _) in zip(cut_out, sf_out)]
+    return stages, [kept_points(p, k) for (p, _, _, _), (k, _) in zip(bucket, sf_out)]
 
 
 def _bench_case(name: str, rec: Recording, config: Config, params: Params, robot, n_frames: int,

@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
-__all__ = ["deproject", "deproject_numpy", "in_view", "look_at", "pixel_rays"]
+__all__ = ["deproject", "deproject_planes", "deproject_numpy", "in_view", "look_at", "pixel_rays"]
 
 
 def pixel_rays(intrinsics: Float[Array, "4"], height: int, width: int) -> Float[Array, "H W 3"]:
@@ -24,6 +24,38 @@ def pixel_rays(intrinsics: Float[Array, "4"], height: int, width: int) -> Float[
     y = (v[:, None] - cy) / fy
     x, y = jnp.broadcast_arrays(x, y)
     return jnp.stack([x, y, jnp.ones_like(x)], axis=-1)
+
+
+def deproject_planes(depth: Float[Array, "C H W"], intrinsics: Float[Array, "C 4"],
+                     extrinsics: Float[Array, "C 4 4"]):
+    """Depth images -> base-frame coordinate planes, each still (C, H, W).
+
+    Returns ``((x, y, z), finite, depth_z)``: the base-frame coordinates of every pixel
+    (garbage where invalid, never NaN), True where the depth is finite and > 0, and the depth
+    along the optical axis (0 where invalid). Elementwise work on XLA:CPU is several times
+    cheaper on these (C, H, W) planes than on flattened or (N, 3) arrays (flattened first,
+    every element pays for index arithmetic; interleaved (N, 3) coordinates are written
+    once and sliced apart again by every consumer), so the step cuts on the planes and
+    flattens only what it gathers (:mod:`jaxtrack.compact`).
+    """
+    finite = jnp.isfinite(depth) & (depth > 0)
+    z = jnp.where(finite, depth, 0.0)
+    # Transform the few, not the many: the pixel ray is separable, x depends on the column
+    # and y on the row, so every base-frame coordinate is plain elementwise (C,H,W)
+    # arithmetic, p_i = t_i + z * (x R_i0 + y R_i1 + R_i2); no per-pixel 3x3 contraction.
+    _, h, w = depth.shape
+    u = jnp.arange(w, dtype=jnp.float32)
+    v = jnp.arange(h, dtype=jnp.float32)
+    x = (u[None, None, :] - intrinsics[:, 2, None, None]) / intrinsics[:, 0, None, None]  # (C,1,W)
+    y = (v[None, :, None] - intrinsics[:, 3, None, None]) / intrinsics[:, 1, None, None]  # (C,H,1)
+    rot = extrinsics[:, :3, :3]
+    trans = extrinsics[:, :3, 3]
+    coords = tuple(
+        trans[:, i, None, None] + z * (x * rot[:, i, 0, None, None] + y * rot[:, i, 1, None, None]
+                                       + rot[:, i, 2, None, None])
+        for i in range(3)
+    )
+    return coords, finite, z
 
 
 def deproject(
@@ -39,22 +71,7 @@ def deproject(
       z: (C*H*W,) the depth along the optical axis (0 where invalid), for range cuts.
     """
     c, h, w = depth.shape
-    finite = jnp.isfinite(depth) & (depth > 0)
-    z = jnp.where(finite, depth, 0.0)
-    # Transform the few, not the many: the pixel ray is separable, x depends on the column
-    # and y on the row, so every base-frame coordinate is plain elementwise (C,H,W)
-    # arithmetic, p_i = t_i + z * (x R_i0 + y R_i1 + R_i2); no per-pixel 3x3 contraction.
-    u = jnp.arange(w, dtype=jnp.float32)
-    v = jnp.arange(h, dtype=jnp.float32)
-    x = (u[None, None, :] - intrinsics[:, 2, None, None]) / intrinsics[:, 0, None, None]  # (C,1,W)
-    y = (v[None, :, None] - intrinsics[:, 3, None, None]) / intrinsics[:, 1, None, None]  # (C,H,1)
-    rot = extrinsics[:, :3, :3]
-    trans = extrinsics[:, :3, 3]
-    coords = [
-        trans[:, i, None, None] + z * (x * rot[:, i, 0, None, None] + y * rot[:, i, 1, None, None]
-                                       + rot[:, i, 2, None, None])
-        for i in range(3)
-    ]
+    coords, finite, z = deproject_planes(depth, intrinsics, extrinsics)
     # Stack while still (C,H,W) and flatten after: the same maths flattened first runs as
     # scalar loops on XLA:CPU (2.0 ms vs 0.48 ms for 4 x 171 x 224 px, measured).
     return jnp.stack(coords, axis=-1).reshape(c * h * w, 3), finite.reshape(-1), z.reshape(-1)

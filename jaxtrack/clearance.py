@@ -36,11 +36,10 @@ def add_clearance(robot, joints, state: TrackerState, table: TrackTable, scale=1
     if robot is None:
         return table
     from .robot import forward_kinematics
-    from .robot.filter import box_link_distances
 
     lo = table.position + state.box_lo
     hi = table.position + state.box_hi
-    d, p_obj, p_rob = box_link_distances(robot, forward_kinematics(robot, joints), lo, hi, scale)
+    d, p_obj, p_rob = _alive_box_distances(robot, forward_kinematics(robot, joints), lo, hi, alive, scale)
     d = jnp.where(alive[:, None], d, jnp.inf)
     nearest = jnp.argmin(d, axis=1)
     dmin = jnp.take_along_axis(d, nearest[:, None], axis=1)[:, 0]
@@ -58,6 +57,39 @@ def add_clearance(robot, joints, state: TrackerState, table: TrackTable, scale=1
         point_robot=jnp.where(found[:, None], p_rob, 0.0).astype(dt),
         robot_distance=jnp.where(unmeasured & found, dmin, table.robot_distance).astype(table.robot_distance.dtype),
     )
+
+
+#: Track slots measured against the robot when no more are alive (all M slots otherwise):
+#: a cell tracks a few objects, and the box-to-link search costs per slot, not per track.
+ALIVE_BUCKET = 8
+
+
+def _alive_box_distances(robot, transforms, lo, hi, alive, scale):
+    """``box_link_distances`` of the alive slots only: when at most ``ALIVE_BUCKET`` are
+    alive they are gathered (alive first, in slot order) and measured, and the results
+    scattered back (+inf and zero points for the rest, which the caller masks anyway);
+    otherwise every slot is measured (``lax.switch``: static shapes, no recompilation)."""
+    from jax import lax
+
+    from .robot.filter import box_link_distances
+
+    m = alive.shape[0]
+    if m <= ALIVE_BUCKET:
+        return box_link_distances(robot, transforms, lo, hi, scale)
+    order = jnp.argsort(~alive, stable=True)[:ALIVE_BUCKET]
+
+    def few(lo, hi, order):
+        d, po, pr = box_link_distances(robot, transforms, lo[order], hi[order], scale)
+        nl = d.shape[1]
+        return (jnp.full((m, nl), jnp.inf, d.dtype).at[order].set(d, unique_indices=True),
+                jnp.zeros((m, nl, 3), po.dtype).at[order].set(po, unique_indices=True),
+                jnp.zeros((m, nl, 3), pr.dtype).at[order].set(pr, unique_indices=True))
+
+    def every(lo, hi, order):
+        return box_link_distances(robot, transforms, lo, hi, scale)
+
+    many = jnp.sum(alive.astype(jnp.int32)) > ALIVE_BUCKET
+    return lax.switch(many.astype(jnp.int32), [few, every], lo, hi, order)
 
 
 def predict_ahead(params, state: TrackerState, horizon, q_model: str = "scaled"):

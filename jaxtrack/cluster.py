@@ -20,10 +20,11 @@ XLA:CPU cost is set by how many passes touch ``N``-sized (or grid-sized) arrays,
 of the ``N`` input points are invalid. So the work is sized to the data with ``lax.switch``
 over static *buckets* (no recompilation, no dynamic shapes):
 
-1. ``cluster/compact`` (N): voxel coordinates, in-grid mask, an exclusive prefix sum of
-   the mask (blocked triangular matmuls: ~2x cheaper than ``lax.associative_scan`` here),
-   then the in-grid points are gathered into the smallest point bucket ``P`` that holds
-   them all (``POINT_BUCKETS``, the last bucket is ``N`` itself: nothing is ever lost).
+1. ``cluster/compact`` (N): the blocks of the input holding any valid point are gathered
+   into the smallest point bucket ``P`` that holds them all (:mod:`jaxtrack.compact`;
+   ``POINT_BUCKETS``, the last bucket is ``N`` itself: nothing is ever lost). The fused step
+   compacts once, right after the cheap cuts, and runs the self-filter, the background
+   model and :func:`cluster_candidates` on the bucket (``pipeline.perceive``).
 2. ``cluster/voxelize`` (P): each point scatter-mins its index into a dense int32
    cell grid; the point that wins is its voxel's representative. A prefix sum over the
    representatives numbers the occupied voxels ``0..n_voxels-1`` (in order of their first
@@ -68,7 +69,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 from functools import partial
-from typing import Optional, Sequence
+from typing import Optional
 
 import jax
 import jax.numpy as jnp
@@ -76,6 +77,8 @@ import numpy as np
 from jax import lax
 from jaxtyping import Array, Bool, Float, Int
 
+from . import compact
+from .compact import POINT_BUCKETS
 from .types import ClusterTable, Config, VoxelTable
 
 __all__ = [
@@ -93,7 +96,6 @@ __all__ = [
 
 # Static work sizes tried in order; the first that holds the data is used (lax.switch).
 # The point input size N and config.max_voxels are always appended as the last bucket.
-POINT_BUCKETS: tuple[int, ...] = (8192, 32768, 65536)
 #: Clusters (the largest that reach the self-filter's margin) tested pairwise for bridges.
 BRIDGE_CANDIDATES = 8
 #: Robot distances sampled along each candidate pair's gap.
@@ -202,40 +204,6 @@ def voxel_indices(points: Float[Array, "N 3"], config: Config):
     inside = jnp.all((f >= 0) & (f < shape), axis=-1)
     ijk = jnp.clip(jnp.where(jnp.isfinite(f), f, 0), 0, shape - 1).astype(jnp.int32)
     return ijk, inside
-
-
-def _exclusive_count(mask: Bool[Array, "L"], block: int = 32):
-    """Exclusive prefix count of ``mask`` and its total, by blocked triangular matmuls.
-
-    Exact for L < 2**24 (float32 integers). Returns ``(pos (L,) int32, total () int32)``.
-    """
-    def inclusive(v):  # float32 (L,) -> inclusive prefix sum
-        n = v.shape[0]
-        c = -(-n // block)
-        w = jnp.pad(v, (0, c * block - n)).reshape(c, block)
-        tri = jnp.triu(jnp.ones((block, block), jnp.float32))
-        w = jnp.dot(w, tri, precision=lax.Precision.HIGHEST)
-        if c > 1:
-            tot = w[:, -1]
-            w = w + (inclusive(tot) - tot)[:, None]
-        return w.reshape(-1)[:n]
-
-    v = mask.astype(jnp.float32)
-    inc = inclusive(v)
-    return (inc - v).astype(jnp.int32), inc[-1].astype(jnp.int32)
-
-
-def _bucket_index(count, sizes: Sequence[int]):
-    """Index of the first static size that holds ``count`` (the last one always does)."""
-    idx = jnp.int32(0)
-    for s in sizes[:-1]:
-        idx = idx + (count > s).astype(jnp.int32)
-    return idx
-
-
-def _buckets(candidates: Sequence[int], last: int, minimum: int = 1) -> tuple[int, ...]:
-    sizes = sorted({int(min(max(c, minimum), last)) for c in candidates} | {int(last)})
-    return tuple(sizes)
 
 
 # --------------------------------------------------------------------------------------
@@ -392,7 +360,7 @@ def _cluster_compact(pts, ok, rd, src, min_points, config: Config, voxel_buckets
         grid = jnp.full((g,), _BIG, jnp.int32).at[cell].min(pid, mode="drop")
         rep = grid.at[cell].get(mode="fill", fill_value=-1)
         is_rep = ok & (rep == pid)
-        slot, n_vox = _exclusive_count(is_rep)
+        slot, n_vox = compact.exclusive_count(is_rep)
         kept = is_rep & (slot < vmax)
         grid = grid.at[jnp.where(is_rep, cell, g)].set(jnp.where(kept, slot, -1), mode="drop")
         pslot = jnp.where(ok, grid.at[cell].get(mode="fill", fill_value=-1), -1)
@@ -403,10 +371,10 @@ def _cluster_compact(pts, ok, rd, src, min_points, config: Config, voxel_buckets
         n_kept = jnp.minimum(n_vox, vmax)
         voxels_dropped = jnp.sum((ok & (pslot < 0)).astype(jnp.int32))
     with jax.named_scope("components"):
-        sizes = _buckets(voxel_buckets, vmax, minimum=min(k, vmax))
+        sizes = compact.bucket_sizes(voxel_buckets, vmax, minimum=min(k, vmax))
         branches = [partial(_voxel_stage, config=config, vsize=s) for s in sizes]
         voxel_cluster, n_points, n_voxels, noise, clusters = lax.switch(
-            _bucket_index(n_kept, sizes), branches, vcell, vcount, n_kept, grid, min_points)
+            compact.bucket_index(n_kept, sizes), branches, vcell, vcount, n_kept, grid, min_points)
     with jax.named_scope("table"):
         lab = jnp.where(pslot >= 0, voxel_cluster[jnp.maximum(pslot, 0)], -1)
         lab_i = jnp.where(lab >= 0, lab, k)
@@ -457,41 +425,35 @@ def _cluster_compact(pts, ok, rd, src, min_points, config: Config, voxel_buckets
     return table, voxels, lab, clustered, noise, voxels_dropped, clusters
 
 
-def _compact_blocks(config: Config, *, block: int, nblocks: int, voxel_buckets):
-    """One point bucket: gather the ``nblocks`` active blocks (all blocks when
-    ``nblocks`` equals their number), cluster them, scatter the labels back."""
-
-    def branch(points, valid, rd, source, act, rank, min_points):
-        total = valid.shape[0] // block
-        if nblocks == total:
-            pts, vc, rdc, srcc, src = points, valid, rd, source, None
-        else:
-            with jax.named_scope("compact"):
-                src = jnp.full((nblocks,), total, jnp.int32).at[jnp.where(act, rank, nblocks)].set(
-                    jnp.arange(total, dtype=jnp.int32), mode="drop", unique_indices=True)
-                pts = points.reshape(total, 3 * block).at[src].get(mode="fill", fill_value=0.0).reshape(-1, 3)
-                vc = valid.reshape(total, block).at[src].get(mode="fill", fill_value=False).reshape(-1)
-                rdc = rd.reshape(total, block).at[src].get(mode="fill", fill_value=0.0).reshape(-1)
-                srcc = source.reshape(total, block).at[src].get(mode="fill", fill_value=0).reshape(-1)
-        inside = _inside(pts, config)
-        okc = vc & inside
-        outside = jnp.sum((vc & ~inside).astype(jnp.int32))
-        table, voxels, lab, clustered, noise, dropped, clusters = _cluster_compact(
-            pts, okc, rdc, srcc, min_points, config, voxel_buckets)
-        if src is not None:
-            with jax.named_scope("labels"):
-                lab = jnp.full((total, block), -1, jnp.int32).at[src].set(
-                    lab.reshape(nblocks, block), mode="drop", unique_indices=True).reshape(-1)
-        return table, voxels, lab, clustered, noise, dropped, clusters, outside
-
-    return branch
+def cluster_candidates(pts, valid, rd, code, min_points, config: Config, voxel_buckets=VOXEL_BUCKETS) -> "ClusterResult":
+    """Clustering of P compacted points (:mod:`jaxtrack.compact`): the grid test, then
+    :func:`_cluster_compact` on the valid in-grid ones. ``code`` is each point's source plus
+    ``num_sources`` times its edge flag. Returns a ``ClusterResult`` whose ``labels`` are
+    those of the P points."""
+    inside = _inside(pts, config)
+    okc = valid & inside
+    outside = jnp.sum((valid & ~inside).astype(jnp.int32))
+    table, voxels, lab, clustered, noise, dropped, clusters = _cluster_compact(
+        pts, okc, rd, code, min_points, config, voxel_buckets)
+    return ClusterResult(
+        table=table,
+        voxels=voxels,
+        labels=lab,
+        outside_grid=outside,
+        clustered=clustered,
+        noise=noise,
+        voxels_dropped=dropped,
+        clusters=clusters,
+        clusters_dropped=jnp.maximum(clusters - int(config.max_clusters), 0).astype(jnp.int32),
+    )
 
 
-def _block_size(n: int) -> int:
-    for b in (16, 8, 32):
-        if n % b == 0:
-            return b
-    return 32
+def source_codes(source, edge, config: Config):
+    """(N,) int32 the source of each point plus ``num_sources`` where it is on an edge of its
+    view: the one integer the cluster table reads both from."""
+    if edge is None:
+        return source
+    return source + int(config.num_sources) * jnp.asarray(edge, bool).astype(jnp.int32)
 
 
 def cluster_points(points: Float[Array, "N 3"], valid: Bool[Array, "N"], min_points,
@@ -526,44 +488,23 @@ def cluster_points(points: Float[Array, "N 3"], valid: Bool[Array, "N"], min_poi
     has_rd = robot_distance is not None
     rd = jnp.asarray(robot_distance, jnp.float32) if has_rd else jnp.zeros((n,), jnp.float32)
     source = jnp.zeros((n,), jnp.int32) if source is None else jnp.asarray(source, jnp.int32)
-    if edge is not None:  # carried through compaction in the source code: source + S * edge
-        source = source + int(config.num_sources) * jnp.asarray(edge, bool).astype(jnp.int32)
-    block = _block_size(n)
-    total = -(-n // block)
+    code = source_codes(source, edge, config)  # carried through compaction in one integer
+
+    def body(xs, full):
+        pts, vc, rdc, cc = xs
+        res = cluster_candidates(pts, vc, rdc, cc, min_points, config, buckets.voxels)
+        return dataclasses.replace(res, labels=None), (res.labels,)
+
     with jax.named_scope("cluster"):
-        with jax.named_scope("compact"):
-            # Blocks of `block` consecutive inputs holding any valid point are gathered;
-            # the grid test happens after compaction (valid points outside the grid are
-            # rare: the step crops to a box inside the grid), so the N-sized work is one
-            # pass over the (N,) mask.
-            if total * block != n:
-                pad = total * block - n
-                points = jnp.pad(points, ((0, pad), (0, 0)))
-                valid, rd = jnp.pad(valid, (0, pad)), jnp.pad(rd, (0, pad))
-                source = jnp.pad(source, (0, pad))
-            act = valid.reshape(total, block).any(axis=1)
-            rank, nact = _exclusive_count(act)
-        sizes = _buckets([-(-b // block) for b in buckets.points], total)
-        branches = [_compact_blocks(config, block=block, nblocks=s, voxel_buckets=buckets.voxels)
-                    for s in sizes]
-        table, voxels, labels, clustered, noise, dropped, clusters, outside_grid = lax.switch(
-            _bucket_index(nact, sizes), branches, points, valid, rd, source, act, rank, min_points)
-        labels = labels[:n]
+        # the grid test happens after compaction (valid points outside the grid are rare: the
+        # step crops to a box inside the grid), so the N-sized work is one pass over the mask
+        res, (labels,) = compact.bucketed(valid, (points, valid, rd, code), body, points=buckets.points,
+                                          fills=(-1,))
+        table = res.table
         if not has_rd:
             table = dataclasses.replace(table, robot_distance=jnp.full_like(table.robot_distance, jnp.inf),
                                         robot_reach=jnp.full_like(table.robot_distance, jnp.inf))
-    k = int(config.max_clusters)
-    return ClusterResult(
-        table=table,
-        voxels=voxels,
-        labels=labels,
-        outside_grid=outside_grid,
-        clustered=clustered,
-        noise=noise,
-        voxels_dropped=dropped,
-        clusters=clusters,
-        clusters_dropped=jnp.maximum(clusters - k, 0).astype(jnp.int32),
-    )
+    return dataclasses.replace(res, table=table, labels=labels)
 
 
 def _exit_fraction(a, d, lo, hi):

@@ -22,11 +22,13 @@ from typing import Any, Optional
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax import lax
 
 from . import background as _background
 from . import cluster as _cluster
+from . import compact as _compact
 from . import tracks as _tracks
-from .cameras import deproject
+from .cameras import deproject, deproject_planes
 from .clearance import add_clearance
 from .types import (
     ClusterTable,
@@ -44,7 +46,7 @@ from .types import (
     pytree_dataclass,
 )
 
-__all__ = ["Perception", "Tracker", "perceive", "track", "step", "run", "flatten_points", "cut_points", "robot_margins",
+__all__ = ["Perception", "Candidates", "Tracker", "candidates", "perceive", "track", "step", "run", "flatten_points", "cut_points", "robot_margins",
            "cluster_margins", "dropout_hidden"]
 
 
@@ -77,13 +79,9 @@ def flatten_points(frame: Frame, config: Config):
     row-major), then ``frame.points``; ``z`` is the depth along the optical axis, NaN for
     point-cloud input (no range cut there).
     """
+    _check_inputs(frame, config)
     pts, finite, rng = [], [], []
     if config.num_cameras:
-        if frame.depth is None:
-            raise ValueError(f"config.num_cameras={config.num_cameras} but the frame has no depth images")
-        want = (config.num_cameras, config.image_height, config.image_width)
-        if tuple(frame.depth.shape) != want:
-            raise ValueError(f"frame.depth has shape {tuple(frame.depth.shape)}, config expects {want} (C, H, W)")
         p, f, z = deproject(frame.depth, frame.intrinsics, frame.extrinsics)
         if frame.camera_valid is not None:
             cam_ok = jnp.repeat(frame.camera_valid, config.image_height * config.image_width)
@@ -92,10 +90,6 @@ def flatten_points(frame: Frame, config: Config):
         finite.append(f)
         rng.append(z)
     if config.max_points:
-        if frame.points is None:
-            raise ValueError(f"config.max_points={config.max_points} but the frame has no points")
-        if tuple(frame.points.shape) != (config.max_points, 3):
-            raise ValueError(f"frame.points has shape {tuple(frame.points.shape)}, config expects ({config.max_points}, 3)")
         p = jnp.asarray(frame.points, jnp.float32)
         f = jnp.all(jnp.isfinite(p), axis=-1)
         if frame.valid is not None:
@@ -138,15 +132,26 @@ def view_edges(z, finite, config: Config) -> jax.Array:
     out = []
     if c:
         d = jnp.where(finite[: c * h * w], z[: c * h * w], jnp.inf).reshape(c, h, w)
-        pad = jnp.pad(d, ((0, 0), (1, 1), (1, 1)), constant_values=jnp.inf)
-        nearest = jnp.minimum(jnp.minimum(pad[:, :-2, 1:-1], pad[:, 2:, 1:-1]),
-                              jnp.minimum(pad[:, 1:-1, :-2], pad[:, 1:-1, 2:]))
-        rows, cols = jnp.arange(h), jnp.arange(w)
-        border = (rows[:, None] == 0) | (rows[:, None] == h - 1) | (cols[None, :] == 0) | (cols[None, :] == w - 1)
-        out.append(((nearest < d - jnp.float32(2.0 * config.voxel_size)) | border[None]).reshape(-1))
+        out.append(_edge_planes(d, config.voxel_size).reshape(-1))
     if config.max_points:
         out.append(jnp.zeros((config.max_points,), bool))
     return jnp.concatenate(out)
+
+
+def _edge_planes(d, voxel_size: float) -> jax.Array:
+    """(C, H, W) :func:`view_edges` of depth planes ``d`` (inf where invalid): each 4-neighbour
+    shifted in by one pixel with inf padding (cheaper on XLA:CPU than one padded copy
+    sliced four ways), and the image border."""
+    _, h, w = d.shape
+    inf = jnp.inf
+    up = jnp.pad(d[:, :-1], ((0, 0), (1, 0), (0, 0)), constant_values=inf)
+    down = jnp.pad(d[:, 1:], ((0, 0), (0, 1), (0, 0)), constant_values=inf)
+    left = jnp.pad(d[:, :, :-1], ((0, 0), (0, 0), (1, 0)), constant_values=inf)
+    right = jnp.pad(d[:, :, 1:], ((0, 0), (0, 0), (0, 1)), constant_values=inf)
+    nearest = jnp.minimum(jnp.minimum(up, down), jnp.minimum(left, right))
+    rows, cols = jnp.arange(h), jnp.arange(w)
+    border = (rows[:, None] == 0) | (rows[:, None] == h - 1) | (cols[None, :] == 0) | (cols[None, :] == w - 1)
+    return (nearest < d - jnp.float32(2.0 * voxel_size)) | border[None]
 
 
 def robot_margins(pp: PerceptionParams, z) -> jax.Array:
@@ -176,40 +181,170 @@ def _count(mask) -> jax.Array:
     return jnp.sum(mask, dtype=jnp.int32)
 
 
+@pytree_dataclass
+class Candidates:
+    """The N-sized front end of a frame: flat (N,) arrays, depth pixels first (camera by
+    camera, row-major), then ``Frame.points``; what :mod:`jaxtrack.compact` gathers from.
+
+    Attributes:
+      x, y, z: base-frame coordinates (0 where not finite).
+      candidate: in range along the optical axis and inside the workspace box.
+      margin: the self-filter's margin of each point (:func:`robot_margins`).
+      code: int32 source (camera; the point input is ``num_cameras``) plus
+        ``num_sources`` where the point is on an edge of its view (:func:`view_edges`).
+      invalid, out_of_range, outside_crop: () int32 counts of the cuts.
+    """
+
+    x: jax.Array
+    y: jax.Array
+    z: jax.Array
+    candidate: jax.Array
+    margin: jax.Array
+    code: jax.Array
+    invalid: jax.Array
+    out_of_range: jax.Array
+    outside_crop: jax.Array
+
+
+def _check_inputs(frame: Frame, config: Config) -> None:
+    if config.num_cameras:
+        if frame.depth is None:
+            raise ValueError(f"config.num_cameras={config.num_cameras} but the frame has no depth images")
+        want = (config.num_cameras, config.image_height, config.image_width)
+        if tuple(frame.depth.shape) != want:
+            raise ValueError(f"frame.depth has shape {tuple(frame.depth.shape)}, config expects {want} (C, H, W)")
+    if config.max_points:
+        if frame.points is None:
+            raise ValueError(f"config.max_points={config.max_points} but the frame has no points")
+        if tuple(frame.points.shape) != (config.max_points, 3):
+            raise ValueError(f"frame.points has shape {tuple(frame.points.shape)}, config expects ({config.max_points}, 3)")
+
+
+def candidates(pp: PerceptionParams, frame: Frame, *, config: Config) -> Candidates:
+    """Deprojection, the cheap cuts, view edges and margins: every N-sized pass of the step
+    (depth pixels on their (C, H, W) planes, :func:`jaxtrack.cameras.deproject_planes`)."""
+    _check_inputs(frame, config)
+    lo, hi = pp.crop_min, pp.crop_max
+    n_src = int(config.num_sources)
+    parts, counts = [], []
+    if config.num_cameras:
+        c = config.num_cameras
+        with jax.named_scope("deproject"):
+            (x, y, z), finite, depth = deproject_planes(frame.depth, frame.intrinsics, frame.extrinsics)
+            if frame.camera_valid is not None:
+                finite = finite & jnp.asarray(frame.camera_valid, bool)[:, None, None]
+        with jax.named_scope("cuts"):
+            z_ok = (depth >= pp.range_min) & (depth <= pp.range_max)
+            in_range = finite & z_ok
+            in_crop = ((x >= lo[0]) & (x <= hi[0]) & (y >= lo[1]) & (y <= hi[1]) & (z >= lo[2]) & (z <= hi[2]))
+            edge = _edge_planes(jnp.where(finite, depth, jnp.inf), config.voxel_size)
+            code = jnp.arange(c, dtype=jnp.int32)[:, None, None] + n_src * edge.astype(jnp.int32)
+            parts.append((x, y, z, in_range & in_crop, robot_margins(pp, depth), code))
+            counts.append((_count(~finite), _count(finite & ~z_ok), _count(in_range & ~in_crop)))
+    if config.max_points:
+        p = jnp.asarray(frame.points, jnp.float32)
+        f = jnp.all(jnp.isfinite(p), axis=-1)
+        if frame.valid is not None:
+            f = f & frame.valid
+        p = jnp.where(f[:, None], p, 0.0)
+        in_crop = jnp.all((p >= lo) & (p <= hi), axis=-1)
+        m = config.max_points
+        parts.append((p[:, 0], p[:, 1], p[:, 2], f & in_crop, jnp.broadcast_to(pp.robot_margin, (m,)).astype(jnp.float32),
+                      jnp.full((m,), config.num_cameras, jnp.int32)))   # no range cut, no edges
+        counts.append((_count(~f), jnp.int32(0), _count(f & ~in_crop)))
+    flat = [jnp.concatenate([a.reshape(-1) for a in col]) if len(parts) > 1 else col[0].reshape(-1)
+            for col in zip(*parts)]
+    total = [sum(col[1:], col[0]) for col in zip(*counts)]
+    return Candidates(*flat, *total)
+
+
+def _bucket_sizes(config: Config, per_camera: bool) -> tuple[int, ...]:
+    """Point buckets of the step: with the robot posed per camera the compacted points are
+    filtered against every camera's pose (:func:`jaxtrack.robot.filter.self_filter_by_source`),
+    so only buckets where that costs less than one pass over the frame are kept."""
+    if not per_camera:
+        return _compact.POINT_BUCKETS
+    n = config.total_points
+    return tuple(b for b in _compact.POINT_BUCKETS if b * (config.num_cameras + 1) <= n)
+
+
+def _materialize(tree, like):
+    """``tree``, computed once into buffers: the values pass through a one-trip while loop
+    whose bound XLA cannot fold (it reads ``like``) and whose body rewrites them, so no
+    consumer can fuse their producer into itself and recompute it there (XLA:CPU drops
+    ``lax.optimization_barrier`` before fusion, and forwards loop-invariant values)."""
+    one = jnp.minimum(jnp.asarray(like).reshape(-1)[:1].astype(jnp.int32).sum(), 0) + 1
+
+    def body(c):
+        i, t = c
+        return i + 1, jax.tree_util.tree_map(lambda x: jnp.where(i < 0, jnp.zeros_like(x), x), t)
+
+    return lax.while_loop(lambda c: c[0] < one, body, (jnp.int32(0), tree))[1]
+
+
+def _filter_candidates(pp: PerceptionParams, frame: Frame, config: Config, robot, transforms, points: tuple,
+                       full: bool):
+    """The self-filter on compacted candidates ``points = (pts (P,3), candidate, margin,
+    code)``: ``(keep, sdf)``."""
+    pts, cand, margin, code = points
+    from .robot import self_filter
+    from .robot.filter import self_filter_by_source, self_filter_per_camera
+
+    with jax.named_scope("self_filter"):
+        if frame.camera_joints is None or not config.num_cameras:
+            return self_filter(robot, transforms, pts, cand, margin, pp.robot_scale)
+        if full:  # frame order: camera c's pixels are the c-th block of H*W
+            return self_filter_per_camera(robot, frame.camera_joints, frame.joints, pts, cand, margin, pp.robot_scale,
+                                          num_depth_points=config.num_depth_points)
+        return self_filter_by_source(robot, frame.camera_joints, frame.joints, pts, cand,
+                                     code % int(config.num_sources), margin, pp.robot_scale)
+
+
 def perceive(params: Params, frame: Frame, *, config: Config, robot=None) -> Perception:
-    """Frame -> cluster table. Reads only ``params.perception``."""
+    """Frame -> cluster table. Reads only ``params.perception``.
+
+    The N-sized front end (:func:`candidates`) runs on every pixel; the candidates are then
+    compacted (:mod:`jaxtrack.compact`) and the self-filter, the background model and the
+    clustering run on the smallest bucket that holds them."""
     pp = params.perception
-    points, finite, in_range, in_crop, edge, z = cut_points(pp, frame, config=config, edges=True)
-    candidate = in_range & in_crop
-    margin = robot_margins(pp, z)
+    cand = candidates(pp, frame, config=config)
+    transforms = None
     if robot is not None:
-        from .robot import forward_kinematics, self_filter
+        from .robot import forward_kinematics
 
         transforms = forward_kinematics(robot, frame.joints)  # the frame's pose: filter (one-pose) and bridges
-        with jax.named_scope("self_filter"):
-            if frame.camera_joints is not None and config.num_cameras:  # robot posed per camera capture time
-                from .robot.filter import self_filter_per_camera
+    per_camera = robot is not None and frame.camera_joints is not None and bool(config.num_cameras)
 
-                keep, sdf = self_filter_per_camera(robot, frame.camera_joints, frame.joints, points, candidate,
-                                                   margin, pp.robot_scale,
-                                                   num_depth_points=config.num_depth_points)
-            else:
-                keep, sdf = self_filter(robot, transforms, points, candidate, margin, pp.robot_scale)
-    else:
-        keep, sdf = candidate, jnp.full(points.shape[:1], jnp.inf, jnp.float32)
-    robot_kept, on_background, on_plane = keep, jnp.asarray(0, jnp.int32), jnp.asarray(0, jnp.int32)
-    if config.background is not None:  # static scenery removal (jaxtrack.background)
-        with jax.named_scope("background"):
-            keep, on_background, on_plane = _background.remove(config.background, pp, points, keep)
-    with jax.named_scope("cluster"):
-        res = _cluster.cluster_points(points, keep, pp.min_cluster_points, config, robot_distance=sdf,
-                                      source=_cluster.point_sources(config), edge=edge)
+    def body(xs, full):
+        x, y, z, c, margin, code = xs
+        pts = jnp.stack([x, y, z], axis=-1)
+        if robot is not None:
+            keep, sdf = _filter_candidates(pp, frame, config, robot, transforms, (pts, c, margin, code), full)
+            # computed once: without the barrier XLA fuses the whole signed distance into each
+            # of its consumers (the keep mask, the cluster table's extremes) and evaluates the
+            # robot several times over (measured: 1.07 ms instead of ~0.2 ms on 16k points)
+            keep, sdf = _materialize((keep, sdf), c)
+        else:
+            keep, sdf = c, jnp.full(c.shape, jnp.inf, jnp.float32)
+        on_robot = _count(c & ~keep)
+        on_background, on_plane = jnp.asarray(0, jnp.int32), jnp.asarray(0, jnp.int32)
+        if config.background is not None:  # static scenery removal (jaxtrack.background)
+            with jax.named_scope("background"):
+                keep, on_background, on_plane = _background.remove(config.background, pp, pts, keep)
+        with jax.named_scope("cluster"):
+            res = _cluster.cluster_candidates(pts, keep, sdf, code, pp.min_cluster_points, config)
+        per = (res.labels, keep) if config.point_labels else ()
+        return (dataclasses.replace(res, labels=None), on_robot, on_background, on_plane), per
+
+    (res, on_robot, on_background, on_plane), per = _compact.bucketed(
+        cand.candidate, (cand.x, cand.y, cand.z, cand.candidate, cand.margin, cand.code), body,
+        points=_bucket_sizes(config, per_camera), fills=(-1, False) if config.point_labels else ())
     counts = PerceptionCounts(
-        points_in=jnp.asarray(points.shape[0], jnp.int32),
-        invalid=_count(~finite),
-        out_of_range=_count(finite & ~in_range),
-        outside_crop=_count(in_range & ~in_crop),
-        on_robot=_count(candidate & ~robot_kept),
+        points_in=jnp.asarray(config.total_points, jnp.int32),
+        invalid=cand.invalid,
+        out_of_range=cand.out_of_range,
+        outside_crop=cand.outside_crop,
+        on_robot=on_robot,
         on_background=on_background,
         on_plane=on_plane,
         outside_grid=res.outside_grid,
@@ -234,7 +369,8 @@ def perceive(params: Params, frame: Frame, *, config: Config, robot=None) -> Per
                 config.voxel_size))
     voxels = res.voxels if config.split_merges else None
     if config.point_labels:
-        return Perception(table, counts, voxels, res.labels, points, keep)
+        labels, keep = per
+        return Perception(table, counts, voxels, labels, jnp.stack([cand.x, cand.y, cand.z], axis=-1), keep)
     return Perception(table, counts, voxels)
 
 

@@ -46,6 +46,7 @@ __all__ = [
     "box_link_distances",
     "self_filter",
     "self_filter_per_camera",
+    "self_filter_by_source",
 ]
 
 #: Distances are exact up to ``margin + EXACT_BAND`` (m) from the robot; beyond, a lower bound.
@@ -385,6 +386,23 @@ def self_filter_per_camera(robot: Robot, camera_joints: Float[Array, "C J"], joi
                              valid[num_depth_points:], margin[num_depth_points:], scale)
         keep, sdf = jnp.concatenate([keep, kr]), jnp.concatenate([sdf, sr])
     return keep, sdf
+
+
+def self_filter_by_source(robot: Robot, camera_joints: Float[Array, "C J"], joints: Float[Array, "J"],
+                          points: Float[Array, "P 3"], valid: Bool[Array, "P"], source, margin=0.02, scale=1.0):
+    """``self_filter_per_camera`` for points in any order: ``source`` (P,) int32 is each point's
+    camera (``0 .. C-1``; ``C`` or more: the point input, filtered against ``joints``). Every
+    point is filtered against all C + 1 poses and keeps its own source's answer, so this
+    costs (C + 1) self-filters of P points: for compacted candidates (P much smaller than the
+    frame), not for whole frames."""
+    from .kinematics import forward_kinematics
+
+    c = camera_joints.shape[0]
+    poses = jnp.concatenate([jax.vmap(lambda q: forward_kinematics(robot, q))(camera_joints),
+                             forward_kinematics(robot, joints)[None]])
+    kd, sd = jax.vmap(lambda t: self_filter(robot, t, points, valid, margin, scale))(poses)   # (C+1, P)
+    sel = jnp.clip(jnp.asarray(source, jnp.int32), 0, c)[None]
+    return jnp.take_along_axis(kd, sel, axis=0)[0], jnp.take_along_axis(sd, sel, axis=0)[0]
 
 
 def robot_shapes(robot: Robot, transforms: Float[Array, "L 4 4"], margin=0.0, scale=1.0) -> Shapes:

@@ -1,0 +1,128 @@
+"""Compaction (``jaxtrack.compact``) and the step's perception on compacted candidates.
+
+Oracles: numpy on the full arrays for ``bucketed``; ``self_filter_per_camera`` (camera
+blocks in frame order) for ``self_filter_by_source``; the step's own perception with only
+the last bucket (no compaction: every pixel in frame order) for the compacted perception,
+which must agree exactly (the same points, in the same order, reach the same code)."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxtrack import compact, pipeline, sim
+from jaxtrack.config import load_config
+from jaxtrack.robot import forward_kinematics, load_robot, self_filter
+from jaxtrack.robot.filter import self_filter_by_source, self_filter_per_camera
+
+EXACT_TOL = 1e-5  # float32: two evaluations of the same maths
+
+
+def _body(xs, full):
+    x, m = xs
+    y = jnp.where(m, 2.0 * x + 1.0, 0.0)
+    return (jnp.sum(y), jnp.sum(m.astype(jnp.int32))), (y, m)
+
+
+@pytest.mark.parametrize("n", [1000, 1001])  # 1000: blocks of 8; 1001: blocks of 32 with padding
+@pytest.mark.parametrize("density", [0.0, 0.02, 0.2, 1.0])
+def test_bucketed_equals_the_body_on_all_points(n, density):
+    rng = np.random.default_rng(int(density * 100) + n)
+    x = rng.normal(size=n).astype(np.float32)
+    m = rng.uniform(size=n) < density
+    fn = jax.jit(lambda x, m: compact.bucketed(m, (x, m), _body, points=(64, 256), fills=(-7.0, False)))
+    (s, k), (y, mm) = fn(x, m)
+    want = np.where(m, 2.0 * x + 1.0, 0.0)
+    np.testing.assert_allclose(float(s), want.sum(), rtol=1e-5, atol=1e-4)
+    assert int(k) == int(m.sum())
+    np.testing.assert_array_equal(np.asarray(mm), m)
+    # rows the body saw hold its values; rows of blocks without any True hold the fill
+    saw = np.asarray(y) != -7.0
+    np.testing.assert_allclose(np.asarray(y)[saw], want[saw], atol=EXACT_TOL)
+    assert np.all(saw[m])
+    # vmap (a batched bucket index runs every branch) equals the loop
+    xs, ms = np.stack([x, x[::-1]]), np.stack([m, np.roll(m, 5)])
+    (sv, kv), (yv, _) = jax.vmap(fn)(xs, ms)
+    for i in range(2):
+        (si, ki), (yi, _) = fn(xs[i], ms[i])
+        np.testing.assert_allclose(float(sv[i]), float(si), rtol=1e-6)
+        assert int(kv[i]) == int(ki)
+        np.testing.assert_array_equal(np.asarray(yv[i]), np.asarray(yi))
+
+
+def test_bucket_index_picks_the_first_size_that_holds_the_count():
+    sizes = compact.bucket_sizes([8, 2, 32], 100)
+    assert sizes == (2, 8, 32, 100)
+    got = [int(compact.bucket_index(jnp.int32(c), sizes)) for c in (0, 2, 3, 8, 9, 33, 100)]
+    assert got == [0, 0, 1, 1, 2, 3, 3]
+
+
+@pytest.fixture(scope="module")
+def builtin():
+    return load_robot("robolink_rl_dp5")
+
+
+def test_self_filter_by_source_equals_each_camera_block_at_its_own_joints(builtin):
+    """Points of three cameras and a cloud, shuffled: each keeps its own source's answer."""
+    rng = np.random.default_rng(3)
+    q = np.zeros(builtin.num_joints, np.float32)
+    qs = jnp.asarray(np.stack([q + 0.3, q - 0.2, q + 0.1]), jnp.float32)
+    q_frame = jnp.asarray(q, jnp.float32)
+    per = 256
+    pts = jnp.asarray(rng.uniform([-0.5, -0.5, 0.0], [0.5, 0.5, 0.9], (4 * per, 3)), jnp.float32)
+    valid = jnp.ones(4 * per, bool)
+    want_k, want_s = self_filter_per_camera(builtin, qs, q_frame, pts, valid, 0.02, 1.0, num_depth_points=3 * per)
+    source = np.repeat(np.arange(4), per).astype(np.int32)   # 3 = the cloud
+    perm = rng.permutation(4 * per)
+    fn = jax.jit(lambda p, v, s, m: self_filter_by_source(builtin, qs, q_frame, p, v, s, m, 1.0))
+    keep, sdf = fn(pts[perm], valid[perm], jnp.asarray(source[perm]), 0.02)
+    np.testing.assert_array_equal(np.asarray(keep), np.asarray(want_k)[perm])
+    np.testing.assert_allclose(np.asarray(sdf), np.asarray(want_s)[perm], atol=EXACT_TOL)
+    # the poses differ, so the test can fail: camera 0's points against the frame pose differ
+    k0, _ = self_filter(builtin, forward_kinematics(builtin, q_frame), pts[:per], valid[:per], 0.02, 1.0)
+    assert np.any(np.asarray(k0) != np.asarray(want_k[:per]))
+    keeps, _ = jax.vmap(fn, (None, None, None, 0))(pts[perm], valid[perm], jnp.asarray(source[perm]),
+                                                  jnp.asarray([0.0, 0.05]))
+    np.testing.assert_array_equal(np.asarray(keeps[0]), np.asarray(fn(pts[perm], valid[perm],
+                                                                      jnp.asarray(source[perm]), 0.0)[0]))
+
+
+@pytest.fixture(scope="module")
+def paper_frames(builtin):
+    rec = sim.simulate(sim.load_scenario("paper"), robot=builtin, seed=1, progress=False, frames=3)
+    return [rec.frame(i) for i in range(len(rec))]
+
+
+def _perceive_all(config, params, robot, frames, buckets, monkeypatch):
+    monkeypatch.setattr(compact, "POINT_BUCKETS", buckets)
+    fn = jax.jit(lambda p, f: pipeline.perceive(p, f, config=config, robot=robot))
+    return [jax.device_get(fn(params, pipeline._as_jnp_frame(f))) for f in frames]
+
+
+def _assert_same(a, b):
+    la, lb = jax.tree_util.tree_leaves_with_path(a), jax.tree_util.tree_leaves(b)
+    assert len(la) == len(lb)
+    for (path, x), y in zip(la, lb):
+        np.testing.assert_allclose(np.asarray(x, np.float64), np.asarray(y, np.float64), atol=EXACT_TOL,
+                                   err_msg=jax.tree_util.keystr(path))
+
+
+@pytest.mark.parametrize("per_camera", [False, True])
+def test_compacted_perception_equals_perception_of_every_pixel(builtin, paper_frames, per_camera, monkeypatch):
+    s = load_config("default")
+    config = s.config.replace(point_labels=True)
+    frames = paper_frames
+    if per_camera:  # each camera exposed at other joints: the self-filter poses the robot per camera
+        frames = [dataclasses.replace(f, camera_joints=np.stack([np.asarray(f.joints) + d for d in
+                                                                 (0.0, 0.05, -0.05, 0.1)]).astype(np.float32))
+                  for f in frames]
+    small = _perceive_all(config, s.params, builtin, frames, (8192, 16384, 32768), monkeypatch)
+    full = _perceive_all(config, s.params, builtin, frames, (), monkeypatch)
+    for a, b in zip(small, full):
+        _assert_same(a, b)
+    cand = int(np.asarray(small[0].counts.points_in - small[0].counts.invalid - small[0].counts.out_of_range
+                          - small[0].counts.outside_crop))
+    assert 0 < cand < 32768 < config.total_points  # a small bucket was used, not the whole frame
+    assert int(small[0].counts.clusters) >= 1 and int(small[0].counts.on_robot) > 0
