@@ -165,6 +165,10 @@ def _main(argv) -> int:
         with deferred_interrupts():  # the subcommand's imports: see above
             import jax  # noqa: F401
 
+            if args.command != "bench":  # bench times compilation: never from the cache
+                from .compile_cache import enable
+
+                enable()
             if args.command == "demo":
                 from .demo import main as run
             elif args.command == "track":

@@ -5,6 +5,8 @@ from pathlib import Path
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 os.environ.setdefault("MPLBACKEND", "Agg")
+# the command line keeps compiled programs in ~/.cache (jaxtrack.compile_cache): not from tests
+os.environ.setdefault("JAXTRACK_NO_COMPILE_CACHE", "1")
 # hypothesis' storage (example database, constants cache) under tests/, not the repo's top level;
 # it is read lazily, so setting it here, before any test runs, is enough
 os.environ.setdefault("HYPOTHESIS_STORAGE_DIRECTORY", str(Path(__file__).resolve().parent / ".hypothesis"))
