@@ -53,8 +53,9 @@ def stage_functions(config: Config, robot):
         from .robot import forward_kinematics
 
         t = forward_kinematics(robot, frame.joints)
+        # the whole-frame bucket keeps frame order (per-camera poses by camera block there)
         return pipeline._filter_candidates(params.perception, frame, config, robot, t, (points, cand, margin, code),
-                                           full=False)
+                                           full=points.shape[0] >= config.total_points)
 
     def cluster(params, points, keep, sdf, code):
         return _cluster.cluster_candidates(points, keep, sdf, code, params.perception.min_cluster_points, config)
@@ -70,12 +71,30 @@ def stage_functions(config: Config, robot):
     }
 
 
-def _buckets_used(config: Config, params: Params, frames: list) -> list[int]:
+def _buckets_used(config: Config, params: Params, frames: list, robot) -> list[int]:
     """The bucket (points) the fused step compacts each frame's candidates into."""
     from . import compact
 
     fn = jax.jit(lambda p, f: pipeline.candidates(p.perception, f, config=config).candidate)
-    return [compact.bucket_points(compact.active_blocks(fn(params, fr)), config.total_points) for fr in frames]
+    out = []
+    for fr in frames:
+        per_camera = robot is not None and fr.camera_joints is not None and bool(config.num_cameras)
+        out.append(compact.bucket_points(compact.active_blocks(fn(params, fr)), config.total_points,
+                                         pipeline._bucket_sizes(config, per_camera)))
+    return out
+
+
+def _time_stage(fn, args_list: list) -> dict:
+    """``time_calls`` after one untimed call per distinct input shape (each bucket is its own
+    compiled program: a frame in another bucket must not time its compilation)."""
+    first = {}
+    for a in args_list:
+        key = tuple((np.shape(x), getattr(x, "dtype", None)) if hasattr(x, "shape") else x
+                    for x in jax.tree_util.tree_leaves(a))
+        first.setdefault(key, a)
+    for a in first.values():
+        jax.block_until_ready(fn(*a))
+    return time_calls(fn, args_list, warmup=0)
 
 
 def _background_stage(config: Config, params: Params, robot, frames):
@@ -100,19 +119,19 @@ def _stages(config: Config, params: Params, robot, tracker, sub: list) -> tuple[
     from .peers import kept_points
 
     st = stage_functions(config, robot)
-    cut_args = [(params, fr, p) for fr, p in zip(sub, _buckets_used(config, params, sub))]
-    stages = {"deproject_and_cuts": time_calls(st["deproject_and_cuts"], cut_args)}
+    cut_args = [(params, fr, p) for fr, p in zip(sub, _buckets_used(config, params, sub, robot))]
+    stages = {"deproject_and_cuts": _time_stage(st["deproject_and_cuts"], cut_args)}
     bucket = [st["deproject_and_cuts"](*a) for a in cut_args]
     if robot is not None:
         sf_args = [(params, fr, p, k, m, code, robot) for fr, (p, k, m, code) in zip(sub, bucket)]
-        stages["self_filter"] = time_calls(st["self_filter"], sf_args)
+        stages["self_filter"] = _time_stage(st["self_filter"], sf_args)
         sf_out = [st["self_filter"](*a) for a in sf_args]
     else:
         sf_out = [(k, jnp.full(k.shape, jnp.inf)) for _, k, _, _ in bucket]
     cl_args = [(params, p, k, sdf, code) for (p, _, _, code), (k, sdf) in zip(bucket, sf_out)]
-    stages["cluster"] = time_calls(st["cluster"], cl_args)
-    stages["background"] = time_calls(_background_stage(config, params, robot, sub),
-                                      [(params, p, k) for (p, _, _, _), (k, _) in zip(bucket, sf_out)])
+    stages["cluster"] = _time_stage(st["cluster"], cl_args)
+    stages["background"] = _time_stage(_background_stage(config, params, robot, sub),
+                                       [(params, p, k) for (p, _, _, _), (k, _) in zip(bucket, sf_out)])
     res = [st["cluster"](*a) for a in cl_args]
     tr_args, s = [], tracker.init()
     for fr, r in zip(sub, res):

@@ -8,7 +8,7 @@ so that the second run of the same configuration starts in seconds:
 
 - the directory is ``$JAXTRACK_COMPILE_CACHE``, else ``$XDG_CACHE_HOME/jaxtrack/xla``, else
   ``~/.cache/jaxtrack/xla``;
-- ``JAXTRACK_NO_COMPILE_CACHE=1`` turns it off; a directory that cannot be created or
+- ``JAXTRACK_NO_COMPILE_CACHE=1`` (any value but empty or ``0``) turns it off; a directory that cannot be created or
   written turns it off silently (the run compiles as it would without it);
 - only programs that took at least ``MIN_COMPILE_S`` to compile are kept.
 
@@ -40,7 +40,7 @@ def enable(path: Optional[os.PathLike] = None) -> Optional[Path]:
     """Turn JAX's persistent compilation cache on at ``path`` (default :func:`cache_dir`).
     Returns the directory, or None when it is turned off (``JAXTRACK_NO_COMPILE_CACHE``) or
     the directory cannot be created or written."""
-    if os.environ.get("JAXTRACK_NO_COMPILE_CACHE"):
+    if os.environ.get("JAXTRACK_NO_COMPILE_CACHE", "") not in ("", "0"):
         return None
     d = Path(path).expanduser() if path is not None else cache_dir()
     try:

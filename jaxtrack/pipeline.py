@@ -187,7 +187,8 @@ class Candidates:
     camera, row-major), then ``Frame.points``; what :mod:`jaxtrack.compact` gathers from.
 
     Attributes:
-      x, y, z: base-frame coordinates (0 where not finite).
+      x, y, z: base-frame coordinates (garbage, never NaN, where not finite: the camera's
+        position for an invalid pixel, 0 for an invalid cloud point).
       candidate: in range along the optical axis and inside the workspace box.
       margin: the self-filter's margin of each point (:func:`robot_margins`).
       code: int32 source (camera; the point input is ``num_cameras``) plus

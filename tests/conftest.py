@@ -66,3 +66,18 @@ def box_recording(t=24, h=24, w=32, speed=0.6, wrap=None):
     return Recording(stamps=np.arange(t) / 45.0, joint_names=("j1",), joints=np.zeros((t, 1), np.float32),
                      depth=depth, intrinsics=intr, extrinsics=ext, camera_frames=("cam",), base_frame="base_link",
                      start_ns=1_000_000_000)
+
+
+def small_scenario(name, size, **top):
+    """Scenario ``name`` of ``configs/scenarios`` with images of ``size`` (width, height) and
+    top-level keys replaced by ``top`` (the rig's fields of view are kept)."""
+    from jaxtrack.sim import parse_scenario
+    from jaxtrack.sim.scenarios import _read_yaml, scenario_path
+
+    path = scenario_path(name)
+    data = _read_yaml(path)
+    data["cameras"] = dict(data["cameras"], width=size[0], height=size[1])
+    data.update(top)
+    sc = parse_scenario(data, where=f"{path}: ", name=name)
+    sc.source = str(path)
+    return sc

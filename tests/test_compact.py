@@ -126,3 +126,27 @@ def test_compacted_perception_equals_perception_of_every_pixel(builtin, paper_fr
                           - small[0].counts.outside_crop))
     assert 0 < cand < 32768 < config.total_points  # a small bucket was used, not the whole frame
     assert int(small[0].counts.clusters) >= 1 and int(small[0].counts.on_robot) > 0
+
+
+def test_bench_stages_time_the_steps_own_buckets(builtin):
+    """``jaxtrack bench``'s stages on small images of the paper rig: every stage timed on
+    every frame, the clustering stage fed the points the step clusters (oracle: the step's
+    own perception with point labels: its kept points)."""
+    from conftest import small_scenario
+    from jaxtrack import bench
+
+    rec = sim.simulate(small_scenario("paper", (64, 48)), robot=builtin, seed=2, progress=False, frames=4)
+    s = load_config("default")
+    c, h, w = rec.depth.shape[1:]
+    config = s.config.replace(num_cameras=c, image_height=h, image_width=w)
+    tracker = pipeline.Tracker(config, s.params, builtin)
+    frames = bench._device_frames(rec, 4)
+    stages, kept = bench._stages(config, tracker.params, jax.device_put(builtin), tracker, frames)
+    assert set(stages) == {"deproject_and_cuts", "self_filter", "cluster", "background", "track"}
+    assert all(v["n"] == 4 and v["median_ms"] > 0 for v in stages.values())
+    fn = jax.jit(lambda p, f: pipeline.perceive(p, f, config=config.replace(point_labels=True), robot=builtin))
+    for fr, pts in zip(frames, kept):
+        per = fn(tracker.params, fr)
+        want = np.asarray(per.points)[np.asarray(per.keep)]
+        np.testing.assert_array_equal(pts[np.lexsort(pts.T)], want[np.lexsort(want.T)])   # same points (rows)
+        assert len(pts) > 0

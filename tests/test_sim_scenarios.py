@@ -6,7 +6,7 @@ import jax
 import numpy as np
 import pytest
 
-from conftest import shared_path
+from conftest import shared_path, small_scenario
 from jaxtrack.sim import OBJECT_ID_BASE, ScenarioError, list_scenarios, load_scenario, parse_scenario, simulate
 from jaxtrack.sim.scene import Pendulum
 
@@ -196,15 +196,7 @@ FILTER_MARGIN = 0.02  # m: configs/default.yaml robot_margin
 
 def _small(name, size=SMALL, **top):
     """Scenario ``name`` with smaller images (and top-level keys replaced by ``top``)."""
-    from jaxtrack.sim.scenarios import _read_yaml, scenario_path
-
-    path = scenario_path(name)
-    data = _read_yaml(path)
-    data["cameras"] = dict(data["cameras"], width=size[0], height=size[1])
-    data.update(top)
-    sc = parse_scenario(data, where=f"{path}: ", name=name)
-    sc.source = str(path)
-    return sc
+    return small_scenario(name, size, **top)
 
 
 def _builtin():

@@ -219,7 +219,7 @@ def _use_cull(robot: Robot, strategy: str) -> bool:
     return strategy == "cull" or (strategy == "auto" and robot.geometry.needs_culling)
 
 
-def _signed_distance(robot, transforms, points, margin, scale, options: DistanceOptions):
+def _signed_distance(robot, transforms, points, margin, scale, options: DistanceOptions, valid=None):
     points = jnp.asarray(points)
     if points.ndim != 2 or points.shape[-1] != 3:
         raise ValueError(f"points must have shape (N, 3), got {points.shape}")
@@ -231,6 +231,8 @@ def _signed_distance(robot, transforms, points, margin, scale, options: Distance
     lb = _eval(robot, P, points, exact=False, per_link=False)
     # max(margin, 0): a grid's bounding-box bound is 0 (not negative) inside the box
     near = lb <= jnp.maximum(jnp.asarray(margin, lb.dtype), 0.0) + options.band
+    if valid is not None:  # masked points (padding, invalid pixels) never cost an exact evaluation
+        near = near & jnp.asarray(valid, bool)
     return _culled(lambda q: _eval(robot, P, q, exact=True, per_link=False), near, points, lb, options.capacity)
 
 
@@ -352,10 +354,11 @@ def self_filter(robot: Robot, transforms: Float[Array, "L 4 4"], points: Float[A
         ``robot_signed_distance``).
     Returns:
       keep (N,) bool, sdf (N,) signed distance to the (scaled, un-padded) robot surface:
-      exact within ``margin + options.band``, a lower bound beyond (see ``robot_signed_distance``).
+      exact within ``margin + options.band`` for valid points, a lower bound beyond and for
+      points that are not valid (see ``robot_signed_distance``).
     """
     with jax.named_scope("self_filter"):
-        sdf = _signed_distance(robot, transforms, points, margin, scale, options)
+        sdf = _signed_distance(robot, transforms, points, margin, scale, options, valid=valid)
         keep = jnp.asarray(valid, bool) & (sdf > jnp.asarray(margin, sdf.dtype))
         return keep, sdf
 
