@@ -328,13 +328,13 @@ def _learn_fn(config, robot_given: bool, geometry, opt):
         per = perceive(params, frame, config=cfg, robot=robot if robot_given else None)
         points, keep = per.points, per.keep
         if robot_given and band > 0:  # nor the halo just outside the self-filter's margin
-            from .pipeline import cut_points, robot_margins
+            from .pipeline import candidates
             from .robot import forward_kinematics, self_filter
 
             pp = params.perception
-            z = cut_points(pp, frame, config=cfg, edges=True)[5]
+            margin = candidates(pp, frame, config=cfg).margin   # the step's own margin of each point
             keep, _ = self_filter(robot, forward_kinematics(robot, frame.joints), points, keep,
-                                  robot_margins(pp, z) + band, pp.robot_scale)
+                                  margin + band, pp.robot_scale)
         occ = frame_occupancy(points, keep, origin, voxel, shape)
         n = jnp.sum(keep)
         p = jnp.where(n > 0, keep / jnp.maximum(n, 1), 1.0 / keep.shape[0])

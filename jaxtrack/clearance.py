@@ -18,6 +18,7 @@ from __future__ import annotations
 import dataclasses
 
 import jax.numpy as jnp
+from jax import lax
 
 from .types import TrackerState, TrackTable
 
@@ -69,8 +70,6 @@ def _alive_box_distances(robot, transforms, lo, hi, alive, scale):
     alive they are gathered (alive first, in slot order) and measured, and the results
     scattered back (+inf and zero points for the rest, which the caller masks anyway);
     otherwise every slot is measured (``lax.switch``: static shapes, no recompilation)."""
-    from jax import lax
-
     from .robot.filter import box_link_distances
 
     m = alive.shape[0]

@@ -85,7 +85,6 @@ __all__ = [
     "ClusterResult",
     "cluster_points",
     "robot_bridges",
-    "point_sources",
     "label_voxels",
     "voxel_indices",
     "neighbour_offsets",
@@ -165,16 +164,6 @@ class ClusterResult:
 # --------------------------------------------------------------------------------------
 # Small building blocks
 # --------------------------------------------------------------------------------------
-
-
-def point_sources(config: Config) -> Int[Array, "N"]:
-    """(N_total,) int32 source index of each slot of the step's flat point array: depth
-    pixels of camera ``c`` are source ``c``, the point input (``Frame.points``) is source
-    ``num_cameras``."""
-    i = jnp.arange(config.total_points, dtype=jnp.int32)
-    if not config.num_cameras:
-        return jnp.zeros_like(i)
-    return jnp.minimum(i // (config.image_height * config.image_width), config.num_cameras)
 
 
 def _grid_strides(shape) -> tuple[int, int, int]:
@@ -471,7 +460,7 @@ def cluster_points(points: Float[Array, "N 3"], valid: Bool[Array, "N"], min_poi
         the table holds each cluster's minimum (inf when None).
       source: optional (N,) int32 source (camera) index of each point, ``0 ..
         config.num_sources - 1``; the table counts each cluster's points per source
-        (``camera_points``; all in source 0 when None). See :func:`point_sources`.
+        (``camera_points``; all in source 0 when None).
       edge: optional (N,) bool, points on an edge of their view
         (:func:`jaxtrack.pipeline.view_edges`); the table counts them per cluster and
         averages them (``edge_points``, ``edge_centroid``; zero when None).

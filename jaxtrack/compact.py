@@ -97,6 +97,17 @@ def _rows(x, total: int, block: int):
     return x.reshape((total, block) + x.shape[1:])
 
 
+def _layout(n: int) -> tuple[int, int]:
+    """``(block, total)``: the block size of ``n`` entries and the number of blocks."""
+    block = block_size(n)
+    return block, -(-n // block)
+
+
+def _block_sizes(points: Sequence[int], block: int, total: int) -> tuple[int, ...]:
+    """The buckets in whole blocks (``total``, the whole input, appended)."""
+    return bucket_sizes([-(-b // block) for b in points], total)
+
+
 def _plan(mask, total: int, block: int):
     act = _rows(mask, total, block).any(axis=1)
     rank, nact = exclusive_count(act)
@@ -116,26 +127,21 @@ def gather(mask: Bool[Array, "N"], inputs: tuple, points: int) -> tuple:
     """What the body of the bucket of ``points`` points sees (for timing a stage alone):
     the inputs' rows in the blocks where ``mask`` holds any True, in order, padded with
     zeros; those beyond the bucket are left out."""
-    n = mask.shape[0]
-    block = block_size(n)
-    total = -(-n // block)
+    block, total = _layout(mask.shape[0])
     act, rank, _ = _plan(mask, total, block)
     return _gather(tuple(inputs), act, rank, int(min(-(-points // block), total)), total, block)[0]
 
 
 def bucket_points(count_blocks: int, n: int, points: Sequence[int] = POINT_BUCKETS) -> int:
     """The bucket (in points) :func:`bucketed` uses when ``count_blocks`` blocks are active."""
-    block = block_size(n)
-    total = -(-n // block)
-    sizes = bucket_sizes([-(-b // block) for b in points], total)
-    return int(next(s for s in sizes if s >= count_blocks)) * block
+    block, total = _layout(n)
+    return int(next(s for s in _block_sizes(points, block, total) if s >= count_blocks)) * block
 
 
 def active_blocks(mask) -> int:
     """Host helper: how many blocks of ``mask`` (N,) hold any True."""
     m = np.asarray(mask, bool)
-    block = block_size(m.shape[0])
-    total = -(-m.shape[0] // block)
+    block, total = _layout(m.shape[0])
     return int(np.pad(m, (0, total * block - m.shape[0])).reshape(total, block).any(axis=1).sum())
 
 
@@ -157,11 +163,10 @@ def bucketed(mask: Bool[Array, "N"], inputs: tuple, body: Callable, *, points: S
       ``(result, per_point (N, ...) tuple)``.
     """
     n = mask.shape[0]
-    block = block_size(n)
-    total = -(-n // block)
+    block, total = _layout(n)
     with jax.named_scope("compact"):
         act, rank, nact = _plan(mask, total, block)
-    sizes = bucket_sizes([-(-b // block) for b in points], total)
+    sizes = _block_sizes(points, block, total)
 
     def branch(nblocks: int):
         def run(act, rank, *xs):

@@ -28,7 +28,7 @@ from . import background as _background
 from . import cluster as _cluster
 from . import compact as _compact
 from . import tracks as _tracks
-from .cameras import deproject, deproject_planes
+from .cameras import deproject_planes
 from .clearance import add_clearance
 from .types import (
     ClusterTable,
@@ -46,7 +46,7 @@ from .types import (
     pytree_dataclass,
 )
 
-__all__ = ["Perception", "Candidates", "Tracker", "candidates", "perceive", "track", "step", "run", "flatten_points", "cut_points", "robot_margins",
+__all__ = ["Perception", "Candidates", "Tracker", "candidates", "perceive", "track", "step", "run", "robot_margins",
            "cluster_margins", "dropout_hidden"]
 
 
@@ -70,53 +70,6 @@ class Perception:
     labels: Optional[jax.Array] = None
     points: Optional[jax.Array] = None
     keep: Optional[jax.Array] = None
-
-
-def flatten_points(frame: Frame, config: Config):
-    """All candidate points of a frame as one flat array.
-
-    Returns ``(points (N,3), finite (N,), z (N,))``: depth pixels first (camera by camera,
-    row-major), then ``frame.points``; ``z`` is the depth along the optical axis, NaN for
-    point-cloud input (no range cut there).
-    """
-    _check_inputs(frame, config)
-    pts, finite, rng = [], [], []
-    if config.num_cameras:
-        p, f, z = deproject(frame.depth, frame.intrinsics, frame.extrinsics)
-        if frame.camera_valid is not None:
-            cam_ok = jnp.repeat(frame.camera_valid, config.image_height * config.image_width)
-            f = f & cam_ok
-        pts.append(p)
-        finite.append(f)
-        rng.append(z)
-    if config.max_points:
-        p = jnp.asarray(frame.points, jnp.float32)
-        f = jnp.all(jnp.isfinite(p), axis=-1)
-        if frame.valid is not None:
-            f = f & frame.valid
-        pts.append(jnp.where(f[:, None], p, 0.0))
-        finite.append(f)
-        rng.append(jnp.full((config.max_points,), jnp.nan, jnp.float32))  # NaN: no range cut
-    return jnp.concatenate(pts), jnp.concatenate(finite), jnp.concatenate(rng)
-
-
-def cut_points(pp: PerceptionParams, frame: Frame, *, config: Config, edges: bool = False):
-    """Deprojection and the cheap cuts.
-
-    Returns ``(points (N,3), finite (N,), in_range (N,), in_crop (N,))``: ``in_range`` is
-    finite and inside ``[range_min, range_max]`` along the optical axis (point-cloud input
-    has no range cut), ``in_crop`` inside the workspace box ``[crop_min, crop_max]``. With
-    ``edges``, also ``edge (N,)`` (:func:`view_edges`) and ``z (N,)`` (the depth along the
-    optical axis, NaN for point-cloud input) as fifth and sixth elements.
-    """
-    with jax.named_scope("deproject"):
-        points, finite, z = flatten_points(frame, config)
-    with jax.named_scope("cuts"):
-        z_ok = jnp.isnan(z) | ((z >= pp.range_min) & (z <= pp.range_max))
-        in_crop = jnp.all((points >= pp.crop_min) & (points <= pp.crop_max), axis=-1)
-        if edges:
-            return points, finite, finite & z_ok, in_crop, view_edges(z, finite, config), z
-    return points, finite, finite & z_ok, in_crop
 
 
 def view_edges(z, finite, config: Config) -> jax.Array:
@@ -321,9 +274,9 @@ def perceive(params: Params, frame: Frame, *, config: Config, robot=None) -> Per
         pts = jnp.stack([x, y, z], axis=-1)
         if robot is not None:
             keep, sdf = _filter_candidates(pp, frame, config, robot, transforms, (pts, c, margin, code), full)
-            # computed once: without the barrier XLA fuses the whole signed distance into each
-            # of its consumers (the keep mask, the cluster table's extremes) and evaluates the
-            # robot several times over (measured: 1.07 ms instead of ~0.2 ms on 16k points)
+            # computed once: left to itself XLA fuses the whole signed distance into each of its
+            # consumers (the keep mask, the cluster table's concatenated extremes, in scalar
+            # code) and evaluates the robot several times over
             keep, sdf = _materialize((keep, sdf), c)
         else:
             keep, sdf = c, jnp.full(c.shape, jnp.inf, jnp.float32)
