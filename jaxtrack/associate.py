@@ -50,6 +50,11 @@ assignment cost is the Gaussian negative log-likelihood ``d2 + ln det S``.
 
 Merges and fragments (``Config.split_merges``): after the one-to-one assignment,
 
+* :func:`duplicate_tracks` — a confirmed track left without a cluster, inside the extent of
+  the confirmed track that took its best cluster, is either a second track of that object
+  (deleted, or it takes the cluster over from a duplicate born after it lost sight of the
+  object) or, when that owner was tracked while it was still measured elsewhere, another
+  object that only coasts this frame;
 * :func:`shared_clusters` — a confirmed track left without a cluster whose best admissible
   cluster went to another confirmed track shares that cluster (two objects merged into one
   voxel component); :func:`split_voxels` then gives each voxel of a shared cluster to the
@@ -72,6 +77,7 @@ from jaxtyping import Array, Bool, Float, Int
 from .types import ASSIGNMENT_MODES, AssociationParams, ClusterTable, VoxelTable, pytree_dataclass
 
 __all__ = ["gating_position", "gate_matrices", "mahalanobis_gates", "assign", "shared_clusters", "duplicate_tracks",
+           "TrackHistory",
            "fragment_owners", "split_voxels", "SplitMeasurement"]
 
 
@@ -260,23 +266,47 @@ def shared_clusters(cost: Float[Array, "M K"], gate: Bool[Array, "M K"], track_c
     return share.astype(jnp.int32), shared
 
 
+@pytree_dataclass
+class TrackHistory:
+    """What :func:`duplicate_tracks` reads of each track's past (M,): ``confirmed`` before
+    this frame, ``hits`` (matched frames), ``age`` (frames since birth) and ``missed``
+    (frames since its last measurement)."""
+
+    confirmed: Bool[Array, "M"]
+    hits: Int[Array, "M"]
+    age: Int[Array, "M"]
+    missed: Int[Array, "M"]
+
+
 def duplicate_tracks(cost: Float[Array, "M K"], gate: Bool[Array, "M K"], track_cluster: Int[Array, "M"],
-                     confirmed: Bool[Array, "M"], hits: Int[Array, "M"], pred_pos: Float[Array, "M 3"],
-                     half: Float[Array, "M 3"]) -> tuple[Int[Array, "M"], Bool[Array, "M"]]:
+                     pred_pos: Float[Array, "M 3"], half: Float[Array, "M 3"], history: TrackHistory
+                     ) -> tuple[Int[Array, "M"], Bool[Array, "M"], Bool[Array, "M"]]:
     """Two confirmed tracks of one object: keep the one with the longer history.
 
-    A confirmed track left without a cluster whose best admissible cluster went to another
-    confirmed track, and whose predicted position lies within that track's extent (per axis
-    ``|p_r - p_o| < max(half_r, half_o)``), is a duplicate of it (one object tracked twice,
-    e.g. after a view change birthed a second track), not a second object merged with it.
-    The track with fewer hits is the duplicate; when that is the cluster's owner, the other
-    track takes its cluster (the lowest slot, when several could).
+    A confirmed track ``r`` left without a cluster whose best admissible cluster went to
+    another confirmed track ``o``, and whose predicted position lies within that track's
+    extent (per axis ``|p_r - p_o| < max(half_r, half_o)``), may be a second track of one
+    object (a view change birthed ``o`` while ``r`` lost sight of it) rather than a second
+    object merged with it:
+
+    * ``hits_o >= hits_r``: ``r`` is the duplicate and is deleted;
+    * ``hits_o < hits_r`` and ``o`` was born no earlier than the frame of ``r``'s last
+      measurement (``age_o <= missed_r``, both in frames): ``o`` is the duplicate; ``r``
+      takes its cluster (the lowest slot, when several could) and ``o`` is deleted;
+    * ``hits_o < hits_r`` and ``o`` was tracked while ``r`` was still measured elsewhere
+      (``age_o > missed_r``): two objects, not one seen twice. ``o`` keeps its cluster and
+      ``r`` only coasts this frame (``holds``: it shares no cluster and takes no fragment),
+      e.g. another object's track coasting through ``o``'s extent after its object left,
+      or a small object passing inside a large one's extent. Handing ``o``'s cluster to
+      ``r`` there would switch ``o``'s identity, and splitting it would feed ``r`` from
+      ``o``'s points.
 
     Returns:
       track_cluster: (M,) the assignment with duplicates' clusters handed over;
-      duplicate: (M,) bool tracks to delete.
+      duplicate: (M,) bool tracks to delete; holds: (M,) bool tracks that only coast.
     """
     m, k = gate.shape
+    confirmed, hits, age, missed = history.confirmed, history.hits, history.age, history.missed
     slots = jnp.arange(m, dtype=jnp.int32)
     best = jnp.argmin(jnp.where(gate, cost, jnp.inf), axis=1).astype(jnp.int32)
     owner = jnp.full((k,), -1, jnp.int32).at[jnp.where(track_cluster >= 0, track_cluster, k)].set(slots, mode="drop")
@@ -285,14 +315,16 @@ def duplicate_tracks(cost: Float[Array, "M K"], gate: Bool[Array, "M K"], track_
     joins = confirmed & (track_cluster < 0) & jnp.any(gate, axis=1) & (o >= 0) & confirmed[oc]
     close = jnp.all(jnp.abs(pred_pos - pred_pos[oc]) < jnp.maximum(half, half[oc]), axis=-1)
     dup = joins & close
-    owner_loses = dup & (hits[oc] < hits)
+    younger = dup & (hits[oc] < hits)
+    owner_loses = younger & (age[oc] <= missed)
+    holds = younger & ~owner_loses
     # one take-over per cluster: the lowest joining slot
     first = jnp.full((k,), m, jnp.int32).at[jnp.where(owner_loses, best, k)].min(slots, mode="drop")
     takes = owner_loses & (first[best] == slots)
-    duplicate = (dup & ~owner_loses) | jnp.zeros((m,), bool).at[jnp.where(takes, oc, m)].set(True, mode="drop")
+    duplicate = (dup & ~younger) | jnp.zeros((m,), bool).at[jnp.where(takes, oc, m)].set(True, mode="drop")
     tc = jnp.where(takes, best, track_cluster)
     tc = jnp.where(duplicate, -1, tc)
-    return tc.astype(jnp.int32), duplicate
+    return tc.astype(jnp.int32), duplicate, holds & ~duplicate
 
 
 def fragment_owners(gate: Bool[Array, "M K"], cluster_used: Bool[Array, "K"], measured: Bool[Array, "M"]

@@ -12,8 +12,9 @@ shape fixed (M track slots, K cluster slots). Per frame, in order:
    innovation-covariance gate or box overlap on the Kalman prediction. Then the assignment
    (``assignment``: ``greedy`` one-to-one lowest cost first, or ``paper``).
 3. With ``split_merges``: a confirmed track that lost its best cluster to another confirmed
-   track whose extent it lies in is a duplicate of it, and the one with fewer hits is deleted
-   (:func:`jaxtrack.associate.duplicate_tracks`); clusters shared by two or more confirmed
+   track whose extent it lies in may be a duplicate of it: the one with fewer hits is deleted,
+   unless the cluster's younger owner was tracked while the other was still measured
+   elsewhere (two objects: the other only coasts; :func:`jaxtrack.associate.duplicate_tracks`); clusters shared by two or more confirmed
    tracks are split by voxel between them; left-over clusters that only one measured track admits are folded
    into its measurement (fragments), so neither starts a new track; so is a left-over
    piece of a robot-bridge group (``ClusterTable.group``, :func:`jaxtrack.cluster.robot_bridges`)
@@ -412,9 +413,10 @@ def _measure(params: Params, state: TrackerState, a: Association, clusters: Clus
     if not config.split_merges:
         return _direct(track_cluster, clusters, dtype), cluster_used, jnp.zeros_like(state.alive), zero, zero
     confirmed = state.alive & (state.hits >= params.life.min_hits)
-    track_cluster, duplicate = associate.duplicate_tracks(cost, gate, track_cluster, confirmed, state.hits,
-                                                          pred, jnp.maximum(-state.box_lo, state.box_hi))
-    gate = gate & ~duplicate[:, None]
+    history = associate.TrackHistory(confirmed, state.hits, state.age, state.missed)
+    track_cluster, duplicate, holds = associate.duplicate_tracks(
+        cost, gate, track_cluster, pred, jnp.maximum(-state.box_lo, state.box_hi), history)
+    gate = gate & ~(duplicate | holds)[:, None]
     meas = _direct(track_cluster, clusters, dtype)
     share, shared = associate.shared_clusters(cost, gate, track_cluster, confirmed & ~duplicate)
     if voxels is not None:

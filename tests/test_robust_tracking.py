@@ -15,7 +15,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from jaxtrack import ClusterTable, Config, Params, TrackerState, associate, cluster, kalman, tracks
-from jaxtrack.types import TRACK_COASTING, TRACK_CONFIRMED, VoxelTable
+from jaxtrack.types import TRACK_COASTING, TRACK_CONFIRMED, TRACK_TENTATIVE, VoxelTable
 
 SETTINGS = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 TOL = 1e-4           # float32 sums of squares of O(1) numbers vs float64 loops
@@ -101,6 +101,76 @@ def test_shared_clusters_match_rule(seed, density):
     want_share, want_shared = _shared_oracle(cost, gate, tc, confirmed)
     assert list(np.asarray(share)) == want_share
     assert list(np.asarray(shared)) == want_shared
+
+
+def _duplicate_oracle(cost, gate, tc, pred, half, history):
+    """The duplicate rule as loops (associate.duplicate_tracks' docstring)."""
+    confirmed, hits, age, missed = (np.asarray(a) for a in (history.confirmed, history.hits, history.age,
+                                                             history.missed))
+    m, k = gate.shape
+    owner = {int(c): r for r, c in enumerate(tc) if c >= 0}
+    dup, takers, holds = set(), {}, set()
+    for r in range(m):
+        if not (confirmed[r] and tc[r] < 0 and gate[r].any()):
+            continue
+        best = min((c for c in range(k) if gate[r, c]), key=lambda c: (cost[r, c], c))
+        o = owner.get(best)
+        if o is None or not confirmed[o]:
+            continue
+        if not all(abs(pred[r, i] - pred[o, i]) < max(half[r, i], half[o, i]) for i in range(3)):
+            continue
+        if hits[o] >= hits[r]:
+            dup.add(r)
+        elif age[o] <= missed[r]:
+            takers.setdefault(best, r)            # the lowest joining slot takes the cluster
+        else:
+            holds.add(r)
+    out = [int(c) for c in tc]
+    for c, r in takers.items():
+        out[r] = c
+        dup.add(owner[c])
+    for r in dup:
+        out[r] = -1
+    return out, [r in dup for r in range(m)], [r in holds for r in range(m)]
+
+
+@SETTINGS
+@given(seed=st.integers(0, 10_000), density=st.floats(0.1, 0.9), spread=st.floats(0.05, 0.6))
+def test_duplicate_tracks_match_rule(seed, density, spread):
+    rng = np.random.default_rng(seed)
+    m, k = 8, 6
+    cost = rng.uniform(0, 10, (m, k)).astype(np.float32)
+    gate = rng.random((m, k)) < density
+    tc = np.asarray(associate.assign(jnp.asarray(cost), jnp.asarray(gate), "greedy")[0])
+    confirmed = rng.random(m) < 0.8
+    hits = rng.integers(2, 12, m).astype(np.int32)
+    age = hits + rng.integers(0, 6, m).astype(np.int32)
+    missed = rng.integers(0, 8, m).astype(np.int32)
+    pred = rng.uniform(-spread, spread, (m, 3)).astype(np.float32)
+    half = rng.uniform(0.02, 0.3, (m, 3)).astype(np.float32)
+    history = associate.TrackHistory(confirmed, hits, age, missed)
+    got = jax.jit(associate.duplicate_tracks)(cost, gate, tc, pred, half, history)
+    want = _duplicate_oracle(cost, gate, tc, pred, half, history)
+    assert [list(np.asarray(g)) for g in got] == [list(w) for w in want]
+
+
+def test_duplicate_tracks_under_vmap():
+    """The rule batched over two tables equals it applied to each."""
+    rng = np.random.default_rng(1)
+    m, k = 6, 5
+    args = [(rng.uniform(0, 10, (m, k)).astype(np.float32), rng.random((m, k)) < 0.6) for _ in range(2)]
+    rows = []
+    for cost, gate in args:
+        tc = np.asarray(associate.assign(jnp.asarray(cost), jnp.asarray(gate), "greedy")[0])
+        history = associate.TrackHistory(np.ones(m, bool), rng.integers(2, 9, m).astype(np.int32),
+                                         rng.integers(2, 12, m).astype(np.int32), rng.integers(0, 8, m).astype(np.int32))
+        rows.append((cost, gate, tc, rng.uniform(-0.1, 0.1, (m, 3)).astype(np.float32), np.full((m, 3), 0.2, np.float32),
+                     history))
+    batched = [jax.tree_util.tree_map(lambda *a: np.stack(a), *col) for col in zip(*rows)]
+    got = jax.vmap(associate.duplicate_tracks)(*batched)
+    for i, row in enumerate(rows):
+        for g, w in zip(got, associate.duplicate_tracks(*row)):
+            assert list(np.asarray(g[i])) == list(np.asarray(w))
 
 
 @SETTINGS
@@ -265,6 +335,33 @@ def test_merge_and_split_keep_both_ids(robust):
         assert all(int(st_) == TRACK_CONFIRMED for k in merged for st_ in out[k][0].status[:2])
     else:
         assert any(TRACK_COASTING in [int(x) for x in out[k][0].status[:2]] for k in merged)
+
+
+def test_a_track_coasting_through_another_objects_extent_takes_nothing_from_it():
+    """A large box moving at 1.5 m/s vanishes (it left the cameras); its track coasts on
+    through a small static box that was born later and has fewer hits. The small box's
+    track was measured while the large one was still measured elsewhere, so it is not a
+    second track of the same object: it keeps its cluster and its id; the coasting track
+    only coasts, then dies."""
+    rng = np.random.default_rng(5)
+    frames = []
+    for i in range(50):
+        parts = []
+        if i < 20:
+            parts.append(_box_points([-1.0 + 1.5 * i * T_S, 0.0, 0.5], [0.3] * 3, rng))
+        if i >= 12:
+            parts.append(_box_points([0.0, 0.0, 0.5], [0.1] * 3, rng, n=150))
+        frames.append((i * T_S, parts))
+    out = _run(_scene_config(**ROBUST), ROBUST_PARAMS, frames)
+    small = []
+    for tab, _, _ in out[14:]:
+        near = [int(j) for j, p, st_ in zip(tab.id, tab.position, tab.status)
+                if j >= 0 and int(st_) == TRACK_CONFIRMED and abs(float(p[0])) < 0.03]
+        small.append(near)
+    assert all(len(x) == 1 for x in small), small
+    assert len({x[0] for x in small}) == 1, small             # one id for the small box throughout
+    # after the large box vanished, no other track is measured (the coasting one took nothing)
+    assert all(sum(int(st_) in (TRACK_CONFIRMED, TRACK_TENTATIVE) for st_ in tab.status) <= 1 for tab, _, _ in out[21:])
 
 
 def test_fragments_fold_into_one_track():
