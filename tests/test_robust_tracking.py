@@ -68,19 +68,27 @@ def test_mahalanobis_gates_match_loops(seed, chi2, pad):
                 assert bool(gate[r, c]) == ((d2 < chi2 or overlap) and alive[r] and valid[c])
 
 
-def _shared_oracle(cost, gate, tc, confirmed):
+def _joiners(cost, gate, tc, confirmed):
+    """(r, best, o): each confirmed track r without a cluster, its lowest-cost admissible
+    cluster and that cluster's confirmed owner o."""
     m, k = gate.shape
     owner = {int(c): r for r, c in enumerate(tc) if c >= 0}
-    share = [-1] * m
-    shared = [False] * k
     for r in range(m):
         if not (confirmed[r] and tc[r] < 0 and gate[r].any()):
             continue
         best = min((c for c in range(k) if gate[r, c]), key=lambda c: (cost[r, c], c))
         o = owner.get(best)
         if o is not None and confirmed[o]:
-            share[r] = best
-            shared[best] = True
+            yield r, best, o
+
+
+def _shared_oracle(cost, gate, tc, confirmed):
+    m, k = gate.shape
+    share = [-1] * m
+    shared = [False] * k
+    for r, best, _ in _joiners(cost, gate, tc, confirmed):
+        share[r] = best
+        shared[best] = True
     for r in range(m):
         if tc[r] >= 0 and shared[tc[r]]:
             share[r] = int(tc[r])
@@ -107,16 +115,10 @@ def _duplicate_oracle(cost, gate, tc, pred, half, history):
     """The duplicate rule as loops (associate.duplicate_tracks' docstring)."""
     confirmed, hits, age, missed = (np.asarray(a) for a in (history.confirmed, history.hits, history.age,
                                                              history.missed))
-    m, k = gate.shape
+    m = gate.shape[0]
     owner = {int(c): r for r, c in enumerate(tc) if c >= 0}
     dup, takers, holds = set(), {}, set()
-    for r in range(m):
-        if not (confirmed[r] and tc[r] < 0 and gate[r].any()):
-            continue
-        best = min((c for c in range(k) if gate[r, c]), key=lambda c: (cost[r, c], c))
-        o = owner.get(best)
-        if o is None or not confirmed[o]:
-            continue
+    for r, best, o in _joiners(cost, gate, tc, confirmed):
         if not all(abs(pred[r, i] - pred[o, i]) < max(half[r, i], half[o, i]) for i in range(3)):
             continue
         if hits[o] >= hits[r]:
