@@ -562,8 +562,9 @@ def _print_table(r: dict) -> None:
     if "live" in r:
         lv = r["live"]
         print(f"\nlive view (paper, {lv['frames']} frames, loop = step + host copy + records [+ publish]):")
-        print(f"  plain {lv['plain_ms']:.2f} ms   no client {lv['no_client_ms']:.2f} ms (+{lv['overhead_no_client_ms']:.2f})"
-              f"   client {lv['client_ms']:.2f} ms (+{lv['overhead_client_ms']:.2f})   worker {lv['worker_send_ms'] or 0:.2f} ms/sent frame")
+        print(f"  plain {lv['plain_ms']:.2f} ms   no client {lv['no_client_ms']:.2f} ms ({lv['overhead_no_client_ms']:+.2f})"
+              f"   client {lv['client_ms']:.2f} ms vs {lv['client_idle_ms']:.2f} idle ({lv['overhead_client_ms']:+.2f},"
+              f" blocks of {lv['block']})   worker {lv['worker_send_ms'] or 0:.2f} ms/sent frame")
     if "read" in r:
         rd = r["read"]
         print(f"\nreading (iter_frames, {rd['frames']} synthetic frames): {rd['frames_per_s']:.0f} frames/s, "

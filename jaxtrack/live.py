@@ -43,6 +43,8 @@ ROBOT_RGBA = (1.0, 0.55, 0.1, 255)
 _ROBOT_RGB8 = (255, 140, 26)
 _OTHER_RGB8 = (150, 150, 150)
 _CLUSTER_RGB8 = (255, 255, 255)
+#: the robot colouring's point capacity grows in steps of this many points (one compilation each)
+_CAP_STEP = 2048
 
 
 def pace(first_stamp_ns: int, stamp_ns: int, wall0: float, rate: float) -> float:
@@ -74,26 +76,53 @@ class _Subscribers:
             self.count = max(self.count - 1, 0)
 
 
-def _deproject_strided(depth, intrinsics, extrinsics, camera_valid, stride):
-    """Every ``stride``-th pixel of (C, H, W) depth -> (N, 3) base-frame points (finite,
-    depth > 0) in numpy; the same pinhole model as ``jaxtrack.cameras.deproject``."""
-    d = np.asarray(depth)[:, ::stride, ::stride]
-    c, h, w = d.shape
+def _rays(shape, intrinsics, stride):
+    """Per-camera pinhole rays of every ``stride``-th pixel, (C, h, w, 2): ``((u - cx) / fx,
+    (v - cy) / fy)``; a point is ``(rx * z, ry * z, z)`` in the camera frame."""
+    c, h, w = shape
     v, u = np.mgrid[0:h, 0:w]
     u = (u * stride).astype(np.float32)
     v = (v * stride).astype(np.float32)
+    k = np.asarray(intrinsics, np.float32).reshape(c, 4)
+    fx, fy, cx, cy = (k[:, i, None, None] for i in range(4))
+    return np.stack([(u - cx) / fx, (v - cy) / fy], -1)
+
+
+def _deproject_strided(depth, intrinsics, extrinsics, camera_valid, stride, rays=None):
+    """Every ``stride``-th pixel of (C, H, W) depth -> (N, 3) base-frame points (finite,
+    depth > 0) in numpy; the same pinhole model as ``jaxtrack.cameras.deproject``.
+    ``rays``: :func:`_rays` of these cameras (computed when not given)."""
+    d = np.asarray(depth, np.float32)[:, ::stride, ::stride]
+    if rays is None:
+        rays = _rays(d.shape, intrinsics, stride)
     out = []
-    for i in range(c):
+    for i in range(d.shape[0]):
         if camera_valid is not None and not camera_valid[i]:
             continue
         z = d[i]
         ok = np.isfinite(z) & (z > 0)
-        fx, fy, cx, cy = np.asarray(intrinsics[i], np.float32)
         zz = z[ok]
-        pc = np.stack([(u[ok] - cx) / fx * zz, (v[ok] - cy) / fy * zz, zz], -1)
+        pc = np.stack([rays[i, :, :, 0][ok] * zz, rays[i, :, :, 1][ok] * zz, zz], -1)
         T = np.asarray(extrinsics[i], np.float32)
         out.append(pc @ T[:3, :3].T + T[:3, 3])
     return np.concatenate(out) if out else np.zeros((0, 3), np.float32)
+
+
+def _colour_clusters(pts, rgb, clusters, owner: dict) -> None:
+    """Paint the points inside each valid cluster's box: the owning track's colour, white
+    for a cluster no track measured. Points outside every box are tested once."""
+    from .io.markers import PALETTE
+
+    valid = np.flatnonzero(np.asarray(clusters.valid))
+    if not len(valid) or not len(pts):
+        return
+    lo, hi = np.asarray(clusters.bbox_min)[valid], np.asarray(clusters.bbox_max)[valid]
+    near = np.flatnonzero(np.all((pts >= lo.min(0)) & (pts <= hi.max(0)), axis=1))
+    sub = pts[near]
+    for k, a, b in zip(valid, lo, hi):
+        inside = near[np.all((sub >= a) & (sub <= b), axis=1)]
+        tid = owner.get(int(k))
+        rgb[inside] = _CLUSTER_RGB8 if tid is None else (PALETTE[tid % len(PALETTE)] * 255).astype(np.uint8)
 
 
 class LiveView:
@@ -132,6 +161,7 @@ class LiveView:
         self._robot_ch = SceneUpdateChannel(TOPICS[1], context=self.ctx)
         self._tracks_ch = SceneUpdateChannel(TOPICS[2], context=self.ctx)
         self._robot_fn = None
+        self._rays_key = self._rays = None
         self._slot = None
         self._cv = threading.Condition()
         self._stop = False
@@ -227,7 +257,7 @@ class LiveView:
 
             self._robot_fn = jax.jit(fn)
         n = points.shape[0]
-        cap = max(1024, 1 << int(np.ceil(np.log2(max(n, 1)))))  # few shapes -> few compilations
+        cap = _CAP_STEP * max(1, -(-n // _CAP_STEP))  # whole steps: few shapes, few compilations
         pad = np.zeros((cap, 3), np.float32)
         pad[:n] = points
         sdf, T, shapes = jax.device_get(self._robot_fn(self.robot, jnp.asarray(joints, jnp.float32), pad,
@@ -237,8 +267,13 @@ class LiveView:
     def _cloud(self, frame, output, records):
         parts = []
         if getattr(frame, "depth", None) is not None:
+            key = (np.shape(frame.depth), np.asarray(frame.intrinsics, np.float32).tobytes())
+            if self._rays_key != key:  # the cameras' rays, once per rig
+                self._rays_key = key
+                self._rays = _rays(np.asarray(frame.depth)[:, ::self.stride, ::self.stride].shape, frame.intrinsics,
+                                   self.stride)
             parts.append(_deproject_strided(frame.depth, frame.intrinsics, frame.extrinsics,
-                                            getattr(frame, "camera_valid", None), self.stride))
+                                            getattr(frame, "camera_valid", None), self.stride, self._rays))
         if getattr(frame, "points", None) is not None:
             p = np.asarray(frame.points, np.float32)[::self.stride]
             ok = np.all(np.isfinite(p), axis=1)
@@ -247,15 +282,8 @@ class LiveView:
             parts.append(p[ok])
         pts = np.concatenate(parts).astype(np.float32) if parts else np.zeros((0, 3), np.float32)
         rgb = np.tile(np.asarray(_OTHER_RGB8, np.uint8), (len(pts), 1))
-        cl = output.clusters
-        owner = {r["cluster"]: r["id"] for r in records if r.get("cluster", -1) >= 0}
-        from .io.markers import PALETTE
-
-        for k in np.flatnonzero(np.asarray(cl.valid)):
-            inside = np.all((pts >= cl.bbox_min[k]) & (pts <= cl.bbox_max[k]), axis=1)
-            tid = owner.get(int(k))
-            col = _CLUSTER_RGB8 if tid is None else (PALETTE[tid % len(PALETTE)] * 255).astype(np.uint8)
-            rgb[inside] = col
+        _colour_clusters(pts, rgb, output.clusters,
+                         {r["cluster"]: r["id"] for r in records if r.get("cluster", -1) >= 0})
         T = shapes = None
         if self.robot is not None and len(pts):
             sdf, T, shapes = self._robot_view(frame.joints, pts)
@@ -467,13 +495,20 @@ class _DrainClient:
         self._t.join(timeout=5)
 
 
-def bench_live(rec, config, params, robot, n_frames: int = 200) -> dict:
-    """Per-frame cost of ``--live`` in the ``jaxtrack track`` loop, side by side in one
-    process on the same frames: ``plain`` (step, copy to host, track records), ``live, no
-    client`` (+ ``LiveView.publish`` with nobody connected) and ``live, client`` (+ a
-    loopback viewer subscribed to every topic, so the worker thread builds and sends every
-    frame it gets). Runs plain, no client, client, plain and reports median loop ms, the
-    overhead vs the plain median, and the worker's own ms per sent frame."""
+def bench_live(rec, config, params, robot, n_frames: int = 200, block: int = 20) -> dict:
+    """Per-frame cost of ``--live`` in the ``jaxtrack track`` loop, in one process on the
+    same frames: ``plain`` (step, copy to host, track records), ``live, no client`` (+
+    ``LiveView.publish`` with nobody connected) and ``live, client`` (+ a loopback viewer
+    subscribed to every topic, so the worker thread builds and sends every frame it gets).
+
+    This machine's speed drifts by more than the cost measured, so the client's cost is
+    paired: with the viewer connected throughout, blocks of ``block`` frames alternate
+    between publishing and not publishing (the worker idles), ``n_frames`` frames of each;
+    ``overhead_client_ms`` is the median loop time of the publishing blocks minus that of
+    the idle ones (``client_idle_ms``), the first two frames of each block left out. The
+    no-client cost is the median of ``no client`` minus the median of ``plain`` (two runs
+    of ``n_frames`` each, before the viewer connects). ``worker_send_ms``: the worker's own
+    ms per sent frame."""
     import jax
 
     from .io.markers import step_records
@@ -486,42 +521,48 @@ def bench_live(rec, config, params, robot, n_frames: int = 200) -> dict:
     names = tuple(robot.link_names) if robot is not None else ()
     view = LiveView(robot, port=0, margin=float(params.get("robot_margin")), scale=np.asarray(params.get("robot_scale")))
     tracker.step(tracker.init(), frames[0])  # compile
+    state = [tracker.init()]
+    period_ns = float(np.median(np.diff(rec.stamps))) * 1e9 if len(rec) > 1 else 1e9 / 45.0  # frames cycle on
+
+    def one(i, publish):
+        fr = frames[i % len(frames)]
+        t0 = time.perf_counter()
+        state[0], out = tracker.step(state[0], fr)
+        host, hs = jax.device_get((out, state[0]))
+        records = step_records(host, hs, names)
+        if publish:
+            view.publish(rec.start_ns + int(i * period_ns), fr, host, records)
+        return (time.perf_counter() - t0) * 1e3
 
     def loop(publish):
-        state = tracker.init()
-        ms = []
-        for i, fr in enumerate(frames):
-            t0 = time.perf_counter()
-            state, out = tracker.step(state, fr)
-            host, hs = jax.device_get((out, state))
-            records = step_records(host, hs, names)
-            if publish:
-                view.publish(rec.start_ns + int(rec.stamps[i] * 1e9), fr, host, records)
-            ms.append((time.perf_counter() - t0) * 1e3)
+        state[0] = tracker.init()
+        ms = [one(i, publish) for i in range(len(frames))]
         return float(np.median(ms[2:])), float(np.percentile(ms[2:], 99))
 
     try:
-        res = {"frames": len(frames)}
+        res = {"frames": len(frames), "block": int(block)}
         res["plain_ms"], res["plain_p99_ms"] = loop(False)
         res["no_client_ms"], res["no_client_p99_ms"] = loop(True)
         client = _DrainClient(view.port)
         t_end = time.monotonic() + 5.0
         while view.clients < len(TOPICS) and time.monotonic() < t_end:
             time.sleep(0.01)
-        state, out = tracker.step(tracker.init(), frames[0])  # warm the worker (its jitted robot view)
-        host, hs = jax.device_get((out, state))
-        view.publish(rec.start_ns, frames[0], host, step_records(host, hs, names))
+        one(0, True)  # warm the worker (its jitted robot view)
         view.flush(120.0)
         view.send_s.clear()
         view.published = view.dropped = 0
-        res["client_ms"], res["client_p99_ms"] = loop(True)
+        on, off = [], []
+        state[0] = tracker.init()
+        for b in range(2 * -(-len(frames) // block)):
+            publish = b % 2 == 0
+            ms = [one(b * block + i, publish) for i in range(block)]
+            (on if publish else off).extend(ms[2:])
         view.flush()
         client.close()
-        plain2, _ = loop(False)
-        base = min(res["plain_ms"], plain2)
-        res["plain_again_ms"] = plain2
-        res["overhead_no_client_ms"] = res["no_client_ms"] - base
-        res["overhead_client_ms"] = res["client_ms"] - base
+        res["client_ms"], res["client_p99_ms"] = float(np.median(on)), float(np.percentile(on, 99))
+        res["client_idle_ms"] = float(np.median(off))
+        res["overhead_no_client_ms"] = res["no_client_ms"] - res["plain_ms"]
+        res["overhead_client_ms"] = res["client_ms"] - res["client_idle_ms"]
         res["worker_send_ms"] = float(np.median(view.send_s) * 1e3) if view.send_s else None
         res["sent"], res["dropped"], res["client_messages"] = view.published, view.dropped, client.received
     finally:

@@ -4,6 +4,7 @@ schemas) the cloud, the robot and the tracks."""
 
 import threading
 import time
+import types
 
 import numpy as np
 import pytest
@@ -113,3 +114,72 @@ def test_pace_real_time():
     assert pace(0, 10**9, t0, 0.0) == 0.0  # as fast as possible
     slept = pace(0, 50_000_000, t0, 1.0)  # 50 ms into the recording at real time
     assert time.perf_counter() - t0 >= 0.05 - 1e-3 and slept > 0
+
+
+def test_strided_cloud_matches_the_numpy_deprojection_oracle():
+    """The live cloud's points are ``cameras.deproject_numpy`` (float64) of every
+    ``stride``-th pixel, cameras masked out left out, to 1e-5 m."""
+    from jaxtrack.cameras import deproject_numpy, look_at
+
+    rng = np.random.default_rng(0)
+    c, h, w, stride = 3, 30, 40, 3
+    depth = rng.uniform(0.2, 3.0, (c, h, w)).astype(np.float32)
+    depth[0, :5] = np.nan
+    depth[1, :, :4] = 0.0
+    K = np.array([[30.0, 31.0, 20.0, 15.0], [25.0, 25.0, 19.5, 14.5], [40.0, 38.0, 21.0, 16.0]], np.float32)
+    T = np.stack([look_at([1.0 + i, 0.5, 1.5], [0.0, 0.0, 0.3]) for i in range(c)]).astype(np.float32)
+    valid = np.array([True, True, False])
+    got = _deproject_strided(depth, K, T, valid, stride)
+    want = []
+    for i in range(c):
+        if valid[i]:
+            d = np.full((h, w), np.nan)
+            d[::stride, ::stride] = depth[i, ::stride, ::stride]
+            p = deproject_numpy(d, K[i], T[i])
+            want.append(p[np.all(np.isfinite(p), axis=1)])
+    np.testing.assert_allclose(got, np.concatenate(want), atol=1e-5)
+
+
+def test_cluster_colours_match_a_loop_over_boxes():
+    """Each point inside a valid cluster's box gets its track's colour (white when no
+    track measured it), the last box winning where boxes overlap; the rest stay grey."""
+    from jaxtrack.io.markers import PALETTE
+    from jaxtrack.live import _CLUSTER_RGB8, _OTHER_RGB8, _colour_clusters
+
+    rng = np.random.default_rng(1)
+    pts = rng.uniform(-1, 1, (3000, 3)).astype(np.float32)
+    lo = rng.uniform(-1, 0.6, (6, 3)).astype(np.float32)
+    hi = lo + rng.uniform(0.05, 0.5, (6, 3)).astype(np.float32)
+    valid = np.array([True, True, False, True, True, True])
+    cl = types.SimpleNamespace(valid=valid, bbox_min=lo, bbox_max=hi)
+    owner = {0: 7, 3: 2}
+    got = np.tile(np.asarray(_OTHER_RGB8, np.uint8), (len(pts), 1))
+    _colour_clusters(pts, got, cl, owner)
+    want = np.tile(np.asarray(_OTHER_RGB8, np.uint8), (len(pts), 1))
+    for k in range(6):
+        if not valid[k]:
+            continue
+        col = _CLUSTER_RGB8 if k not in owner else (PALETTE[owner[k] % len(PALETTE)] * 255).astype(np.uint8)
+        for j, p in enumerate(pts):
+            if all(lo[k, a] <= p[a] <= hi[k, a] for a in range(3)):
+                want[j] = col
+    assert (got == want).all()
+    assert (got != np.asarray(_OTHER_RGB8, np.uint8)).any(axis=1).sum() > 30   # the boxes hold points
+
+
+def test_bench_live_pairs_publishing_and_idle_blocks(robot):
+    """``bench_live`` (``jaxtrack bench --live``): every figure is there and finite, the
+    viewer received what the worker sent, and the paired blocks cover the frames asked for."""
+    from conftest import small_scenario
+
+    from jaxtrack import sim
+    from jaxtrack.config import load_config
+    from jaxtrack.live import bench_live
+
+    rec = sim.simulate(small_scenario("paper", (64, 48)), robot=robot, seed=2, progress=False, frames=12)
+    s = load_config("default")
+    r = bench_live(rec, s.config, s.params, robot, n_frames=12, block=6)
+    for k in ("plain_ms", "no_client_ms", "client_ms", "client_idle_ms", "overhead_no_client_ms", "overhead_client_ms"):
+        assert np.isfinite(r[k]), k
+    assert r["frames"] == 12 and r["block"] == 6 and r["sent"] >= 1 and r["client_messages"] >= r["sent"]
+    assert np.isclose(r["overhead_client_ms"], r["client_ms"] - r["client_idle_ms"])
