@@ -289,7 +289,14 @@ def duplicate_tracks(cost: Float[Array, "M K"], gate: Bool[Array, "M K"], track_
     object (a view change birthed ``o`` while ``r`` lost sight of it) rather than a second
     object merged with it:
 
-    * ``hits_o >= hits_r``: ``r`` is the duplicate and is deleted;
+    * ``hits_o >= hits_r``: ``r`` is the duplicate and is deleted -- unless the two tracks
+      were measured in the same frames at least twice, which their counts alone prove:
+      the younger (by age) was measured ``hits_y`` times and the elder missed only
+      ``age_e + 1 - hits_e`` frames in its whole life, so at least ``hits_y - (age_e + 1 -
+      hits_e)`` of the younger's measured frames measured the elder too (by another
+      cluster). Two or more: two objects (a small object merging into a large one's
+      cluster), and ``r`` only coasts (``holds``). One shared frame is allowed: a view
+      change can birth the second track in the frame the first is last measured;
     * ``hits_o < hits_r`` and ``o`` was born no earlier than the frame of ``r``'s last
       measurement (``age_o <= missed_r``, both in frames): ``o`` is the duplicate; ``r``
       takes its cluster (the lowest slot, when several could) and ``o`` is deleted;
@@ -317,11 +324,17 @@ def duplicate_tracks(cost: Float[Array, "M K"], gate: Bool[Array, "M K"], track_
     dup = joins & close
     younger = dup & (hits[oc] < hits)
     owner_loses = younger & (age[oc] <= missed)
-    holds = younger & ~owner_loses
+    # frames both were measured in, at least: the younger's hits less the elder's misses
+    r_young = age <= age[oc]
+    hits_y = jnp.where(r_young, hits, hits[oc])
+    hits_e = jnp.where(r_young, hits[oc], hits)
+    age_e = jnp.where(r_young, age[oc], age)
+    together = hits_y - (age_e + 1 - hits_e) >= 2
+    holds = (younger & ~owner_loses) | (dup & ~younger & together)
     # one take-over per cluster: the lowest joining slot
     first = jnp.full((k,), m, jnp.int32).at[jnp.where(owner_loses, best, k)].min(slots, mode="drop")
     takes = owner_loses & (first[best] == slots)
-    duplicate = (dup & ~younger) | jnp.zeros((m,), bool).at[jnp.where(takes, oc, m)].set(True, mode="drop")
+    duplicate = (dup & ~younger & ~together) | jnp.zeros((m,), bool).at[jnp.where(takes, oc, m)].set(True, mode="drop")
     tc = jnp.where(takes, best, track_cluster)
     tc = jnp.where(duplicate, -1, tc)
     return tc.astype(jnp.int32), duplicate, holds & ~duplicate

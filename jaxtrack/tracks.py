@@ -13,8 +13,8 @@ shape fixed (M track slots, K cluster slots). Per frame, in order:
    (``assignment``: ``greedy`` one-to-one lowest cost first, or ``paper``).
 3. With ``split_merges``: a confirmed track that lost its best cluster to another confirmed
    track whose extent it lies in may be a duplicate of it: the one with fewer hits is deleted,
-   unless the cluster's younger owner was tracked while the other was still measured
-   elsewhere (two objects: the other only coasts; :func:`jaxtrack.associate.duplicate_tracks`); clusters shared by two or more confirmed
+   unless the two were measured in the same frames (two objects: the track without the
+   cluster only coasts; :func:`jaxtrack.associate.duplicate_tracks`); clusters shared by two or more confirmed
    tracks are split by voxel between them; left-over clusters that only one measured track admits are folded
    into its measurement (fragments), so neither starts a new track; so is a left-over
    piece of a robot-bridge group (``ClusterTable.group``, :func:`jaxtrack.cluster.robot_bridges`)

@@ -171,7 +171,6 @@ def test_bench_live_pairs_publishing_and_idle_blocks(robot):
     """``bench_live`` (``jaxtrack bench --live``): every figure is there and finite, the
     viewer received what the worker sent, and the paired blocks cover the frames asked for."""
     from conftest import small_scenario
-
     from jaxtrack import sim
     from jaxtrack.config import load_config
     from jaxtrack.live import bench_live

@@ -122,7 +122,11 @@ def _duplicate_oracle(cost, gate, tc, pred, half, history):
         if not all(abs(pred[r, i] - pred[o, i]) < max(half[r, i], half[o, i]) for i in range(3)):
             continue
         if hits[o] >= hits[r]:
-            dup.add(r)
+            y, e = (r, o) if age[r] <= age[o] else (o, r)
+            if hits[y] - (age[e] + 1 - hits[e]) >= 2:     # measured together twice or more
+                holds.add(r)
+            else:
+                dup.add(r)
         elif age[o] <= missed[r]:
             takers.setdefault(best, r)            # the lowest joining slot takes the cluster
         else:
