@@ -520,7 +520,9 @@ def test_a_sliver_is_measured_from_its_intact_face():
 def test_cut_noise_matches_rule(seed, gain):
     """``tracks.cut_noise`` against a float64 loop of its rule: ``u = gain h n`` with n the
     unit direction to the cut points and h the half-extent along it less the face weights'
-    share; 0 without cut points. Tolerance 1e-6 m (float32 of O(0.1) values)."""
+    share; 0 without cut points. Tolerance 1e-6 m plus the float32 rounding of the
+    direction: n comes from the difference of two float32 centroids of size |c|, so its
+    relative error is up to a few eps32 * |c| / |ec - c| (8x that here)."""
     rng = np.random.default_rng(seed)
     m = 6
     c = rng.uniform(-1, 1, (m, 3))
@@ -537,7 +539,8 @@ def test_cut_noise_matches_rule(seed, gain):
         if ne[i] > 0 and np.linalg.norm(d) > 1e-6:
             n = d / np.linalg.norm(d)
             want = gain * np.sum(np.abs(n) * (1 - w[i]) * half[i]) * n
-        np.testing.assert_allclose(np.asarray(u[i]), want, atol=1e-6)
+        rel = 8 * np.finfo(np.float32).eps * (np.linalg.norm(c[i]) + np.linalg.norm(ec[i])) / max(np.linalg.norm(d), 1e-6)
+        np.testing.assert_allclose(np.asarray(u[i]), want, atol=1e-6 + rel * np.linalg.norm(want))
 
 
 def test_cut_noise_has_finite_gradients_at_a_degenerate_cut():
