@@ -281,7 +281,8 @@ class TrackHistory:
 def duplicate_tracks(cost: Float[Array, "M K"], gate: Bool[Array, "M K"], track_cluster: Int[Array, "M"],
                      pred_pos: Float[Array, "M 3"], half: Float[Array, "M 3"], history: TrackHistory
                      ) -> tuple[Int[Array, "M"], Bool[Array, "M"], Bool[Array, "M"]]:
-    """Two confirmed tracks of one object: keep the one with the longer history.
+    """Two confirmed tracks in one extent: one object tracked twice (delete one) or two
+    objects (the one without the cluster coasts).
 
     A confirmed track ``r`` left without a cluster whose best admissible cluster went to
     another confirmed track ``o``, and whose predicted position lies within that track's
@@ -337,7 +338,7 @@ def duplicate_tracks(cost: Float[Array, "M K"], gate: Bool[Array, "M K"], track_
     duplicate = (dup & ~younger & ~together) | jnp.zeros((m,), bool).at[jnp.where(takes, oc, m)].set(True, mode="drop")
     tc = jnp.where(takes, best, track_cluster)
     tc = jnp.where(duplicate, -1, tc)
-    return tc.astype(jnp.int32), duplicate, holds & ~duplicate
+    return tc.astype(jnp.int32), duplicate, holds      # disjoint: a holding track owns no cluster
 
 
 def fragment_owners(gate: Bool[Array, "M K"], cluster_used: Bool[Array, "K"], measured: Bool[Array, "M"]
