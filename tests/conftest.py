@@ -1,17 +1,40 @@
 """Shared fixtures. Tests run on the CPU backend."""
 
 import os
+import shutil
+import tempfile
 from pathlib import Path
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 os.environ.setdefault("MPLBACKEND", "Agg")
-# the command line keeps compiled programs in ~/.cache (jaxtrack.compile_cache): not from tests
-os.environ.setdefault("JAXTRACK_NO_COMPILE_CACHE", "1")
+# Compiled programs: the command line keeps them in ~/.cache (jaxtrack.compile_cache); tests
+# keep them in one fresh directory per test run instead, made by the run's top process and
+# shared by it, its pytest-xdist workers (they inherit the environment) and every `jaxtrack`
+# subprocess a test starts (JAXTRACK_COMPILE_CACHE). A program the suite compiles in
+# several tests or processes (the fused step of one configuration) is then compiled once
+# per run; nothing leaks from one run into the next or from a user's own cache, and the
+# directory goes when the run ends (pytest_unconfigure below).
+if "PYTEST_XDIST_WORKER" not in os.environ:
+    os.environ["JAXTRACK_TESTS_XLA"] = tempfile.mkdtemp(prefix="jaxtrack-tests-xla-")
+TEST_COMPILE_CACHE = Path(os.environ["JAXTRACK_TESTS_XLA"])
+if os.environ.get("JAXTRACK_NO_COMPILE_CACHE", "") in ("", "0"):
+    os.environ["JAXTRACK_COMPILE_CACHE"] = str(TEST_COMPILE_CACHE)
 # hypothesis' storage (example database, constants cache) under tests/, not the repo's top level;
 # it is read lazily, so setting it here, before any test runs, is enough
 os.environ.setdefault("HYPOTHESIS_STORAGE_DIRECTORY", str(Path(__file__).resolve().parent / ".hypothesis"))
 
 import pytest  # noqa: E402
+
+from jaxtrack import compile_cache  # noqa: E402
+
+compile_cache.enable()  # this process too (a no-op under JAXTRACK_NO_COMPILE_CACHE=1)
+
+
+def pytest_unconfigure(config):
+    """The run's compilation cache goes when the run ends (in the top process: never in a
+    worker, whose siblings may still be reading it)."""
+    if "PYTEST_XDIST_WORKER" not in os.environ:
+        shutil.rmtree(TEST_COMPILE_CACHE, ignore_errors=True)
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("JAXTRACK_SHARED", REPO.parent / "shared"))
