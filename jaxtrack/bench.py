@@ -230,7 +230,7 @@ def _scaling(config: Config, params: Params, robot, rec: Recording, quick: bool)
             pts = rng.uniform(-1.5, 1.5, (n, 3)).astype(np.float32)
         frames = [Frame(stamp=jnp.float32(i / 45), joints=jnp.asarray(rec.joints[i % len(rec)], jnp.float32),
                         points=jnp.asarray(pts), valid=jnp.ones((n,), bool)) for i in range(20 if quick else 40)]
-        s = TrackerState.init(cfg.max_tracks, cfg.num_sources)
+        s = TrackerState.init(cfg.max_tracks, cfg.num_sources, cfg.motion)
         fn = jax.jit(lambda p, s, f, r, cfg=cfg: pipeline.step(p, s, f, config=cfg, robot=r))
         st = time_calls(fn, [(params, s, f, dev_robot) for f in frames])
         out["points"].append({"points": n, **st})
@@ -238,7 +238,7 @@ def _scaling(config: Config, params: Params, robot, rec: Recording, quick: bool)
     frames = _device_frames(rec, 20 if quick else 40)
     for m in ms:
         cfg = config.replace(max_tracks=m, max_clusters=max(config.max_clusters, m))
-        s = TrackerState.init(cfg.max_tracks, cfg.num_sources)
+        s = TrackerState.init(cfg.max_tracks, cfg.num_sources, cfg.motion)
         fn = jax.jit(lambda p, s, f, r, cfg=cfg: pipeline.step(p, s, f, config=cfg, robot=r))
         st = time_calls(fn, [(params, s, f, dev_robot) for f in frames])
         out["tracks"].append({"tracks": m, "clusters": cfg.max_clusters, **st})

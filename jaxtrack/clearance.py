@@ -33,7 +33,7 @@ def add_clearance(robot, joints, state: TrackerState, table: TrackTable, scale=1
     joints: (J,) this frame's joint positions; scale: the self-filter's link scale (the
     same robot surface ``robot_distance`` is measured to)."""
     alive = table.id >= 0
-    table = dataclasses.replace(table, covariance=jnp.where(alive[:, None, None], state.P, 0.0))
+    table = dataclasses.replace(table, covariance=jnp.where(alive[:, None, None], state.P[:, :6, :6], 0.0))
     if robot is None:
         return table
     from .robot import forward_kinematics

@@ -1,7 +1,10 @@
-"""Batched constant-velocity Kalman filter over M track slots.
+"""Batched Kalman filter over M track slots: constant velocity (the paper's) or constant
+acceleration.
 
-State of one track: ``x = [p; v]`` (6,) with position p and velocity v in the base frame,
-covariance ``P`` (6, 6). Model (the paper's, with the real time step):
+State of one track (``Config.motion``): ``"cv"`` ``x = [p; v]`` (6,) with position p and
+velocity v in the base frame, covariance ``P`` (6, 6); ``"ca"`` ``x = [p; v; a]`` (9,) with
+the acceleration a too, ``P`` (9, 9) (see "Constant acceleration" below). Model (the
+paper's, with the real time step):
 
 * transition ``Phi(dt) = [[I, dt I], [0, I]]`` where ``dt`` is the REAL time since the
   previous frame (stamp difference), so dropped frames and jitter are predicted correctly;
@@ -28,13 +31,25 @@ covariance ``P`` (6, 6). Model (the paper's, with the real time step):
     each other; the choice of ``q_diag[3:]`` and R mattered far more (paper values
     0.31 m/s, q_vel = 0.01 with R = noise^2: 0.15 m/s).
 
+Constant acceleration (``motion: ca``): ``Phi(dt) = [[I, dt I, dt^2/2 I], [0, I, dt I],
+[0, 0, I]]`` and the process noise of the constant-velocity model above (same ``q_diag``
+and ``q_model``, on p and v) plus the Wiener-process acceleration (continuous white jerk)
+with spectral density ``q_j = q_acc / dt_nominal`` per axis: ``Q_a = q_j [[dt^5/20, dt^4/8, dt^3/6], [dt^4/8, dt^3/3, dt^2/2],
+[dt^3/6, dt^2/2, dt]]`` (``q_acc``: the acceleration variance gained per nominal period,
+(m/s^2)^2). A constant-velocity filter's velocity lags an accelerating object by about
+its acceleration times the filter's memory (a swinging, falling or braking object, a
+hand); this model estimates the acceleration and follows it. With ``q_acc = 0`` and
+``p0_acc = 0`` it is the constant-velocity filter exactly (the acceleration stays 0 with
+no variance; tested). The jerk term is the exact discretisation of its continuous model,
+so with ``q_model: cwna`` the whole prediction composes over any split of dt (tested).
+
 Numerics (float32): the update uses ``S = H P H^T + R`` solved by Cholesky (no explicit
 inverse) and the Joseph form ``P+ = (I-KH) P (I-KH)^T + K R K^T``, then symmetrises; the
 result stays symmetric positive definite in float32 where the simple ``(I-KH) P`` drifts.
 
 Single-item maths (``predict_one``, ``update_one``: any state/measurement size, any F, H,
 Q, R) is written once and batched with ``vmap`` (dynamax style); ``predict``/``update``/
-``init_state`` are the M-slot constant-velocity wrappers the tracker uses. All functions
+``init_state`` are the M-slot wrappers the tracker uses (either motion model). All functions
 are pure, jittable and vmappable over the filter parameters (``Params.filter``, a ``FilterParams``).
 """
 
@@ -45,10 +60,13 @@ import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 from jaxtyping import Array, Bool, Float
 
-from .types import Q_MODELS, FilterParams, pytree_dataclass
+from .types import MOTION_MODELS, Q_MODELS, FilterParams, pytree_dataclass
 
 __all__ = [
     "Q_MODELS",
+    "MOTION_MODELS",
+    "state_size",
+    "motion_of",
     "predict_one",
     "update_one",
     "transition",
@@ -101,41 +119,74 @@ def update_one(x: Float[Array, " n"], P: Float[Array, "n n"], z: Float[Array, " 
 
 
 # --------------------------------------------------------------------------------------
-# Constant-velocity model
+# The motion models (constant velocity, constant acceleration) over M slots
 # --------------------------------------------------------------------------------------
 
-def transition(dt: Float[Array, ""], fp: FilterParams, q_model: str = "scaled") -> tuple[Float[Array, "6 6"], Float[Array, "6 6"]]:
-    """Transition ``Phi(dt)`` (6, 6) and process noise ``Q(dt)`` (6, 6) for one step of ``dt`` s.
+def state_size(motion: str = "cv") -> int:
+    """The length of one track's state for ``motion`` (``"cv"``: 6, ``"ca"``: 9)."""
+    if motion not in MOTION_MODELS:
+        raise ValueError(f"motion must be one of {MOTION_MODELS}, got {motion!r}")
+    return 6 if motion == "cv" else 9
+
+
+def motion_of(x: Float[Array, "... n"]) -> str:
+    """The motion model of a state by its length: ``"cv"`` (6) or ``"ca"`` (9)."""
+    n = jnp.shape(x)[-1]
+    if n not in (6, 9):
+        raise ValueError(f"a Kalman state has 6 (cv) or 9 (ca) entries, got {n}")
+    return "cv" if n == 6 else "ca"
+
+
+def transition(dt: Float[Array, ""], fp: FilterParams, q_model: str = "scaled",
+               motion: str = "cv") -> tuple[Float[Array, "n n"], Float[Array, "n n"]]:
+    """Transition ``Phi(dt)`` and process noise ``Q(dt)`` ((6, 6), or (9, 9) for
+    ``motion="ca"``) for one step of ``dt`` s.
 
     ``q_model``: ``"scaled"`` (paper's diagonal Q per ``dt_nominal``, scaled by
-    ``dt/dt_nominal``) or ``"cwna"`` (continuous white-noise acceleration); see the module
-    docstring.
+    ``dt/dt_nominal``) or ``"cwna"`` (continuous white-noise acceleration); ``motion``:
+    ``"cv"`` or ``"ca"`` (plus the Wiener-process acceleration of ``q_acc``); see the
+    module docstring.
     """
     if q_model not in Q_MODELS:
         raise ValueError(f"q_model must be one of {Q_MODELS}, got {q_model!r}")
+    n = state_size(motion)
     q = jnp.asarray(fp.q_diag)
     dtype = q.dtype
     dt = jnp.asarray(dt, dtype)
+    dtn = jnp.asarray(fp.dt_nominal, dtype)
     eye = jnp.eye(3, dtype=dtype)
     zero = jnp.zeros((3, 3), dtype)
-    F = jnp.block([[eye, dt * eye], [zero, eye]])
     if q_model == "scaled":
-        Q = jnp.diag(q) * (dt / jnp.asarray(fp.dt_nominal, dtype))
+        Qcv = jnp.diag(q) * (dt / dtn)
     else:
-        qc = jnp.diag(q[3:] / jnp.asarray(fp.dt_nominal, dtype))
-        Q = jnp.block([[qc * dt**3 / 3.0, qc * dt**2 / 2.0], [qc * dt**2 / 2.0, qc * dt]])
-    return F, Q
+        qc = jnp.diag(q[3:] / dtn)
+        Qcv = jnp.block([[qc * dt**3 / 3.0, qc * dt**2 / 2.0], [qc * dt**2 / 2.0, qc * dt]])
+    if n == 6:
+        return jnp.block([[eye, dt * eye], [zero, eye]]), Qcv
+    F = jnp.block([[eye, dt * eye, 0.5 * dt * dt * eye], [zero, eye, dt * eye], [zero, zero, eye]])
+    qj = jnp.diag(jnp.broadcast_to(jnp.asarray(fp.q_acc, dtype), (3,)) / dtn)
+    Qa = jnp.block([[qj * dt**5 / 20.0, qj * dt**4 / 8.0, qj * dt**3 / 6.0],
+                    [qj * dt**4 / 8.0, qj * dt**3 / 3.0, qj * dt**2 / 2.0],
+                    [qj * dt**3 / 6.0, qj * dt**2 / 2.0, qj * dt]])
+    return F, Qa + jnp.pad(Qcv, ((0, 3), (0, 3)))
 
 
-def predict(x: Float[Array, "M 6"], P: Float[Array, "M 6 6"], dt, fp: FilterParams,
-            q_model: str = "scaled") -> tuple[Float[Array, "M 6"], Float[Array, "M 6 6"]]:
-    """Predict all M slots over ``dt`` seconds (scalar, or (M,) per slot).
+def predict(x: Float[Array, "M n"], P: Float[Array, "M n n"], dt, fp: FilterParams,
+            q_model: str = "scaled") -> tuple[Float[Array, "M n"], Float[Array, "M n n"]]:
+    """Predict all M slots over ``dt`` seconds (scalar, or (M,) per slot); the motion model
+    follows the state's length (6: constant velocity, 9: constant acceleration).
 
-    Same maths as :func:`predict_one` with :func:`transition`, written on the 3x3 blocks of
-    P (F = [[I, dt I], [0, I]] is known): ``P_pp + dt (P_pv + P_vp) + dt^2 P_vv`` etc.
+    Same maths as :func:`predict_one` with :func:`transition`. The constant-velocity case is
+    written on the 3x3 blocks of P (F = [[I, dt I], [0, I]] is known): ``P_pp + dt (P_pv +
+    P_vp) + dt^2 P_vv`` etc.
     """
     with jax.named_scope("kalman_predict"):
         dt = jnp.broadcast_to(jnp.asarray(dt, x.dtype), x.shape[:1])
+        if x.shape[-1] == 9:
+            F, Q = jax.vmap(lambda t: transition(t, fp, q_model, "ca"))(dt)
+            xn = jnp.einsum("mij,mj->mi", F, x)
+            Pn = jnp.einsum("mij,mjk,mlk->mil", F, P, F) + Q
+            return xn, 0.5 * (Pn + jnp.swapaxes(Pn, -1, -2))
         d = dt[:, None, None]
         xn = jnp.concatenate([x[:, :3] + dt[:, None] * x[:, 3:], x[:, 3:]], axis=-1)
         Ppp, Ppv, Pvp, Pvv = P[:, :3, :3], P[:, :3, 3:], P[:, 3:, :3], P[:, 3:, 3:]
@@ -189,7 +240,7 @@ def _noise_inverse(P, r, r_cut):
     return _with_rank_one(S, g, det, jnp.asarray(r_cut, P.dtype))
 
 
-def innovation_inverse(P: Float[Array, "M 6 6"], fp: FilterParams
+def innovation_inverse(P: Float[Array, "M n n"], fp: FilterParams
                        ) -> tuple[Float[Array, "M 3 3"], Float[Array, "M"]]:
     """Inverse and log-determinant of the innovation covariance ``S = H P H^T + R`` of every
     slot (H = [I 0]): what the Mahalanobis gate and its assignment cost use."""
@@ -233,7 +284,7 @@ class InnovationStats:
     in_band: Bool[Array, "M"]
 
 
-def innovation_stats(x: Float[Array, "M 6"], P: Float[Array, "M 6 6"], z: Float[Array, "M 3"],
+def innovation_stats(x: Float[Array, "M n"], P: Float[Array, "M n n"], z: Float[Array, "M 3"],
                      mask: Bool[Array, "M"], fp: FilterParams,
                      r_extra: Float[Array, "M 3"] | None = None,
                      r_cut: Float[Array, "M 3"] | None = None) -> InnovationStats:
@@ -245,8 +296,8 @@ def innovation_stats(x: Float[Array, "M 6"], P: Float[Array, "M 6 6"], z: Float[
     m = jnp.shape(x)[0]
     dtype = x.dtype
     r = measurement_noise(fp, m, dtype, r_extra)
-    eye6 = jnp.eye(6, dtype=dtype)
-    P_safe = jnp.where(mask[:, None, None], P, eye6)  # keep unmeasured slots' maths finite
+    eye = jnp.eye(x.shape[-1], dtype=dtype)
+    P_safe = jnp.where(mask[:, None, None], P, eye)  # keep unmeasured slots' maths finite
     cut = None if r_cut is None else jnp.where(mask[:, None], r_cut, 0.0)
     Sl, g, det = _noise_inverse(P_safe, [r[:, i] for i in range(3)], cut)
     y = jnp.where(mask[:, None], z - x[:, :3], 0.0)
@@ -263,10 +314,10 @@ def innovation_stats(x: Float[Array, "M 6"], P: Float[Array, "M 6 6"], z: Float[
         in_band=mask & (nis >= NIS_BAND[0]) & (nis <= NIS_BAND[1]))
 
 
-def update(x: Float[Array, "M 6"], P: Float[Array, "M 6 6"], z: Float[Array, "M 3"],
+def update(x: Float[Array, "M n"], P: Float[Array, "M n n"], z: Float[Array, "M 3"],
            mask: Bool[Array, "M"], fp: FilterParams,
            anchor: Float[Array, "M"] | None = None, r_extra: Float[Array, "M 3"] | None = None,
-           r_cut: Float[Array, "M 3"] | None = None) -> tuple[Float[Array, "M 6"], Float[Array, "M 6 6"]]:
+           r_cut: Float[Array, "M 3"] | None = None) -> tuple[Float[Array, "M n"], Float[Array, "M n n"]]:
     """Update the slots where ``mask`` is true with their centroid measurement ``z`` (M, 3).
 
     ``anchor`` (M,) in [0, 1], optional: that fraction of the innovation ``z - p`` moves the
@@ -288,7 +339,7 @@ def update(x: Float[Array, "M 6"], P: Float[Array, "M 6 6"], z: Float[Array, "M 
                          f"got z {tuple(jnp.shape(z))} and mask {tuple(jnp.shape(mask))}")
     with jax.named_scope("kalman_update"):
         # :func:`update_one` with H = [I 0] written out entry by entry: S = P_pp + R (3x3,
-        # closed-form inverse), K = P H^T S^-1 (6x3), P+ = P - K (P H^T)^T, which equals the
+        # closed-form inverse), K = P H^T S^-1 (n x 3), P+ = P - K (P H^T)^T, which equals the
         # Joseph form for the optimal gain. Every entry is an (M,) array, so XLA:CPU runs
         # plain vector loops instead of tiny (6,6) contractions: 5.9 -> 1.1 ms for 256 vmapped
         # settings x 32 tracks on the 2-core CPU (the same maths as batched 6x6 products).
@@ -299,14 +350,15 @@ def update(x: Float[Array, "M 6"], P: Float[Array, "M 6 6"], z: Float[Array, "M 
         if anchor is not None:
             w = jnp.where(mask, jnp.clip(jnp.asarray(anchor, x.dtype), 0.0, 1.0), 0.0)[:, None]
             x_in = x.at[:, :3].add(w * (z_safe - x[:, :3]))
-        e = [[P[:, i, j] for j in range(6)] for i in range(6)]
+        n = x.shape[-1]
+        e = [[P[:, i, j] for j in range(n)] for i in range(n)]
         _, g, _ = _noise_inverse(P, r, None if r_cut is None else jnp.where(mask[:, None], r_cut, 0.0))
-        k = [[e[i][0] * g[0][j] + e[i][1] * g[1][j] + e[i][2] * g[2][j] for j in range(3)] for i in range(6)]
+        k = [[e[i][0] * g[0][j] + e[i][1] * g[1][j] + e[i][2] * g[2][j] for j in range(3)] for i in range(n)]
         y = [z_safe[:, j] - x_in[:, j] for j in range(3)]
-        xu = jnp.stack([x_in[:, i] + k[i][0] * y[0] + k[i][1] * y[1] + k[i][2] * y[2] for i in range(6)], axis=-1)
-        pu = [[None] * 6 for _ in range(6)]
-        for i in range(6):
-            for j in range(i, 6):
+        xu = jnp.stack([x_in[:, i] + k[i][0] * y[0] + k[i][1] * y[1] + k[i][2] * y[2] for i in range(n)], axis=-1)
+        pu = [[None] * n for _ in range(n)]
+        for i in range(n):
+            for j in range(i, n):
                 v = e[i][j] - (k[i][0] * e[j][0] + k[i][1] * e[j][1] + k[i][2] * e[j][2])
                 if j != i:
                     v = 0.5 * (v + e[j][i] - (k[j][0] * e[i][0] + k[j][1] * e[i][1] + k[j][2] * e[i][2]))
@@ -315,14 +367,17 @@ def update(x: Float[Array, "M 6"], P: Float[Array, "M 6 6"], z: Float[Array, "M 
         return (jnp.where(mask[:, None], xu, x), jnp.where(mask[:, None, None], Pu, P))
 
 
-def init_state(z: Float[Array, "... 3"], fp: FilterParams) -> tuple[Float[Array, "... 6"], Float[Array, "... 6 6"]]:
-    """Birth state from a centroid: ``x = [z; 0]``, ``P = diag(p0_pos x3, p0_vel x3)``.
+def init_state(z: Float[Array, "... 3"], fp: FilterParams, motion: str = "cv"
+               ) -> tuple[Float[Array, "... n"], Float[Array, "... n n"]]:
+    """Birth state from a centroid: ``x = [z; 0]`` (``[z; 0; 0]`` for ``motion="ca"``),
+    ``P = diag(p0_pos x3, p0_vel x3[, p0_acc x3])``.
 
     Works on any leading shape of ``z`` (e.g. (3,) or (M, 3)).
     """
     z = jnp.asarray(z)
-    x = jnp.concatenate([z, jnp.zeros_like(z)], axis=-1)
-    d = jnp.concatenate([jnp.broadcast_to(jnp.asarray(fp.p0_pos, z.dtype), (3,)),
-                         jnp.broadcast_to(jnp.asarray(fp.p0_vel, z.dtype), (3,))])
-    P = jnp.broadcast_to(jnp.diag(d), z.shape[:-1] + (6, 6))
+    var = [fp.p0_pos, fp.p0_vel] + ([fp.p0_acc] if state_size(motion) == 9 else [])
+    x = jnp.concatenate([z] + [jnp.zeros_like(z)] * (len(var) - 1), axis=-1)
+    d = jnp.concatenate([jnp.broadcast_to(jnp.asarray(v, z.dtype), (3,)) for v in var])
+    n = d.shape[0]
+    P = jnp.broadcast_to(jnp.diag(d), z.shape[:-1] + (n, n))
     return x, P

@@ -356,10 +356,10 @@ def track_table(state: TrackerState, cluster: Int[Array, "M"], measured: Bool[Ar
         id=jnp.where(alive, state.id, -1),
         status=status,
         position=zero(state.x[:, :3]),
-        velocity=zero(state.x[:, 3:]),
+        velocity=zero(state.x[:, 3:6]),
         velocity_valid=alive & state.has_velocity,
         position_std=zero(std[:, :3]),
-        velocity_std=zero(std[:, 3:]),
+        velocity_std=zero(std[:, 3:6]),
         n_points=zero(state.n_points),
         volume=zero(state.volume),
         age=zero(state.age),
@@ -388,7 +388,7 @@ def _associate(params: Params, state: TrackerState, xp, Pp, since, clusters: Clu
     """Gates, cost and the one-to-one (or paper) assignment (an :class:`Association`)."""
     ap = params.association
     if config.gating == "fixed":
-        pred = associate.gating_position(state.z_last, xp[:, 3:], state.has_velocity, since)
+        pred = associate.gating_position(state.z_last, xp[:, 3:6], state.has_velocity, since)
         cost, gate = associate.gate_matrices(pred, state.has_velocity, state.volume, state.n_points,
                                              state.alive, clusters, ap)
     else:
@@ -488,8 +488,8 @@ class Prediction:
     stamp was non-finite or went backwards, ``stamp`` () the stamp kept, ``since`` (M,)
     seconds since each track's last measurement."""
 
-    x: Float[Array, "M 6"]
-    P: Float[Array, "M 6 6"]
+    x: Float[Array, "M n"]
+    P: Float[Array, "M n n"]
     dt: Float[Array, ""]
     bad: Bool[Array, ""]
     stamp: Float[Array, ""]
@@ -497,7 +497,7 @@ class Prediction:
 
 
 def _predict(params: Params, state: TrackerState, stamp, config: Config) -> Prediction:
-    """The constant-velocity prediction to ``stamp``; a non-finite or backward stamp never
+    """The Kalman prediction to ``stamp``; a non-finite or backward stamp never
     reaches the state (dt 0, the last stamp kept, counted as ``dt_invalid``)."""
     dtype = state.x.dtype
     stamp = jnp.asarray(stamp, dtype)
@@ -551,7 +551,7 @@ def _births_into(params: Params, state: TrackerState, u: TrackerState, clusters:
         slot_of = jnp.full((k,), -1, jnp.int32).at[jnp.where(born, born_cluster, k)].set(
             jnp.arange(born.shape[0], dtype=jnp.int32), mode="drop")
         bm = _with_fragments(bm, jnp.where(follower, slot_of[jnp.clip(lead, 0)], -1), clusters)
-    xb, Pb = kalman.init_state(bm.centroid, params.filter)
+    xb, Pb = kalman.init_state(bm.centroid, params.filter, kalman.motion_of(u.x))
     nb = jnp.maximum(bm.n_points, 1).astype(dtype)[:, None]
     new_state = TrackerState(
         x=jnp.where(b3, xb, u.x),
@@ -587,7 +587,8 @@ def step(params: Params, state: TrackerState, clusters: ClusterTable, stamp, con
       state: TrackerState with M slots.
       clusters: this frame's ClusterTable (K slots, largest first).
       stamp: () float seconds of this frame.
-      config: static ``Config`` (``assignment``, ``gating``, ``split_merges``, ``q_model``).
+      config: static ``Config`` (``assignment``, ``gating``, ``split_merges``, ``q_model``;
+        the motion model follows the state's length, set by ``Config.motion``).
       voxels: this frame's VoxelTable (needed to split merged clusters; without it shared
         clusters are not split and the tracks that lost them coast).
       hidden_fn: optional ``positions (M,3) -> (M,) bool``: the predicted positions that

@@ -33,12 +33,13 @@ from .pytree import pytree_dataclass  # the one pytree idiom of the package
 
 __all__ = [
     "ASSIGNMENT_MODES", "VOLUME_MODES", "TRACK_EMPTY", "TRACK_TENTATIVE", "TRACK_CONFIRMED", "TRACK_COASTING",
-    "STATUS_NAMES", "GATING_MODES", "pytree_dataclass", "PerceptionParams", "AssociationParams", "FilterParams",
+    "STATUS_NAMES", "GATING_MODES", "MOTION_MODELS", "Q_MODELS", "pytree_dataclass", "PerceptionParams", "AssociationParams", "FilterParams",
     "LifeParams", "VoxelTable", "PerceptionCounts", "TrackCounts", "Config", "Params", "Frame", "Shapes",
     "ClusterTable", "TrackerState", "TrackTable", "Counts", "Output", "GroundTruth", "Recording"]
 
 ASSIGNMENT_MODES = ("greedy", "paper")
 Q_MODELS = ("scaled", "cwna")
+MOTION_MODELS = ("cv", "ca")  # Config.motion: constant velocity (the paper's), constant acceleration
 VOLUME_MODES = ("voxels", "bbox", "moments")
 
 GATING_MODES = ("fixed", "mahalanobis")
@@ -88,6 +89,8 @@ class Config:
       q_model: process noise model of the Kalman filter: ``"scaled"`` (the paper's
         diag(q_diag) per nominal period, scaled by dt/dt_nominal) or ``"cwna"`` (continuous
         white-noise acceleration, exactly composable over dropped frames); see kalman.py.
+      motion: ``"cv"`` (constant velocity, the paper's; state [p; v]) or ``"ca"`` (constant
+        acceleration, state [p; v; a], ``FilterParams.q_acc``: no lag on a swing); kalman.py.
       gating: ``"fixed"`` (the paper's gates: d_th1/d_th2 on the distance to
         ``p(r) + v(r) T``, f_V, f_n) or ``"mahalanobis"`` (the Kalman prediction gated on
         the innovation covariance, ``gate_chi2``, or on the overlap of the predicted and
@@ -115,6 +118,7 @@ class Config:
     volume_mode: str = "moments"
     point_labels: bool = False
     q_model: str = "scaled"
+    motion: str = "cv"
     gating: str = "mahalanobis"
     split_merges: bool = True
     background: Optional[Any] = None
@@ -128,14 +132,10 @@ class Config:
             elif not isinstance(self.background, Background):
                 raise ValueError(f"config.background must be a jaxtrack.background.Background or a .npz path, "
                                  f"got {type(self.background).__name__}")
-        if self.gating not in GATING_MODES:
-            raise ValueError(f"config.gating must be one of {GATING_MODES}, got {self.gating!r}")
-        if self.q_model not in Q_MODELS:
-            raise ValueError(f"config.q_model must be one of {Q_MODELS}, got {self.q_model!r}")
-        if self.assignment not in ASSIGNMENT_MODES:
-            raise ValueError(f"config.assignment must be one of {ASSIGNMENT_MODES}, got {self.assignment!r}")
-        if self.volume_mode not in VOLUME_MODES:
-            raise ValueError(f"config.volume_mode must be one of {VOLUME_MODES}, got {self.volume_mode!r}")
+        for name, allowed in (("gating", GATING_MODES), ("q_model", Q_MODELS), ("motion", MOTION_MODELS),
+                              ("assignment", ASSIGNMENT_MODES), ("volume_mode", VOLUME_MODES)):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"config.{name} must be one of {allowed}, got {getattr(self, name)!r}")
         for name in ("num_cameras", "image_height", "image_width", "max_points"):
             if int(getattr(self, name)) < 0:
                 raise ValueError(f"config.{name} must be >= 0, got {getattr(self, name)!r}")
@@ -360,7 +360,7 @@ class TrackerState:
     re-anchor it).
 
     Attributes:
-      x (M,6): state [p; v]; P (M,6,6): covariance.
+      x (M,n): state [p; v] (n 6) or [p; v; a] (n 9, motion ca); P (M,n,n): covariance.
       z_last (M,3): centroid of the last measurement (the paper's p(r)).
       since_update (M,): seconds since that measurement. The fixed gates predict
         ``p(r) + v(r) * since_update`` (the corrected Algorithm 1 distance).
@@ -379,8 +379,8 @@ class TrackerState:
       next_id () int32; frame_index () int32; last_stamp () float32 (seconds).
     """
 
-    x: Float[Array, "M 6"]
-    P: Float[Array, "M 6 6"]
+    x: Float[Array, "M n"]
+    P: Float[Array, "M n n"]
     z_last: Float[Array, "M 3"]
     since_update: Float[Array, "M"]
     hidden: Float[Array, "M"]
@@ -401,12 +401,14 @@ class TrackerState:
     last_stamp: Float[Array, ""]
 
     @staticmethod
-    def init(max_tracks: int, num_sources: int = 1) -> "TrackerState":
-        m, s = int(max_tracks), int(num_sources)
+    def init(max_tracks: int, num_sources: int = 1, motion: str = "cv") -> "TrackerState":
+        if motion not in MOTION_MODELS:
+            raise ValueError(f"TrackerState.init: motion must be one of {MOTION_MODELS}, got {motion!r}")
+        m, s, n = int(max_tracks), int(num_sources), 6 if motion == "cv" else 9
         z3 = jnp.zeros((m, 3), jnp.float32)
         return TrackerState(
-            x=jnp.zeros((m, 6), jnp.float32),
-            P=jnp.tile(jnp.eye(6, dtype=jnp.float32), (m, 1, 1)),
+            x=jnp.zeros((m, n), jnp.float32),
+            P=jnp.tile(jnp.eye(n, dtype=jnp.float32), (m, 1, 1)),
             z_last=z3,
             since_update=jnp.zeros((m,), jnp.float32),
             hidden=jnp.zeros((m,), jnp.float32),
@@ -448,7 +450,7 @@ class TrackTable:
         ``pipeline.step``); inf only without a robot.
 
     Filled by ``pipeline.step`` (``jaxtrack.clearance``; None from ``tracks.step`` alone):
-      covariance (M,6,6): the state covariance [p; v] (0 for empty slots).
+      covariance (M,6,6): the state covariance of [p; v] (0 for empty slots; any motion).
       link_distance (M,L): signed distance of the track's box (position + the last
         measurement's extent) to each robot link (inf: link without geometry).
       nearest_link (M,) int32: index into ``robot.link_names`` of the nearest link (-1 none).

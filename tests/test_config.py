@@ -35,6 +35,8 @@ def test_default_yaml_matches_code_defaults():
         ({"params": {"q_diag": [1, 2]}}, "params.q_diag"),
         ({"config": {"max_tracks": 2.5}}, "config.max_tracks"),
         ({"config": {"assignment": "hungarian"}}, "assignment"),
+        ({"config": {"motion": "imm"}}, "config.motion"),
+        ({"params": {"q_acc": [1, 2]}}, "params.q_acc"),
         ({"params": {"d_th1": -1}}, "params.d_th1"),
         ({"params": {"min_hits": 1.5}}, "params.min_hits"),
         ({"bogus": 1}, "bogus"),
@@ -44,6 +46,15 @@ def test_default_yaml_matches_code_defaults():
 def test_bad_config_names_the_key(doc, needle):
     with pytest.raises(ConfigError, match=needle.replace(".", r"\.")):
         parse_config(doc)
+
+
+def test_motion_ca_loads_with_its_noise_and_roundtrips(tmp_path):
+    s = parse_config({"base": "default", "config": {"motion": "ca"}, "params": {"q_acc": [0.2, 0.3, 0.4], "p0_acc": 2.0}})
+    assert s.config.motion == "ca" and load_config("default").config.motion == "cv"
+    np.testing.assert_allclose(s.params.get("q_acc"), [0.2, 0.3, 0.4])
+    dump_config(s, tmp_path / "ca.yaml")
+    back = load_config(tmp_path / "ca.yaml")
+    assert back.config == s.config and float(back.params.get("p0_acc")) == 2.0
 
 
 def test_roundtrip_and_params_are_a_vmappable_pytree(tmp_path):

@@ -1,4 +1,4 @@
-"""Batched constant-velocity Kalman filter against filterpy, pykalman and robot.mat."""
+"""Batched Kalman filter (constant velocity and constant acceleration) against filterpy, pykalman and robot.mat."""
 
 import jax
 import jax.numpy as jnp
@@ -295,3 +295,139 @@ def test_rank_one_noise_under_vmap(jit_update):
         xk, Pk = jit_update(x, P, z, mask, fp, r_cut=u)
         np.testing.assert_allclose(np.asarray(xs[k]), np.asarray(xk), rtol=KF_TOL, atol=KF_TOL)
         np.testing.assert_allclose(np.asarray(Ps[k]), np.asarray(Pk), rtol=KF_TOL, atol=KF_TOL)
+
+
+# --------------------------------------------------------------------------------------
+# Constant acceleration (motion: ca), against filterpy with the textbook 9-state matrices
+# --------------------------------------------------------------------------------------
+
+CA_PARAMS = PARAMS.replace(q_acc=[0.5, 1.0, 2.0], p0_acc=3.0)
+
+
+def _ca_matrices(dt, params=CA_PARAMS):
+    """Phi and Q of the constant-acceleration model written out in numpy (float64): the
+    Wiener-process acceleration with jerk density q_acc / dt_nominal per axis, plus the
+    paper's scaled diagonal Q on [p; v]."""
+    dt = float(dt)
+    i3 = np.eye(3)
+    F = np.block([[i3, dt * i3, dt * dt / 2 * i3], [0 * i3, i3, dt * i3], [0 * i3, 0 * i3, i3]])
+    qj = np.diag(np.asarray(params.q_acc, np.float64) / float(params.dt_nominal))
+    Q = np.block([[qj * dt**5 / 20, qj * dt**4 / 8, qj * dt**3 / 6],
+                  [qj * dt**4 / 8, qj * dt**3 / 3, qj * dt**2 / 2],
+                  [qj * dt**3 / 6, qj * dt**2 / 2, qj * dt]])
+    Q[:6, :6] += np.diag(np.asarray(params.q_diag, np.float64)) * dt / float(params.dt_nominal)
+    return F, Q
+
+
+def _random_batch9(seed, m=M):
+    rng = np.random.default_rng(seed)
+    x = rng.normal(size=(m, 9)).astype(np.float32)
+    A = rng.normal(size=(m, 9, 9)) / 3.0
+    P = (A @ np.swapaxes(A, 1, 2) + 0.5 * np.eye(9)).astype(np.float32)
+    z = (x[:, :3] + rng.normal(size=(m, 3))).astype(np.float32)
+    dt = rng.uniform(0.0, 0.1, size=m).astype(np.float32)
+    return x, P, z, dt
+
+
+def test_ca_transition_is_the_textbook_model():
+    for dt in (0.0, 1 / 45, 0.1):
+        F, Q = kalman.transition(dt, CA_PARAMS, motion="ca")
+        Fn, Qn = _ca_matrices(np.float32(dt))
+        np.testing.assert_allclose(np.asarray(F), Fn, rtol=KF_TOL, atol=1e-7)
+        np.testing.assert_allclose(np.asarray(Q), Qn, rtol=KF_TOL, atol=1e-9)
+    # with q_model cwna both noise terms are exact discretisations: 2 dt once == dt twice
+    x, P, _, _ = _random_batch9(9, 4)
+    predict = jax.jit(kalman.predict, static_argnames="q_model")
+    _, P2 = predict(x, P, np.float32(2 / 45), CA_PARAMS, q_model="cwna")
+    _, P11 = predict(*predict(x, P, np.float32(1 / 45), CA_PARAMS, q_model="cwna"), np.float32(1 / 45), CA_PARAMS,
+                     q_model="cwna")
+    np.testing.assert_allclose(np.asarray(P2), np.asarray(P11), rtol=KF_TOL, atol=KF_TOL)
+    assert kalman.state_size("cv") == 6 and kalman.state_size("ca") == 9
+    with pytest.raises(ValueError, match="motion"):
+        kalman.state_size("imm")
+
+
+def test_ca_predict_and_update_match_filterpy(jit_predict, jit_update):
+    """Predict + masked update of 16 random 9-state slots equal filterpy's KalmanFilter
+    (dim_x 9) with the numpy matrices above, under jit."""
+    x, P, z, dt = _random_batch9(6)
+    mask = np.arange(M) % 4 != 0
+    xp, Pp = jit_predict(x, P, dt, CA_PARAMS)
+    xu, Pu = jit_update(xp, Pp, z, mask, CA_PARAMS)
+    for i in range(M):
+        kf = FilterpyKF(dim_x=9, dim_z=3)
+        kf.x, kf.P = x[i].astype(np.float64), P[i].astype(np.float64)
+        kf.H = np.hstack([np.eye(3), np.zeros((3, 6))])
+        kf.R = np.diag(np.asarray(CA_PARAMS.r_diag, np.float64))
+        kf.F, kf.Q = _ca_matrices(dt[i])
+        kf.predict()
+        np.testing.assert_allclose(np.asarray(xp[i]), kf.x, rtol=KF_TOL, atol=KF_TOL)
+        np.testing.assert_allclose(np.asarray(Pp[i]), kf.P, rtol=KF_TOL, atol=KF_TOL)
+        if mask[i]:
+            kf.update(z[i].astype(np.float64))
+        np.testing.assert_allclose(np.asarray(xu[i]), kf.x, rtol=KF_TOL, atol=KF_TOL)
+        np.testing.assert_allclose(np.asarray(Pu[i]), kf.P, rtol=KF_TOL, atol=KF_TOL)
+
+
+def test_ca_without_acceleration_noise_is_the_cv_filter(jit_predict, jit_update):
+    """q_acc = 0 and p0_acc = 0: the acceleration stays 0 with no variance, and the
+    position/velocity part equals the constant-velocity filter step for step."""
+    p = PARAMS.replace(q_acc=[0.0, 0.0, 0.0], p0_acc=0.0, r_diag=[0.01, 0.01, 0.01])
+    rng = np.random.default_rng(7)
+    zs = (np.cumsum(rng.normal(scale=0.05, size=(30, 4, 3)), axis=0)).astype(np.float32)
+    x6, P6 = kalman.init_state(jnp.asarray(zs[0]), p)
+    x9, P9 = kalman.init_state(jnp.asarray(zs[0]), p, "ca")
+    assert x9.shape == (4, 9) and P9.shape == (4, 9, 9)
+    mask = np.ones(4, bool)
+    for t in range(1, 30):
+        dt = np.float32(1 / 45 * (1 + t % 3))
+        x6, P6 = jit_update(*jit_predict(x6, P6, dt, p), zs[t], mask, p)
+        x9, P9 = jit_update(*jit_predict(x9, P9, dt, p), zs[t], mask, p)
+    np.testing.assert_allclose(np.asarray(x9[:, :6]), np.asarray(x6), rtol=KF_TOL, atol=KF_TOL)
+    np.testing.assert_allclose(np.asarray(P9[:, :6, :6]), np.asarray(P6), rtol=KF_TOL, atol=KF_TOL)
+    np.testing.assert_array_equal(np.asarray(x9[:, 6:]), 0.0)
+    np.testing.assert_array_equal(np.asarray(P9[:, 6:, :]), 0.0)
+
+
+def test_ca_follows_a_constant_acceleration_without_lag_and_vmaps_over_params(jit_predict, jit_update):
+    """A falling object (a = -9.81 m/s^2 on z, 2 mm noise, 45 Hz, 1 s), the same small
+    velocity noise for both models: after 0.5 s the constant-acceleration filter's
+    velocity error stays under 0.1 m/s (0.084 m/s at most with this seed) while the
+    constant-velocity filter lags by more than 1 m/s throughout (its steady lag is the
+    acceleration times its memory); the same step vmapped over three q_acc equals three
+    steps."""
+    p = PARAMS.replace(r_diag=[4e-6] * 3, q_diag=[1e-6] * 3 + [1e-4] * 3, q_acc=[0.1] * 3, p0_acc=100.0)
+    T = 1 / 45
+    t = np.arange(46) * T
+    truth_v = np.stack([0.3 + 0 * t, 0 * t, -9.81 * t], -1)
+    truth = np.stack([0.3 * t, 0 * t, 1.5 - 0.5 * 9.81 * t**2], -1)
+    zs = (truth + np.random.default_rng(8).normal(scale=2e-3, size=truth.shape)).astype(np.float32)
+
+    def run(params, motion):
+        x, P = kalman.init_state(jnp.asarray(zs[:1]), params, motion)
+        vs = []
+        for k in range(1, len(t)):
+            x, P = jit_update(*jit_predict(x, P, np.float32(T), params), zs[k:k + 1], np.ones(1, bool), params)
+            vs.append(np.asarray(x[0, 3:6]))
+        return np.array(vs)
+
+    late = t[1:] >= 0.5
+    err_ca = np.linalg.norm(run(p, "ca") - truth_v[1:], axis=1)[late].max()
+    err_cv = np.linalg.norm(run(p, "cv") - truth_v[1:], axis=1)[late].min()
+    assert err_ca < 0.1 and err_cv > 1.0, (err_ca, err_cv)
+
+    qs = [0.05, 0.1, 1.0]
+    stacked = jax.tree.map(lambda *a: jnp.stack(a), *[p.replace(q_acc=[q] * 3) for q in qs])
+    x0, P0 = kalman.init_state(jnp.asarray(zs[:1]), p, "ca")
+
+    @jax.jit
+    @jax.vmap
+    def one(fp):
+        return kalman.update(*kalman.predict(x0, P0, np.float32(T), fp), zs[1:2], np.ones(1, bool), fp)
+
+    xv, Pv = one(stacked)
+    for i, q in enumerate(qs):
+        pi = p.replace(q_acc=[q] * 3)
+        xi, Pi = jit_update(*jit_predict(x0, P0, np.float32(T), pi), zs[1:2], np.ones(1, bool), pi)
+        np.testing.assert_allclose(np.asarray(xv[i]), np.asarray(xi), rtol=KF_TOL, atol=KF_TOL)
+        np.testing.assert_allclose(np.asarray(Pv[i]), np.asarray(Pi), rtol=KF_TOL, atol=KF_TOL)

@@ -108,6 +108,34 @@ def test_run_equals_step_loop(tracker, run_out):
         np.testing.assert_allclose(np.asarray(o.tracks.position), np.asarray(run_out[1].tracks.position[i]), atol=EXACT_TOL)
 
 
+def test_constant_acceleration_tracker_runs_steps_and_predicts_ahead():
+    """``motion: ca`` through the whole Tracker: a 9-long state, ``run`` equal to the step
+    loop, the output covariance the [p; v] block (M, 6, 6), finite velocities near the blobs'
+    (constant velocity here: the acceleration estimate stays small), and the predictor."""
+    import dataclasses
+
+    from jaxtrack.clearance import predictor
+
+    tr = pipeline.Tracker(dataclasses.replace(CFG, motion="ca"), PARAMS, robot=None)
+    s0 = tr.init()
+    assert s0.x.shape == (CFG.max_tracks, 9)
+    s_run, out = tr.run(s0, STACKED)
+    s = s0
+    for i, fr in enumerate(FRAMES):
+        s, o = tr.step(s, fr)
+        np.testing.assert_array_equal(np.asarray(o.tracks.id), np.asarray(out.tracks.id[i]))
+        np.testing.assert_allclose(np.asarray(o.tracks.velocity), np.asarray(out.tracks.velocity[i]), atol=1e-5)
+    assert out.tracks.covariance.shape[-2:] == (6, 6)
+    last = jax.tree_util.tree_map(lambda a: np.asarray(a)[-1], out.tracks)
+    live = (last.id >= 0) & last.velocity_valid
+    assert live.sum() == len(CENTERS)
+    for c, v in zip(CENTERS, VELS):
+        k = np.argmin(np.linalg.norm(last.position[live] - (np.add(c, np.multiply(v, (T - 1) / 45))), axis=1))
+        assert np.linalg.norm(last.velocity[live][k] - v) < 0.15
+    h, pos, std = predictor(tr, 0.1)(s_run)
+    assert h == 0.1 and pos.shape == (CFG.max_tracks, 3) and np.all(np.isfinite(std))
+
+
 def test_no_recompilation_over_1000_frames():
     tr = pipeline.Tracker(CFG, PARAMS, robot=None)
     s = tr.init()

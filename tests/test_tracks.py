@@ -301,3 +301,49 @@ def test_vmap_over_params_equals_separate_runs_and_compiles_once():
     for i in range(len(stamps)):
         s, _, _ = f(plist[i % 8], s, jax.tree.map(lambda a, i=i: a[i], clusters), stamps[i])
     assert f._cache_size() == 1
+
+
+def _scan_with(config):
+    """A jitted scan of ``tracks.step`` over stacked cluster tables under ``config``."""
+    def go(params, clusters, stamps):
+        def body(s, inp):
+            c, t = inp
+            s, tab, cnt = tracks.step(params, s, c, t, config)
+            return s, (tab, cnt)
+
+        return jax.lax.scan(body, TrackerState.init(M, 1, config.motion), (clusters, stamps))
+
+    return jax.jit(go)
+
+
+def test_constant_acceleration_step_without_acceleration_noise_is_the_cv_step_and_vmaps_over_q_acc():
+    """``motion: ca`` with ``q_acc = 0`` and ``p0_acc = 0`` (the acceleration starts and stays 0
+    with no variance) gives the constant-velocity step's tables and counts over a scenario of
+    births, dropouts, a dropped frame and noise clusters (oracle: the cv step, TOL); its state
+    is 9 long and its velocities are its entries 3:6. Vmapped over four q_acc it equals four
+    runs, compiles once, and q_acc changes the velocities."""
+    clusters, stamps = random_scenario(3)
+    zero = PAPER_PARAMS.replace(q_acc=[0.0] * 3, p0_acc=0.0)
+    s_cv, out_cv = _scan_with(cfg())(zero, clusters, stamps)
+    ca = _scan_with(cfg(motion="ca"))
+    s_ca, out_ca = ca(zero, clusters, stamps)
+    assert s_cv.x.shape == (M, 6) and s_ca.x.shape == (M, 9) and s_ca.P.shape == (M, 9, 9)
+    assert_trees_close(out_ca, out_cv)
+    np.testing.assert_allclose(np.asarray(s_ca.x[:, :6]), np.asarray(s_cv.x), rtol=TOL, atol=TOL)
+    np.testing.assert_array_equal(np.asarray(s_ca.x[:, 6:]), 0.0)
+    np.testing.assert_allclose(np.asarray(out_ca[0].velocity[-1]), np.asarray(s_ca.x[:, 3:6]) * np.asarray(
+        s_ca.alive)[:, None], rtol=TOL, atol=TOL)
+
+    plist = [PAPER_PARAMS.replace(q_acc=[q] * 3, p0_acc=4.0) for q in (0.01, 0.1, 1.0, 10.0)]
+    stacked = jax.tree.map(lambda *a: jnp.stack(a), *plist)
+    go = _scan_with(cfg(motion="ca"))
+    sv, ov = jax.jit(jax.vmap(lambda p: go(p, clusters, stamps)))(stacked)
+    vels = []
+    for i, p in enumerate(plist):
+        s, o = go(p, clusters, stamps)
+        assert_trees_close(jax.tree.map(lambda a, i=i: a[i], (sv, ov)), (s, o))
+        vels.append(np.asarray(o[0].velocity))
+    assert go._cache_size() == 1
+    assert not np.allclose(vels[0], vels[-1])
+    with pytest.raises(ValueError, match="motion"):
+        Config(motion="singer")

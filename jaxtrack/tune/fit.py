@@ -50,7 +50,7 @@ from .space import _parse_key
 __all__ = ["FIT_FIELDS", "DEFAULT_FIT", "FitOptions", "FitResult", "fit", "fit_keys", "nll_objective", "main"]
 
 #: the filter fields a fit may change (all positive variances).
-FIT_FIELDS = ("r_diag", "q_diag", "p0_pos", "p0_vel")
+FIT_FIELDS = ("r_diag", "q_diag", "q_acc", "p0_pos", "p0_vel", "p0_acc")
 #: what ``jaxtrack fit`` fits by default.
 DEFAULT_FIT = ("r_diag", "q_diag")
 
@@ -157,7 +157,7 @@ def nll_objective(base: Params, keys, config: Config):
             return s2, (jnp.where(m, tc.nll_sum, 0.0), jnp.where(m, tc.innov_n, 0).astype(jnp.float32),
                         jnp.where(m, u, 0.0))
 
-        init = TrackerState.init(config.max_tracks, config.num_sources)
+        init = TrackerState.init(config.max_tracks, config.num_sources, config.motion)
         _, (nll, n, u) = jax.lax.scan(body, init, (clusters, voxels, stamps, mask))
         n_all = jax.lax.stop_gradient(jnp.sum(n) + jnp.sum(u))
         return (jnp.sum(nll) + log_v * jnp.sum(u)) / jnp.maximum(n_all, 1.0)
