@@ -21,9 +21,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import pipeline
+from . import tracks as _tracks
 from .config import load_config
 from .timing import stats_ms, time_calls
-from .types import Config, Frame, Params, Recording, TrackerState
+from .types import Config, Frame, Params, Recording
 
 __all__ = ["main", "time_calls", "bench_cases", "bench_read", "stage_functions"]
 
@@ -230,7 +231,7 @@ def _scaling(config: Config, params: Params, robot, rec: Recording, quick: bool)
             pts = rng.uniform(-1.5, 1.5, (n, 3)).astype(np.float32)
         frames = [Frame(stamp=jnp.float32(i / 45), joints=jnp.asarray(rec.joints[i % len(rec)], jnp.float32),
                         points=jnp.asarray(pts), valid=jnp.ones((n,), bool)) for i in range(20 if quick else 40)]
-        s = TrackerState.init(cfg.max_tracks, cfg.num_sources, cfg.motion)
+        s = _tracks.empty_state(cfg)
         fn = jax.jit(lambda p, s, f, r, cfg=cfg: pipeline.step(p, s, f, config=cfg, robot=r))
         st = time_calls(fn, [(params, s, f, dev_robot) for f in frames])
         out["points"].append({"points": n, **st})
@@ -238,7 +239,7 @@ def _scaling(config: Config, params: Params, robot, rec: Recording, quick: bool)
     frames = _device_frames(rec, 20 if quick else 40)
     for m in ms:
         cfg = config.replace(max_tracks=m, max_clusters=max(config.max_clusters, m))
-        s = TrackerState.init(cfg.max_tracks, cfg.num_sources, cfg.motion)
+        s = _tracks.empty_state(cfg)
         fn = jax.jit(lambda p, s, f, r, cfg=cfg: pipeline.step(p, s, f, config=cfg, robot=r))
         st = time_calls(fn, [(params, s, f, dev_robot) for f in frames])
         out["tracks"].append({"tracks": m, "clusters": cfg.max_clusters, **st})

@@ -122,19 +122,24 @@ def update_one(x: Float[Array, " n"], P: Float[Array, "n n"], z: Float[Array, " 
 # The motion models (constant velocity, constant acceleration) over M slots
 # --------------------------------------------------------------------------------------
 
+#: the length of one track's state per motion model: [p; v] and [p; v; a]
+_STATE_SIZES = dict(zip(MOTION_MODELS, (6, 9)))
+
+
 def state_size(motion: str = "cv") -> int:
     """The length of one track's state for ``motion`` (``"cv"``: 6, ``"ca"``: 9)."""
-    if motion not in MOTION_MODELS:
+    if motion not in _STATE_SIZES:
         raise ValueError(f"motion must be one of {MOTION_MODELS}, got {motion!r}")
-    return 6 if motion == "cv" else 9
+    return _STATE_SIZES[motion]
 
 
 def motion_of(x: Float[Array, "... n"]) -> str:
-    """The motion model of a state by its length: ``"cv"`` (6) or ``"ca"`` (9)."""
+    """The motion model of a state by its length (the inverse of :func:`state_size`)."""
     n = jnp.shape(x)[-1]
-    if n not in (6, 9):
-        raise ValueError(f"a Kalman state has 6 (cv) or 9 (ca) entries, got {n}")
-    return "cv" if n == 6 else "ca"
+    for motion, size in _STATE_SIZES.items():
+        if size == n:
+            return motion
+    raise ValueError(f"a Kalman state has {sorted(_STATE_SIZES.values())} entries (motion {MOTION_MODELS}), got {n}")
 
 
 def transition(dt: Float[Array, ""], fp: FilterParams, q_model: str = "scaled",

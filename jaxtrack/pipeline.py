@@ -486,7 +486,7 @@ class Tracker:
     def init(self) -> TrackerState:
         """An empty tracker state (and a new time base: the next frame's stamp is its anchor)."""
         self.timebase.reset()
-        return TrackerState.init(self.config.max_tracks, self.config.num_sources, self.config.motion)
+        return _tracks.empty_state(self.config)
 
     def step(self, state: TrackerState, frame: Frame, params: Params | None = None):
         """One frame: ``(state, frame) -> (state, Output)``.

@@ -68,7 +68,7 @@ from .types import (
     pytree_dataclass,
 )
 
-__all__ = ["TrackCounts", "Measurement", "step", "track_table", "view_change"]
+__all__ = ["TrackCounts", "Measurement", "empty_state", "step", "track_table", "view_change"]
 
 
 def _births(free, candidates):
@@ -494,6 +494,12 @@ class Prediction:
     bad: Bool[Array, ""]
     stamp: Float[Array, ""]
     since: Float[Array, "M"]
+
+
+def empty_state(config: Config) -> TrackerState:
+    """Empty track slots for ``config``: its ``max_tracks``, sources and motion model
+    (the state's length, :func:`jaxtrack.kalman.state_size`)."""
+    return TrackerState.init(config.max_tracks, config.num_sources, kalman.state_size(config.motion))
 
 
 def _predict(params: Params, state: TrackerState, stamp, config: Config) -> Prediction:

@@ -401,10 +401,8 @@ class TrackerState:
     last_stamp: Float[Array, ""]
 
     @staticmethod
-    def init(max_tracks: int, num_sources: int = 1, motion: str = "cv") -> "TrackerState":
-        if motion not in MOTION_MODELS:
-            raise ValueError(f"TrackerState.init: motion must be one of {MOTION_MODELS}, got {motion!r}")
-        m, s, n = int(max_tracks), int(num_sources), 6 if motion == "cv" else 9
+    def init(max_tracks: int, num_sources: int = 1, state_size: int = 6) -> "TrackerState":
+        m, s, n = int(max_tracks), int(num_sources), int(state_size)  # n: kalman.state_size
         z3 = jnp.zeros((m, 3), jnp.float32)
         return TrackerState(
             x=jnp.zeros((m, n), jnp.float32),

@@ -311,7 +311,7 @@ def _scan_with(config):
             s, tab, cnt = tracks.step(params, s, c, t, config)
             return s, (tab, cnt)
 
-        return jax.lax.scan(body, TrackerState.init(M, 1, config.motion), (clusters, stamps))
+        return jax.lax.scan(body, tracks.empty_state(config), (clusters, stamps))
 
     return jax.jit(go)
 

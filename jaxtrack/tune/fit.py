@@ -39,10 +39,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import pipeline
+from .. import tracks as _tracks
 from ..capacity import fit_config, pad_last
 from ..config import ConfigError
 from ..errors import UsageError
-from ..types import Config, Params, Recording, TrackerState
+from ..types import Config, Params, Recording
 from . import program as prog
 from .objectives import log_volume
 from .space import _parse_key
@@ -157,7 +158,7 @@ def nll_objective(base: Params, keys, config: Config):
             return s2, (jnp.where(m, tc.nll_sum, 0.0), jnp.where(m, tc.innov_n, 0).astype(jnp.float32),
                         jnp.where(m, u, 0.0))
 
-        init = TrackerState.init(config.max_tracks, config.num_sources, config.motion)
+        init = _tracks.empty_state(config)
         _, (nll, n, u) = jax.lax.scan(body, init, (clusters, voxels, stamps, mask))
         n_all = jax.lax.stop_gradient(jnp.sum(n) + jnp.sum(u))
         return (jnp.sum(nll) + log_v * jnp.sum(u)) / jnp.maximum(n_all, 1.0)

@@ -42,8 +42,9 @@ from jax.sharding import Mesh
 from jax.sharding import PartitionSpec as P
 
 from .. import metrics, pipeline
+from .. import tracks as _tracks
 from ..capacity import fit_config, pad_last, stacked_frames
-from ..types import Config, Params, Recording, TrackerState, pytree_dataclass
+from ..types import Config, Params, Recording, pytree_dataclass
 from .objectives import labelfree_counts_jax
 
 __all__ = ["ID_CAPACITY", "PERCEPTION_CHUNK", "ScoreInputs", "Scoring", "program", "perceive_recording",
@@ -96,14 +97,14 @@ def _one_tracking(params: Params, clusters, truth: ScoreInputs, *, config: Confi
         s2 = jax.tree_util.tree_map(lambda a, b: jnp.where(m, a, b), s2, s)
         return s2, (table, tc)
 
-    init = TrackerState.init(config.max_tracks, config.num_sources, config.motion)
+    init = _tracks.empty_state(config)
     _, (tracks, counts) = jax.lax.scan(body, init, (clusters, truth.stamps, truth.mask))
     return _score(params, tracks, counts, truth, scoring)
 
 
 def _one_full(params: Params, frames, robot, truth: ScoreInputs, *, config: Config, scoring: Scoring):
     """One setting, one recording: the fused step (``pipeline.run``)."""
-    _, out = pipeline.run(params, TrackerState.init(config.max_tracks, config.num_sources, config.motion), frames, config=config,
+    _, out = pipeline.run(params, _tracks.empty_state(config), frames, config=config,
                           robot=robot, mask=truth.mask)
     return _score(params, out.tracks, out.counts.tracks, truth, scoring)
 
@@ -206,7 +207,7 @@ def single_run(rec: Recording, params: Params, *, config: Config, robot=None, re
     time and the run time (min over ``repeats``), for comparing a sweep's cost with."""
     config = fit_config(config, [rec])
     frames = jax.tree_util.tree_map(jnp.asarray, stacked_frames(rec, len(rec), config.max_points))
-    st = TrackerState.init(config.max_tracks, config.num_sources, config.motion)
+    st = _tracks.empty_state(config)
     f = jax.jit(lambda p, s, fr, rb: pipeline.run(p, s, fr, config=config, robot=rb))
     t = time.perf_counter()
     c = f.lower(params, st, frames, robot).compile()
