@@ -139,24 +139,28 @@ def test_box_link_distances_vmap_and_overlap(robot):
     np.testing.assert_allclose(f(robot, Ts[0], p, p)[0], link_distances(robot, Ts[0], p), atol=1e-6)
 
 
-@pytest.mark.slow
+#: the occlusion scenario's ball is hidden from every camera by the arm at about t = 3 s
+#: (ticks 126-144 at 45 fps); 60 ticks from 2.3 s see it confirmed, coasting and back
+OCCLUSION_WINDOW = dict(first=104, frames=60)
+
+
 def test_coasting_tracks_keep_a_finite_distance_in_the_step(robot):
-    """crossing scenario through the fused step (lax.scan): every alive track has a finite
-    robot_distance and nearest link; coasting ones equal their box's link minimum."""
+    """The occlusion scenario's window around the ball's hiding, through the fused step
+    (lax.scan): every alive track has a finite robot_distance and nearest link; coasting ones
+    equal their box's link minimum."""
     from jaxtrack import Tracker, sim
 
-    scen = sim.load_scenario("crossing")
-    rec = sim.simulate(scen, robot=robot)
+    rec = sim.simulate(sim.load_scenario("occlusion"), robot=robot, progress=False, **OCCLUSION_WINDOW)
     tracker = Tracker.from_config("default", robot=robot, num_cameras=rec.depth.shape[1],
                                   image_height=rec.depth.shape[2], image_width=rec.depth.shape[3])
     _, outs = tracker.run(tracker.init(), rec.stacked())
     tr = jax.device_get(outs.tracks)
     alive = tr.id >= 0
-    assert alive.sum() > 100
+    assert alive.sum() > 40
     assert np.all(np.isfinite(tr.robot_distance[alive]))
     assert np.all(tr.nearest_link[alive] >= 0)
     coast = alive & (tr.cluster < 0)
-    assert coast.sum() > 0, "the crossing scenario occludes a track"
+    assert coast.sum() > 0, "the arm hides the ball in this window"
     np.testing.assert_allclose(tr.robot_distance[coast], tr.link_distance[coast].min(axis=-1), atol=1e-6)
     gap = np.linalg.norm(tr.point_object - tr.point_robot, axis=-1)
     pos = alive & (tr.link_distance.min(axis=-1) > 0)

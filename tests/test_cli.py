@@ -1,15 +1,17 @@
 """The command line as a user meets it: `jaxtrack track` on a simulator recording gives the
-tracks of Tracker.run on the same frames; bad input is one line on stderr and exit code 2."""
+tracks of the library's Tracker step loop on the same frames; bad input is one line on stderr and exit code 2."""
 
 import csv
 import json
+from types import SimpleNamespace
 
+import jax
 import numpy as np
 import pytest
 
 from jaxtrack.cli import main
 
-POS_TOL = 1e-4  # m: frame-by-frame jit step vs lax.scan over the same frames (float32)
+POS_TOL = 1e-6  # m: the CSV prints 6 decimals (rounding <= 5e-7) of the same program's float32 positions
 
 
 def test_version_and_help(capsys):
@@ -52,7 +54,13 @@ def test_track_simulated_recording_equals_tracker_run(tmp_path, capsys):
 
     back = jio.read_recording(src, robot)
     tracker = Tracker.from_config("default", robot=robot)
-    _, scan = tracker.run(tracker.init(), back.stacked())
+    # the library's step loop (the program `track` compiled, so no second compilation;
+    # test_pipeline::test_run_equals_step_loop holds it equal to Tracker.run)
+    state, outs = tracker.init(), []
+    for k in range(len(back)):
+        state, o = tracker.step(state, back.frame(k))
+        outs.append(jax.device_get(o.tracks))
+    scan = SimpleNamespace(tracks=jax.tree.map(lambda *a: np.stack(a), *outs))
     ids = np.asarray(scan.tracks.id)
     alive = (ids >= 0) & (np.asarray(scan.tracks.status) != 0)
     rows = list(csv.DictReader(open(table)))
