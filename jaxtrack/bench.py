@@ -425,10 +425,13 @@ def run_soak(minutes: float, cases: dict | None = None, robot=None, config: Conf
     one frame in 50 skipped (a longer dt); stamps run on continuously, so tracks are born
     and die across segments for the whole run.
 
-    Returns a dict: ``minutes`` (per wall-clock minute: frames, step median/p99 ms, RSS MB
-    at its end), ``first``/``last`` (the first and last minutes), ``step_drift`` (last
-    minute's median / first's - 1), ``rss_growth`` (RSS at the end of the last minute / at
-    the end of the first - 1), ``frames``, ``compile_s``, ``targets`` (pass/fail against
+    Returns a dict: ``minutes`` (per wall-clock minute: frames, step median/p99 ms, the
+    median CPU time of a step ``cpu_ms`` (the process's, all threads), RSS MB at its end),
+    ``first``/``last`` (the first and last minutes), ``step_drift`` (last minute's median /
+    first's - 1), ``cpu_drift`` (the same for ``cpu_ms``: a slowdown of the program itself
+    moves it, time spent waiting for a core that other processes hold does not; their
+    contention for caches and memory still can), ``rss_growth`` (RSS at the end of the last
+    minute / at the end of the first - 1), ``frames``, ``compile_s``, ``targets`` (pass/fail against
     ``SOAK_STEP_DRIFT_MAX`` and ``SOAK_RSS_GROWTH_MAX``; judged only when at least two
     minutes ran).
     """
@@ -466,7 +469,7 @@ def _soak_loop(tracker, state, pool: list, minutes: float, segment: int, rng, pr
         from tqdm.auto import tqdm
 
         bar = tqdm(total=int(minutes * 60), desc="soak", unit="s", leave=False)
-    per_minute, times, k, stamp = [], [], 0, period
+    per_minute, times, cpu, k, stamp = [], [], [], 0, period
     start = time.perf_counter()
     minute_end = start + 60.0
     end = start + minutes * 60.0
@@ -474,18 +477,20 @@ def _soak_loop(tracker, state, pool: list, minutes: float, segment: int, rng, pr
     while True:
         rec = pool[(k // segment) % len(pool)]
         frame = _soak_frame(rec, k % len(rec), stamp, rng)
-        a = time.perf_counter()
+        a, ca = time.perf_counter(), time.process_time()
         state, out = tracker.step(state, frame)
         jax.block_until_ready(out)
         now = time.perf_counter()
         times.append(now - a)
+        cpu.append(time.process_time() - ca)
         k += 1
         stamp += period * (2 if rng.random() < 0.02 else 1)
         if now >= minute_end or now >= end:
             ms = np.asarray(times) * 1e3
             per_minute.append({"minute": len(per_minute) + 1, "frames": int(ms.size), "median_ms": float(np.median(ms)),
-                               "p99_ms": float(np.percentile(ms, 99)), "rss_mb": _rss_mb()})
-            times = []
+                               "p99_ms": float(np.percentile(ms, 99)), "cpu_ms": float(np.median(cpu) * 1e3),
+                               "rss_mb": _rss_mb()})
+            times, cpu = [], []
             minute_end += 60.0
         if bar is not None and int(now - start) > shown:
             bar.update(int(now - start) - shown)
@@ -501,12 +506,13 @@ def _soak_report(per_minute: list, minutes: float, k: int, compile_s: float, cas
     """The soak's report: first/last minute, drift, RSS growth and the targets."""
     first_m, last_m = per_minute[0], per_minute[-1]
     drift = last_m["median_ms"] / first_m["median_ms"] - 1.0
+    cpu_drift = last_m["cpu_ms"] / first_m["cpu_ms"] - 1.0 if first_m["cpu_ms"] > 0 else float("nan")
     growth = last_m["rss_mb"] / first_m["rss_mb"] - 1.0
     judged = len(per_minute) >= 2
     return {
         "backend": jax.default_backend(), "seconds": float(minutes * 60.0), "frames": k + 1, "compile_s": compile_s,
         "cases": cases, "segment_frames": segment, "minutes": per_minute, "first": first_m, "last": last_m,
-        "step_drift": drift, "rss_growth": growth,
+        "step_drift": drift, "cpu_drift": cpu_drift, "rss_growth": growth,
         "targets": {
             "step_drift": {"value": drift, "target": f"within {SOAK_STEP_DRIFT_MAX:.0%}",
                            "pass": bool(abs(drift) <= SOAK_STEP_DRIFT_MAX) if judged else None},
@@ -519,13 +525,16 @@ def _soak_report(per_minute: list, minutes: float, k: int, compile_s: float, cas
 def _print_soak(r: dict) -> None:
     print(f"soak: {r['seconds'] / 60:.1f} min, {r['frames']} frames ({', '.join(r['cases'])}, segments of "
           f"{r['segment_frames']}), backend {r['backend']}, compile {r['compile_s']:.1f} s")
-    print(f"  {'minute':>6} {'frames':>7} {'median ms':>10} {'p99 ms':>8} {'RSS MB':>8}")
+    print(f"  {'minute':>6} {'frames':>7} {'median ms':>10} {'p99 ms':>8} {'CPU ms':>7} {'RSS MB':>8}")
     for m in r["minutes"]:
-        print(f"  {m['minute']:>6} {m['frames']:>7} {m['median_ms']:>10.2f} {m['p99_ms']:>8.2f} {m['rss_mb']:>8.0f}")
+        print(f"  {m['minute']:>6} {m['frames']:>7} {m['median_ms']:>10.2f} {m['p99_ms']:>8.2f} {m['cpu_ms']:>7.2f} "
+              f"{m['rss_mb']:>8.0f}")
     for key in ("step_drift", "rss_growth"):
         t = r["targets"][key]
         verdict = "n/a (under 2 minutes)" if t["pass"] is None else ("pass" if t["pass"] else "FAIL")
         print(f"  {key:<11} {100 * t['value']:+.1f} %  (target {t['target']}): {verdict}")
+    print(f"  cpu_drift   {100 * r['cpu_drift']:+.1f} %  (the step's CPU time, all threads; time waiting for a core "
+          "is not in it; not a target)")
 
 
 def _cpus() -> int:

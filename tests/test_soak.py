@@ -1,6 +1,8 @@
 """`jaxtrack bench --soak`: the report's structure on a short run (not a timing test: the
 figures themselves come from `jaxtrack bench --soak 60` on an idle machine)."""
 
+import os
+
 import numpy as np
 
 from jaxtrack.bench import _print_soak, run_soak
@@ -20,10 +22,14 @@ def test_soak_reports_per_minute_rows_and_drift(capsys):
     row = r["minutes"][0]
     assert row["frames"] == r["frames"] - 1 and row["median_ms"] > 0 and row["p99_ms"] >= row["median_ms"]
     assert row["rss_mb"] > 0 and r["step_drift"] == 0.0 and r["rss_growth"] == 0.0
+    # a step's CPU time is positive and at most its wall time on every core (per step, so
+    # for the medians too); one minute, so no drift
+    assert 0 < row["cpu_ms"] <= row["median_ms"] * os.cpu_count() and r["cpu_drift"] == 0.0
     assert r["targets"]["step_drift"]["pass"] is None  # under two minutes: not judged
     assert np.isfinite(r["compile_s"])
     _print_soak(r)
-    assert "minute" in capsys.readouterr().out
+    text = capsys.readouterr().out
+    assert "minute" in text and "CPU ms" in text and "cpu_drift" in text
 
 
 def test_soak_needs_a_positive_length(capsys):
