@@ -14,7 +14,11 @@ from jaxtrack import metrics, pipeline, tune
 from jaxtrack.capacity import fit_config, stacked_frames
 from jaxtrack.config import ConfigError, load_config
 from jaxtrack.sim.toy import toy_config, toy_recording
-from jaxtrack.types import Params, TrackerState
+from jaxtrack.types import Config, Params, TrackerState
+
+#: m: the tracking step compiled into two programs (a scan over perceived frames and the
+#: fused step): the same float32 operations, fused differently
+EXACT_TOL = 1e-5
 
 #: velocity RMSE: the sweep (float32 sums on device) vs motmetrics' float64 path.
 VEL_RTOL = 1e-4
@@ -390,3 +394,41 @@ def test_cli_parses_and_reports_bad_space(tmp_path, capsys):
     assert cli(["tune", "toy", "--space", str(sp)]) == 2
     err = capsys.readouterr().err
     assert "s.yaml" in err and "nonsense" in err
+
+
+def test_tracking_only_scan_is_the_trackers_step_through_a_camera_drop_out():
+    """The tracking-only scan that ``tune`` (``kind: track``) and ``fit`` run over perceived
+    frames is the Tracker's own step, the drop-out test of ``pipeline.step`` included: one
+    camera over a moving box goes silent for 1 s (longer than ``max_coast``). Oracle:
+    ``Tracker.run`` on the same frames, ids equal and positions to EXACT_TOL. The same scan
+    without the camera view lets the track die, so the recording exercises the test."""
+    import dataclasses
+
+    from conftest import box_recording
+    from jaxtrack.tune import program as prog
+
+    rec = box_recording(t=100, speed=0.15)
+    silent = np.ones((len(rec), 1), bool)
+    silent[15:60, 0] = False                               # 45 frames: 1.0 s at 45 Hz
+    rec = dataclasses.replace(rec, camera_valid=silent)
+    cfg = fit_config(Config(voxel_size=0.1, grid_origin=(-1.0, -1.0, -0.2), grid_shape=(20, 20, 8), max_voxels=512,
+                            max_clusters=8, max_tracks=4), [rec])   # 10 cm voxels: the box's 8 cm pixels connect
+    params = Params().replace(crop_min=[-1.0, -1.0, 0.0], min_cluster_points=3, max_coast=0.6, max_hidden=2.0)
+    tracker = pipeline.Tracker(cfg, params, None)
+    _, out = tracker.run(tracker.init(), rec.stacked())
+    want = jax.device_get(out.tracks)
+
+    cl, vx = prog.perceive_recording(params, rec, config=cfg)
+    stamps, mask = np.asarray(rec.stamps, np.float32), np.ones(len(rec), bool)
+
+    def scan(view):
+        body = prog.track_scan_body(params, view, config=cfg)
+        xs = ((cl, vx), None if view is None else view[0], stamps, mask)
+        return jax.device_get(jax.jit(lambda xs: jax.lax.scan(body, tracker.init(), xs)[1][0])(xs))
+
+    got = scan(prog.camera_view(rec, len(rec), cfg))
+    np.testing.assert_array_equal(got.id, want.id)
+    np.testing.assert_allclose(got.position, want.position, atol=EXACT_TOL)
+    assert set(np.unique(want.id[want.id >= 0]).tolist()) == {0}     # one id across the silence
+    blind = scan(None)
+    assert not np.array_equal(blind.id, want.id)                        # without the view: a new id

@@ -38,7 +38,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import pipeline
 from .. import tracks as _tracks
 from ..capacity import fit_config, pad_last
 from ..config import ConfigError
@@ -142,29 +141,31 @@ def _with_theta(base: Params, keys, theta) -> Params:
 
 
 def nll_objective(base: Params, keys, config: Config):
-    """``f(theta, clusters (R,T,..), voxels, stamps (R,T), mask (R,T)) -> (mean nll, per
+    """``f(theta, clusters (R,T,..), voxels, view, stamps (R,T), mask (R,T)) -> (mean nll, per
     recording (R,))``: the fit's objective (module docstring), pure and differentiable in
-    ``theta`` (a tuple of log-values, one per key)."""
+    ``theta`` (a tuple of log-values, one per key); ``view``: the recordings' stacked
+    ``program.camera_view`` (or None), so the scan is the tracker's own step."""
     log_v = log_volume(config)
 
-    def one(theta, clusters, voxels, stamps, mask):
+    def one(theta, clusters, voxels, view, stamps, mask):
         params = _with_theta(base, keys, theta)
+        step = prog.track_scan_body(params, view, config=config)
 
         def body(s, xs):
-            cl, vx, st, m = xs
-            s2, _, tc = pipeline.track(params, s, cl, st, config=config, voxels=vx)
-            s2 = jax.tree_util.tree_map(lambda a, b: jnp.where(m, a, b), s2, s)
+            s2, (_, tc) = step(s, xs)
+            m = xs[3]
             u = (tc.tracks_born + tc.tracks_dropped).astype(jnp.float32)
             return s2, (jnp.where(m, tc.nll_sum, 0.0), jnp.where(m, tc.innov_n, 0).astype(jnp.float32),
                         jnp.where(m, u, 0.0))
 
         init = _tracks.empty_state(config)
-        _, (nll, n, u) = jax.lax.scan(body, init, (clusters, voxels, stamps, mask))
+        valid = None if view is None else view[0]
+        _, (nll, n, u) = jax.lax.scan(body, init, ((clusters, voxels), valid, stamps, mask))
         n_all = jax.lax.stop_gradient(jnp.sum(n) + jnp.sum(u))
         return (jnp.sum(nll) + log_v * jnp.sum(u)) / jnp.maximum(n_all, 1.0)
 
-    def f(theta, clusters, voxels, stamps, mask):
-        per = jax.vmap(one, in_axes=(None, 0, 0, 0, 0))(theta, clusters, voxels, stamps, mask)
+    def f(theta, clusters, voxels, view, stamps, mask):
+        per = jax.vmap(one, in_axes=(None, 0, 0, 0, 0, 0))(theta, clusters, voxels, view, stamps, mask)
         return jnp.mean(per), per
 
     return f
@@ -172,13 +173,14 @@ def nll_objective(base: Params, keys, config: Config):
 
 def _inputs(recs: Sequence[Recording], params: Params, config: Config, robot):
     """Perception of every recording (once, with the starting params), padded to a common
-    length: (clusters, voxels, stamps, mask) stacked over the recordings."""
+    length: (clusters, voxels, camera views, stamps, mask) stacked over the recordings."""
     t = max(len(r) for r in recs)
-    tables = [prog.perceive_recording(params, r, config=config, robot=robot, t=t) for r in recs]
-    cl, vx = jax.tree_util.tree_map(lambda *a: np.stack(a), *tables)
+    tables = [(*prog.perceive_recording(params, r, config=config, robot=robot, t=t), prog.camera_view(r, t, config))
+              for r in recs]
+    cl, vx, view = jax.tree_util.tree_map(lambda *a: np.stack(a), *tables)
     stamps = np.stack([pad_last(np.asarray(r.stamps, np.float32), t) for r in recs])
     mask = np.stack([np.arange(t) < len(r) for r in recs])
-    return cl, vx, stamps, mask
+    return cl, vx, view, stamps, mask
 
 
 def fit(recordings: Sequence[Recording], params: Params, *, config: Config, robot=None,

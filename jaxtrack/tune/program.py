@@ -17,8 +17,9 @@ Two kinds:
   clustering — runs once per frame with the base params (:func:`perceive_recording`, a
   jitted ``lax.map`` of :func:`jaxtrack.pipeline.perceive` in fixed-size frame chunks, giving
   stacked ``ClusterTable`` s and, with ``split_merges``, voxel tables), and the program
-  ``vmap`` s :func:`jaxtrack.pipeline.track`
-  over settings and recordings.
+  ``vmap`` s the tracker's step over settings and recordings (:func:`track_scan_body`:
+  :func:`jaxtrack.pipeline.track` with the fused step's camera drop-out test, from each
+  recording's :func:`camera_view`).
 * ``"full"``: every setting runs the fused step (:func:`jaxtrack.pipeline.run`), settings
   and recordings of a device's slice one after the other (``lax.map``: under ``vmap`` the
   clustering's ``lax.switch`` over size buckets would become a select that runs every bucket;
@@ -33,6 +34,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from types import SimpleNamespace
 from typing import Optional
 
 import jax
@@ -47,7 +49,8 @@ from ..capacity import fit_config, pad_last, stacked_frames
 from ..types import Config, Params, Recording, pytree_dataclass
 from .objectives import labelfree_counts_jax
 
-__all__ = ["ID_CAPACITY", "PERCEPTION_CHUNK", "ScoreInputs", "Scoring", "program", "perceive_recording",
+__all__ = ["ID_CAPACITY", "PERCEPTION_CHUNK", "ScoreInputs", "Scoring", "program", "perceive_recording", "camera_view",
+           "track_scan_body",
            "compiled_perception", "mesh_of", "to_global", "compiled_bytes", "single_run"]
 
 #: frames per perception call (a static shape: one compilation for any recording length).
@@ -88,17 +91,47 @@ def _score(params: Params, tracks, counts, truth: ScoreInputs, scoring: Scoring)
     return mot, labelfree_counts_jax(tracks, counts, truth.stamps, truth.mask, params.life.min_hits)
 
 
-def _one_tracking(params: Params, clusters, truth: ScoreInputs, *, config: Config, scoring: Scoring):
-    """One setting, one recording, perception given: scan of ``pipeline.track``."""
+def camera_view(rec: Recording, t: int, config: Config):
+    """What :func:`jaxtrack.pipeline.dropout_hidden` reads of ``rec``'s frames, for a
+    tracking-only scan: ``(camera_valid (t, C) bool, intrinsics (C, 3, 3), extrinsics (C, 4,
+    4))``, padded to ``t`` frames like the cluster tables, every camera valid for a
+    synchronised rig (as ``Recording.frame`` gives it to the Tracker); None without depth
+    cameras."""
+    if not config.num_cameras or rec.depth is None:
+        return None
+    c = rec.depth.shape[1]
+    valid = np.ones((len(rec), c), bool) if rec.camera_valid is None else np.asarray(rec.camera_valid, bool)
+    return pad_last(valid, t), np.asarray(rec.intrinsics, np.float32), np.asarray(rec.extrinsics, np.float32)
+
+
+def track_scan_body(params: Params, view, *, config: Config):
+    """The scan body of a tracking-only run over perceived frames: ``(state, ((clusters,
+    voxels), camera_valid, stamp, mask)) -> (state, (TrackTable, TrackCounts))``, the
+    tracker's own step on them (``pipeline.track`` with the drop-out test of
+    ``pipeline.step``, from ``view`` = :func:`camera_view` without its time axis, or None);
+    frames where ``mask`` is False leave the state unchanged."""
 
     def body(s, xs):
-        (cl, vx), st, m = xs
-        s2, table, tc = pipeline.track(params, s, cl, st, config=config, voxels=vx)
+        (cl, vx), valid, st, m = xs
+        hidden = None
+        if view is not None:
+            seen = SimpleNamespace(camera_valid=valid, intrinsics=view[1], extrinsics=view[2])
+            hidden = pipeline.dropout_hidden(params.perception, seen, config)
+        s2, table, tc = pipeline.track(params, s, cl, st, config=config, voxels=vx, hidden_fn=hidden)
         s2 = jax.tree_util.tree_map(lambda a, b: jnp.where(m, a, b), s2, s)
         return s2, (table, tc)
 
+    return body
+
+
+def _one_tracking(params: Params, clusters, truth: ScoreInputs, *, config: Config, scoring: Scoring):
+    """One setting, one recording, perception given (``clusters``: ``(cluster tables,
+    voxels, camera view)``): scan of the tracker's step (:func:`track_scan_body`)."""
+    cl, vx, view = clusters
+    body = track_scan_body(params, view, config=config)
+    valid = None if view is None else view[0]
     init = _tracks.empty_state(config)
-    _, (tracks, counts) = jax.lax.scan(body, init, (clusters, truth.stamps, truth.mask))
+    _, (tracks, counts) = jax.lax.scan(body, init, ((cl, vx), valid, truth.stamps, truth.mask))
     return _score(params, tracks, counts, truth, scoring)
 
 

@@ -371,8 +371,8 @@ def _group_inputs(recs, plan: _Plan) -> tuple:
     if plan.kind == "track":
         t_p = time.perf_counter()
         base = plan.space.setting_params(0)
-        tables = [prog.perceive_recording(base, r, config=plan.config, robot=plan.robot, t=T, cache=_COMPILED)
-                  for r in recs]
+        tables = [(*prog.perceive_recording(base, r, config=plan.config, robot=plan.robot, t=T, cache=_COMPILED),
+                   prog.camera_view(r, T, plan.config)) for r in recs]
         plan.timing["perception_s"] += time.perf_counter() - t_p
         return (jax.tree_util.tree_map(lambda *a: np.stack(a), *tables), truth)
     frames = [stacked_frames(r, T, plan.config.max_points) for r in recs]
