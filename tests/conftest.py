@@ -30,6 +30,17 @@ from jaxtrack import compile_cache  # noqa: E402
 compile_cache.enable()  # this process too (a no-op under JAXTRACK_NO_COMPILE_CACHE=1)
 
 
+def pytest_collection_modifyitems(config, items):
+    """The files that hold slow tests run first. pytest-xdist hands whole files to the
+    workers in collection order (``--dist loadfile --no-loadscope-reorder``, pyproject.toml;
+    its default order, by number of tests, put the four notebook tests late), so a slow file
+    collected late would run alone at the end while the other workers idle; longest first is
+    the classic cure.
+    A stable sort: the order within each group (and so each file's own order) is kept."""
+    slow = {item.path for item in items if item.get_closest_marker("slow")}
+    items.sort(key=lambda item: item.path not in slow)
+
+
 def pytest_unconfigure(config):
     """The run's compilation cache goes when the run ends (in the top process: never in a
     worker, whose siblings may still be reading it)."""
