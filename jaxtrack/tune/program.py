@@ -99,8 +99,7 @@ def camera_view(rec: Recording, t: int, config: Config):
     cameras."""
     if not config.num_cameras or rec.depth is None:
         return None
-    c = rec.depth.shape[1]
-    valid = np.ones((len(rec), c), bool) if rec.camera_valid is None else np.asarray(rec.camera_valid, bool)
+    valid = np.asarray(rec.stacked().camera_valid, bool)   # views of the depth, no copy
     return pad_last(valid, t), np.asarray(rec.intrinsics, np.float32), np.asarray(rec.extrinsics, np.float32)
 
 
