@@ -325,18 +325,21 @@ def box_link_distances(robot: Robot, transforms: Float[Array, "L 4 4"], box_min:
             n = g / jnp.maximum(jnp.linalg.norm(g, axis=-1, keepdims=True), 1e-12)
             return d[0].reshape(m, nl), n.reshape(m, nl, 3)
 
-        best_x = x
-        best_d = jnp.take_along_axis(d0, j[:, None, :], axis=1)[:, 0, :]
-        for _ in range(iterations):
-            d, n = sdf_and_normal(x)
+        def keep_best(x, d, best_x, best_d):
             better = d < best_d
-            best_x = jnp.where(better[..., None], x, best_x)
-            best_d = jnp.where(better, d, best_d)
+            return jnp.where(better[..., None], x, best_x), jnp.where(better, d, best_d)
+
+        def project(_, carry):
+            x, best_x, best_d = carry
+            d, n = sdf_and_normal(x)
+            best_x, best_d = keep_best(x, d, best_x, best_d)
             surf = x - jnp.where(jnp.isfinite(d), d, 0.0)[..., None] * n
-            x = jnp.clip(surf, lo, hi)
-        d, n = sdf_and_normal(x)
-        better = d < best_d
-        best_x = jnp.where(better[..., None], x, best_x)
+            return jnp.clip(surf, lo, hi), best_x, best_d
+
+        # a loop, not unrolled: the robot's SDF is traced once for all rounds (compile time)
+        best_d = jnp.take_along_axis(d0, j[:, None, :], axis=1)[:, 0, :]
+        x, best_x, best_d = lax.fori_loop(0, iterations, project, (x, x, best_d))
+        best_x, _ = keep_best(x, sdf_and_normal(x)[0], best_x, best_d)
         best_d, n_best = sdf_and_normal(best_x)
         robot_pt = best_x - jnp.where(jnp.isfinite(best_d), best_d, 0.0)[..., None] * n_best
         return best_d, best_x, robot_pt
