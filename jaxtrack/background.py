@@ -328,11 +328,12 @@ def _learn_fn(config, robot_given: bool, geometry, opt):
         per = perceive(params, frame, config=cfg, robot=robot if robot_given else None)
         points, keep = per.points, per.keep
         if robot_given and band > 0:  # nor the halo just outside the self-filter's margin
-            from .pipeline import candidates
+            from .pipeline import candidate_codes
             from .robot import forward_kinematics, self_filter
 
             pp = params.perception
-            margin = candidates(pp, frame, config=cfg).margin   # the step's own margin of each point
+            # the step's own margin of each point
+            margin = candidate_codes(pp, frame, jnp.arange(cfg.total_points, dtype=jnp.int32), cfg, full=True)[1]
             keep, _ = self_filter(robot, forward_kinematics(robot, frame.joints), points, keep,
                                   margin + band, pp.robot_scale)
         occ = frame_occupancy(points, keep, origin, voxel, shape)

@@ -46,8 +46,8 @@ def stage_functions(config: Config, robot):
         from . import compact
 
         c = pipeline.candidates(params.perception, frame, config=config)
-        x, y, z, cand, margin, code = compact.gather(c.candidate, (c.x, c.y, c.z, c.candidate, c.margin, c.code),
-                                                     points)
+        x, y, z, cand, index = compact.gather(c.candidate, (c.x, c.y, c.z, c.candidate, c.index), points)
+        code, margin = pipeline.point_codes(params.perception, frame, index, config)
         return jnp.stack([x, y, z], axis=-1), cand, margin, code
 
     def self_filter(params, frame, points, cand, margin, code, robot):

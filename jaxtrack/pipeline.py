@@ -46,7 +46,7 @@ from .types import (
     pytree_dataclass,
 )
 
-__all__ = ["Perception", "Candidates", "Tracker", "candidates", "perceive", "track", "step", "run", "robot_margins",
+__all__ = ["Perception", "Candidates", "Tracker", "candidates", "point_codes", "candidate_codes", "perceive", "track", "step", "run", "robot_margins",
            "cluster_margins", "dropout_hidden"]
 
 
@@ -143,9 +143,9 @@ class Candidates:
       x, y, z: base-frame coordinates (garbage, never NaN, where not finite: the camera's
         position for an invalid pixel, 0 for an invalid cloud point).
       candidate: in range along the optical axis and inside the workspace box.
-      margin: the self-filter's margin of each point (:func:`robot_margins`).
-      code: int32 source (camera; the point input is ``num_cameras``) plus
-        ``num_sources`` where the point is on an edge of its view (:func:`view_edges`).
+      index: int32 each entry's own position ``0 .. N-1``; what follows compaction derives
+        each point's source, view edge and margin from it (:func:`point_codes`), so those
+        are computed for the candidates only, not for every pixel.
       invalid, out_of_range, outside_crop: () int32 counts of the cuts.
     """
 
@@ -153,8 +153,7 @@ class Candidates:
     y: jax.Array
     z: jax.Array
     candidate: jax.Array
-    margin: jax.Array
-    code: jax.Array
+    index: jax.Array
     invalid: jax.Array
     out_of_range: jax.Array
     outside_crop: jax.Array
@@ -175,14 +174,13 @@ def _check_inputs(frame: Frame, config: Config) -> None:
 
 
 def candidates(pp: PerceptionParams, frame: Frame, *, config: Config) -> Candidates:
-    """Deprojection, the cheap cuts, view edges and margins: every N-sized pass of the step
-    (depth pixels on their (C, H, W) planes, :func:`jaxtrack.cameras.deproject_planes`)."""
+    """Deprojection and the cheap cuts: every N-sized pass of the step (depth pixels on their
+    (C, H, W) planes, :func:`jaxtrack.cameras.deproject_planes`). The view edges and margins
+    are computed after compaction, for the candidates only (:func:`point_codes`)."""
     _check_inputs(frame, config)
     lo, hi = pp.crop_min, pp.crop_max
-    n_src = int(config.num_sources)
     parts, counts = [], []
     if config.num_cameras:
-        c = config.num_cameras
         with jax.named_scope("deproject"):
             (x, y, z), finite, depth = deproject_planes(frame.depth, frame.intrinsics, frame.extrinsics)
             if frame.camera_valid is not None:
@@ -191,9 +189,7 @@ def candidates(pp: PerceptionParams, frame: Frame, *, config: Config) -> Candida
             z_ok = (depth >= pp.range_min) & (depth <= pp.range_max)
             in_range = finite & z_ok
             in_crop = ((x >= lo[0]) & (x <= hi[0]) & (y >= lo[1]) & (y <= hi[1]) & (z >= lo[2]) & (z <= hi[2]))
-            edge = _edge_planes(jnp.where(finite, depth, jnp.inf), config.voxel_size)
-            code = jnp.arange(c, dtype=jnp.int32)[:, None, None] + n_src * edge.astype(jnp.int32)
-            parts.append((x, y, z, in_range & in_crop, robot_margins(pp, depth), code))
+            parts.append((x, y, z, in_range & in_crop))
             counts.append((_count(~finite), _count(finite & ~z_ok), _count(in_range & ~in_crop)))
     if config.max_points:
         p = jnp.asarray(frame.points, jnp.float32)
@@ -202,14 +198,78 @@ def candidates(pp: PerceptionParams, frame: Frame, *, config: Config) -> Candida
             f = f & frame.valid
         p = jnp.where(f[:, None], p, 0.0)
         in_crop = jnp.all((p >= lo) & (p <= hi), axis=-1)
-        m = config.max_points
-        parts.append((p[:, 0], p[:, 1], p[:, 2], f & in_crop, jnp.broadcast_to(pp.robot_margin, (m,)).astype(jnp.float32),
-                      jnp.full((m,), config.num_cameras, jnp.int32)))   # no range cut, no edges
+        parts.append((p[:, 0], p[:, 1], p[:, 2], f & in_crop))   # no range cut
         counts.append((_count(~f), jnp.int32(0), _count(f & ~in_crop)))
     flat = [jnp.concatenate([a.reshape(-1) for a in col]) if len(parts) > 1 else col[0].reshape(-1)
             for col in zip(*parts)]
     total = [sum(col[1:], col[0]) for col in zip(*counts)]
-    return Candidates(*flat, *total)
+    return Candidates(*flat, jnp.arange(config.total_points, dtype=jnp.int32), *total)
+
+
+def point_codes(pp: PerceptionParams, frame: Frame, index, config: Config):
+    """``(code, margin)`` of the points at flat positions ``index`` (any shape, int32) of
+    the frame's inputs (depth pixels camera by camera, row-major, then ``Frame.points``):
+    ``code`` their source (camera; the point input is ``num_cameras``) plus
+    ``num_sources`` where the point is on an edge of its view (:func:`view_edges`, read at
+    the pixel's four neighbours in ``Frame.depth``), ``margin`` the self-filter's margin
+    (:func:`robot_margins` of the pixel's depth; the fixed margin for cloud points).
+
+    The fused step calls it on the compacted candidates only: an edge test and a margin
+    for the few thousand points that can reach clustering instead of for every pixel."""
+    c, h, w = config.num_cameras, config.image_height, config.image_width
+    index = jnp.asarray(index, jnp.int32)
+    if not c:
+        return jnp.zeros(index.shape, jnp.int32), robot_margins(pp, jnp.zeros(index.shape, jnp.float32))
+    hw = h * w
+    nd = c * hw
+    is_px = index < nd
+    i = jnp.clip(index, 0, nd - 1)
+    cam, rc = i // hw, i % hw
+    row, col = rc // w, rc % w
+    depth = jnp.asarray(frame.depth, jnp.float32).reshape(-1)
+    cam_ok = True if frame.camera_valid is None else jnp.asarray(frame.camera_valid, bool)[cam]
+
+    def seen(j, inside):  # depth along the optical axis at pixel j, inf where not seen
+        d = depth[jnp.clip(j, 0, nd - 1)]
+        return jnp.where(inside & jnp.isfinite(d) & (d > 0) & cam_ok, d, jnp.inf)
+
+    d = seen(i, True)
+    nearest = jnp.minimum(jnp.minimum(seen(i - w, row > 0), seen(i + w, row < h - 1)),
+                          jnp.minimum(seen(i - 1, col > 0), seen(i + 1, col < w - 1)))
+    border = (row == 0) | (row == h - 1) | (col == 0) | (col == w - 1)
+    edge = is_px & ((nearest < d - jnp.float32(2.0 * config.voxel_size)) | border)
+    code = jnp.where(is_px, cam, c) + int(config.num_sources) * edge.astype(jnp.int32)
+    return code, robot_margins(pp, jnp.where(is_px & jnp.isfinite(d), d, 0.0))
+
+
+def _plane_codes(pp: PerceptionParams, frame: Frame, config: Config):
+    """:func:`point_codes` of every input in order, (N,) each, from whole (C, H, W) planes:
+    for the last bucket, which holds the frame unreordered and where a stencil over the
+    planes costs less than four gathers per pixel."""
+    c, n_src = config.num_cameras, int(config.num_sources)
+    codes, margins = [], []
+    if c:
+        _, finite, depth = deproject_planes(frame.depth, frame.intrinsics, frame.extrinsics)
+        if frame.camera_valid is not None:
+            finite = finite & jnp.asarray(frame.camera_valid, bool)[:, None, None]
+        edge = _edge_planes(jnp.where(finite, depth, jnp.inf), config.voxel_size)
+        codes.append((jnp.arange(c, dtype=jnp.int32)[:, None, None] + n_src * edge.astype(jnp.int32)).reshape(-1))
+        margins.append(robot_margins(pp, depth).reshape(-1))
+    if config.max_points:
+        codes.append(jnp.full((config.max_points,), c, jnp.int32))
+        margins.append(robot_margins(pp, jnp.zeros((config.max_points,), jnp.float32)))
+    return tuple(jnp.concatenate(v) if len(v) > 1 else v[0] for v in (codes, margins))
+
+
+def candidate_codes(pp: PerceptionParams, frame: Frame, index, config: Config, full: bool):
+    """``(code, margin)`` of the compacted candidates at ``index`` (P,): :func:`point_codes`,
+    or with ``full`` (the last bucket: ``index`` is ``0 .. N-1`` padded to whole blocks) the
+    same values from :func:`_plane_codes`."""
+    if not full:
+        return point_codes(pp, frame, index, config)
+    pad = index.shape[0] - config.total_points
+    code, margin = _plane_codes(pp, frame, config)
+    return jnp.pad(code, (0, pad)), jnp.pad(margin, (0, pad))
 
 
 def _bucket_sizes(config: Config, per_camera: bool) -> tuple[int, ...]:
@@ -270,7 +330,9 @@ def perceive(params: Params, frame: Frame, *, config: Config, robot=None) -> Per
     per_camera = robot is not None and frame.camera_joints is not None and bool(config.num_cameras)
 
     def body(xs, full):
-        x, y, z, c, margin, code = xs
+        x, y, z, c, index = xs
+        # computed once (see below): XLA would otherwise redo the gathers in every consumer
+        code, margin = _materialize(candidate_codes(pp, frame, index, config, full), c)
         pts = jnp.stack([x, y, z], axis=-1)
         if robot is not None:
             keep, sdf = _filter_candidates(pp, frame, config, robot, transforms, (pts, c, margin, code), full)
@@ -291,7 +353,7 @@ def perceive(params: Params, frame: Frame, *, config: Config, robot=None) -> Per
         return (dataclasses.replace(res, labels=None), on_robot, on_background, on_plane), per
 
     (res, on_robot, on_background, on_plane), per = _compact.bucketed(
-        cand.candidate, (cand.x, cand.y, cand.z, cand.candidate, cand.margin, cand.code), body,
+        cand.candidate, (cand.x, cand.y, cand.z, cand.candidate, cand.index), body,
         points=_bucket_sizes(config, per_camera), fills=(-1, False) if config.point_labels else ())
     counts = PerceptionCounts(
         points_in=jnp.asarray(config.total_points, jnp.int32),

@@ -446,6 +446,54 @@ def test_view_edges_match_loops(seed):
     np.testing.assert_array_equal(np.asarray(got), _edges_oracle(depth, finite, 0.05))
 
 
+_POINT_CODES_CFG = Config(num_cameras=3, image_height=7, image_width=9, max_points=11, voxel_size=0.05)
+_POINT_CODES_FN = {}
+
+
+@SETTINGS
+@given(seed=st.integers(0, 10_000))
+def test_point_codes_at_any_index_match_loops(seed):
+    """``pipeline.point_codes`` (what the step computes for its compacted candidates: source,
+    view edge, margin, read at each point's flat index) against the loop oracle of the view
+    edges (``_edges_oracle``) and the margin formula in numpy, at every index in a shuffled
+    order with repeats; NaN and 0 depths, a masked camera and a point-cloud part included.
+    The whole-plane path (``candidate_codes(full=True)``, the last bucket) gives the same."""
+    from jaxtrack import Frame, pipeline
+
+    cfg = _POINT_CODES_CFG
+    c, h, w, m = 3, 7, 9, 11
+    rng = np.random.default_rng(seed)
+    depth = rng.choice([0.8, 0.93, 1.0, 1.06, 1.5, 0.0, np.nan], size=(c, h, w),
+                       p=[0.18, 0.18, 0.18, 0.18, 0.18, 0.05, 0.05]).astype(np.float32)
+    cam_ok = rng.random(c) > 0.3
+    frame = Frame(stamp=jnp.float32(0.0), joints=jnp.zeros(0, jnp.float32), depth=jnp.asarray(depth),
+                  intrinsics=jnp.tile(jnp.asarray([[5.0, 5.0, 4.0, 3.0]]), (c, 1)),
+                  extrinsics=jnp.tile(jnp.eye(4)[None], (c, 1, 1)), camera_valid=jnp.asarray(cam_ok),
+                  points=jnp.zeros((m, 3), jnp.float32), valid=jnp.ones(m, bool))
+    pp = dataclasses.replace(Params().perception, robot_margin=jnp.float32(0.02), robot_sigmas=jnp.float32(2.0),
+                             depth_noise=jnp.float32(0.01))
+    finite = np.isfinite(depth) & (depth > 0) & cam_ok[:, None, None]
+    want_edge = np.concatenate([_edges_oracle(depth, finite, 0.05), np.zeros(m, bool)])
+    want_src = np.concatenate([np.repeat(np.arange(c), h * w), np.full(m, c)])
+    want_code = want_src + cfg.num_sources * want_edge
+    z = np.concatenate([np.where(finite, depth, 0.0).reshape(-1), np.zeros(m)])
+    want_margin = 0.02 + 2.0 * 0.01 * z
+    n = cfg.total_points
+    idx = np.concatenate([rng.permutation(n), rng.integers(0, n, 17)]).astype(np.int32)
+    if "fn" not in _POINT_CODES_FN:  # one compilation for every example
+        _POINT_CODES_FN["fn"] = jax.jit(lambda p, f, i: pipeline.point_codes(p, f, i, cfg))
+        _POINT_CODES_FN["full"] = jax.jit(lambda p, f: pipeline.candidate_codes(
+            p, f, jnp.arange(n + 5, dtype=jnp.int32), cfg, full=True))
+    code, margin = _POINT_CODES_FN["fn"](pp, frame, jnp.asarray(idx))
+    cand = finite.reshape(-1)[np.minimum(idx, c * h * w - 1)] | (idx >= c * h * w)  # what can reach the body
+    np.testing.assert_array_equal(np.asarray(code)[cand], want_code[idx][cand])
+    np.testing.assert_allclose(np.asarray(margin)[cand], want_margin[idx][cand], atol=1e-7)
+    full_code, full_margin = _POINT_CODES_FN["full"](pp, frame)
+    ok = np.concatenate([finite.reshape(-1), np.ones(m, bool)])
+    np.testing.assert_array_equal(np.asarray(full_code)[:n][ok], want_code[ok])
+    np.testing.assert_allclose(np.asarray(full_margin)[:n][ok], want_margin[ok], atol=1e-7)
+
+
 def test_cluster_table_counts_and_averages_edge_points():
     """Oracle: numpy mean of the flagged points of each cluster, matched by centroid."""
     rng = np.random.default_rng(3)
