@@ -173,6 +173,15 @@ def _check_inputs(frame: Frame, config: Config) -> None:
             raise ValueError(f"frame.points has shape {tuple(frame.points.shape)}, config expects ({config.max_points}, 3)")
 
 
+def _camera_planes(frame: Frame):
+    """:func:`jaxtrack.cameras.deproject_planes` of the frame's depth images with a masked
+    camera's pixels not finite (``Frame.camera_valid``)."""
+    coords, finite, depth = deproject_planes(frame.depth, frame.intrinsics, frame.extrinsics)
+    if frame.camera_valid is not None:
+        finite = finite & jnp.asarray(frame.camera_valid, bool)[:, None, None]
+    return coords, finite, depth
+
+
 def candidates(pp: PerceptionParams, frame: Frame, *, config: Config) -> Candidates:
     """Deprojection and the cheap cuts: every N-sized pass of the step (depth pixels on their
     (C, H, W) planes, :func:`jaxtrack.cameras.deproject_planes`). The view edges and margins
@@ -182,9 +191,7 @@ def candidates(pp: PerceptionParams, frame: Frame, *, config: Config) -> Candida
     parts, counts = [], []
     if config.num_cameras:
         with jax.named_scope("deproject"):
-            (x, y, z), finite, depth = deproject_planes(frame.depth, frame.intrinsics, frame.extrinsics)
-            if frame.camera_valid is not None:
-                finite = finite & jnp.asarray(frame.camera_valid, bool)[:, None, None]
+            (x, y, z), finite, depth = _camera_planes(frame)
         with jax.named_scope("cuts"):
             z_ok = (depth >= pp.range_min) & (depth <= pp.range_max)
             in_range = finite & z_ok
@@ -243,22 +250,17 @@ def point_codes(pp: PerceptionParams, frame: Frame, index, config: Config):
 
 
 def _plane_codes(pp: PerceptionParams, frame: Frame, config: Config):
-    """:func:`point_codes` of every input in order, (N,) each, from whole (C, H, W) planes:
-    for the last bucket, which holds the frame unreordered and where a stencil over the
-    planes costs less than four gathers per pixel."""
-    c, n_src = config.num_cameras, int(config.num_sources)
-    codes, margins = [], []
+    """:func:`point_codes` of every input in order, (N,) each, from whole (C, H, W) planes
+    (:func:`view_edges`): for the last bucket, which holds the frame unreordered and where a
+    stencil over the planes costs less than four gathers per pixel."""
+    c, h, w, m = config.num_cameras, config.image_height, config.image_width, config.max_points
+    source = np.concatenate([np.repeat(np.arange(c, dtype=np.int32), h * w), np.full(m, c, np.int32)])
+    z, finite = jnp.zeros((m,), jnp.float32), jnp.zeros((m,), bool)
     if c:
-        _, finite, depth = deproject_planes(frame.depth, frame.intrinsics, frame.extrinsics)
-        if frame.camera_valid is not None:
-            finite = finite & jnp.asarray(frame.camera_valid, bool)[:, None, None]
-        edge = _edge_planes(jnp.where(finite, depth, jnp.inf), config.voxel_size)
-        codes.append((jnp.arange(c, dtype=jnp.int32)[:, None, None] + n_src * edge.astype(jnp.int32)).reshape(-1))
-        margins.append(robot_margins(pp, depth).reshape(-1))
-    if config.max_points:
-        codes.append(jnp.full((config.max_points,), c, jnp.int32))
-        margins.append(robot_margins(pp, jnp.zeros((config.max_points,), jnp.float32)))
-    return tuple(jnp.concatenate(v) if len(v) > 1 else v[0] for v in (codes, margins))
+        _, fin, depth = _camera_planes(frame)
+        z, finite = jnp.concatenate([depth.reshape(-1), z]), jnp.concatenate([fin.reshape(-1), finite])
+    code = jnp.asarray(source) + int(config.num_sources) * view_edges(z, finite, config).astype(jnp.int32)
+    return code, robot_margins(pp, z)
 
 
 def candidate_codes(pp: PerceptionParams, frame: Frame, index, config: Config, full: bool):
