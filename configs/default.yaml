@@ -44,6 +44,8 @@ params:
   robot_sigmas: 3.0             # the self-filter's margin grows by 3 sigma of it (9 cm more at 3 m)
   robot_scale: 1.0
   robot_shell: 0.05              # m the real robot may stick out of its model: clusters within margin + shell of it start no track
+  flying_angle: 70.0            # deg: a pixel jumping in depth to both neighbours along a row or column by more than a
+                                # surface 70 deg off face-on would (+ 3 sigma of noise) is a mixed ("flying") pixel: removed
   min_cluster_points: 10
   max_coast: 0.6                # s: a confirmed track is predicted this long without a measurement
   max_coast_tentative: 0.05     # s: an unconfirmed one is dropped at its first or second miss

@@ -36,6 +36,7 @@ params:
   robot_sigmas: 0.0              # paper: a fixed margin, whatever the depth noise
   robot_scale: 1.0
   robot_shell: 0.0               # paper: every cluster may start a track
+  flying_angle: 90.0            # paper: no mixed-pixel filter (90 turns it off)
   min_cluster_points: 10        # not in the paper; jaxtrack noise floor
   max_coast: 0.12               # the paper never deletes tracks; jaxtrack deletes after 0.12 s (5 frames at 45 fps) without a measurement
   max_coast_tentative: 0.12    # the same for tentative tracks

@@ -47,8 +47,8 @@ def stage_functions(config: Config, robot):
 
         c = pipeline.candidates(params.perception, frame, config=config)
         x, y, z, cand, index = compact.gather(c.candidate, (c.x, c.y, c.z, c.candidate, c.index), points)
-        code, margin = pipeline.point_codes(params.perception, frame, index, config)
-        return jnp.stack([x, y, z], axis=-1), cand, margin, code
+        code, margin, flying = pipeline.point_codes(params.perception, frame, index, config)
+        return jnp.stack([x, y, z], axis=-1), cand & ~flying, margin, code
 
     def self_filter(params, frame, points, cand, margin, code, robot):
         from .robot import forward_kinematics
@@ -183,7 +183,8 @@ def _bench_case(name: str, rec: Recording, config: Config, params: Params, robot
         "step": stats_ms(ts),
         "memory": mem,
         "content": {
-            "points_reaching_clustering_median": float(np.median(c.points_in - c.invalid - c.out_of_range - c.outside_crop - c.on_robot
+            "points_reaching_clustering_median": float(np.median(c.points_in - c.invalid - c.out_of_range - c.outside_crop
+                                                                    - c.flying - c.on_robot
                                                                     - c.on_background - c.on_plane)),
             "points_on_robot_median": float(np.median(c.on_robot)),
             "clusters_median": float(np.median(c.clusters)),

@@ -199,6 +199,9 @@ def _check_params(p: Params, where: str) -> None:
         raise ConfigError(f"{where}params.crop_min must be below params.crop_max on every axis")
     if float(pp.range_min) >= float(pp.range_max):
         raise ConfigError(f"{where}params.range_min must be below params.range_max")
+    if not 0 < float(pp.flying_angle) <= 90:
+        raise ConfigError(f"{where}params.flying_angle: degrees off face-on, must be in (0, 90] (90 turns the "
+                          f"mixed-pixel filter off), got {float(pp.flying_angle)}")
     if float(pp.background_fraction) > 1:
         raise ConfigError(f"{where}params.background_fraction: a fraction of the learning frames, must be <= 1, "
                           f"got {float(pp.background_fraction)}")

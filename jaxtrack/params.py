@@ -59,6 +59,17 @@ class PerceptionParams(_ParamGroup):
         at its range) ``+ robot_shell`` of the robot (``ClusterTable.robot_reach``)
         is taken for a part of the robot and never starts or confirms a track (it may still
         measure a confirmed track: an object that reached the arm). 0 turns the rule off.
+      flying_angle: degrees; the mixed-pixel ("flying pixel") filter. A depth pixel that
+        straddles a depth discontinuity returns a blend of the near and the far surface and
+        floats in the free space between them (time-of-flight cameras most of all). Such a
+        pixel differs in depth from *both* of its neighbours along an image row (or column)
+        by more than a surface seen ``flying_angle`` degrees off face-on would differ
+        (``z * tan(flying_angle) / f`` for pixel spacing ``z / f``), plus three standard
+        deviations of the depth noise of a difference (``3 * sqrt(2) * depth_noise * z``);
+        it is removed before the self-filter and counted in ``PerceptionCounts.flying``.
+        A silhouette's own pixels are kept (their inner neighbour lies on their surface);
+        so is a surface seen at a grazing angle below ``flying_angle``. 90 turns the
+        filter off (the paper's pipeline); point-cloud input has no image and is never filtered.
       min_cluster_points: clusters with fewer points are noise (not tracked).
       background_fraction: with ``Config.background``, a point is background when its voxel
         was occupied in at least this fraction of the learning frames (0.5).
@@ -77,6 +88,7 @@ class PerceptionParams(_ParamGroup):
     robot_sigmas: Array = _f(3.0)
     robot_scale: Array = _f(1.0)
     robot_shell: Array = _f(0.05)
+    flying_angle: Array = _f(70.0)
     min_cluster_points: Array = _i(10)
     background_fraction: Array = _f(0.5)
     plane_distance: Array = _f(0.03)

@@ -46,7 +46,7 @@ from .types import (
     pytree_dataclass,
 )
 
-__all__ = ["Perception", "Candidates", "Tracker", "candidates", "point_codes", "candidate_codes", "perceive", "track", "step", "run", "robot_margins",
+__all__ = ["Perception", "Candidates", "Tracker", "candidates", "point_codes", "candidate_codes", "flying_pixels", "perceive", "track", "step", "run", "robot_margins",
            "cluster_margins", "dropout_hidden"]
 
 
@@ -105,6 +105,36 @@ def _edge_planes(d, voxel_size: float) -> jax.Array:
     rows, cols = jnp.arange(h), jnp.arange(w)
     border = (rows[:, None] == 0) | (rows[:, None] == h - 1) | (cols[None, :] == 0) | (cols[None, :] == w - 1)
     return (nearest < d - jnp.float32(2.0 * voxel_size)) | border[None]
+
+
+def flying_pixels(pp: PerceptionParams, d, rows: tuple, cols: tuple, focal: tuple) -> jax.Array:
+    """The mixed-pixel rule (``PerceptionParams.flying_angle``): True where depth ``d``
+    differs from both neighbours along its image row (``rows = (left, right)``) or both
+    along its column (``cols = (up, down)``) by more than ``d * (tan(flying_angle) / f +
+    3 sqrt(2) depth_noise)``, ``f`` the focal length in pixels along that axis (``focal =
+    (fx, fy)``). A neighbour without a return is ``inf`` (it differs); one off the image is
+    ``d`` itself (no evidence). Shapes broadcast; ``d`` inf gives False."""
+    angle = pp.flying_angle
+    ratio = jnp.where(angle >= 90.0, jnp.inf, jnp.tan(jnp.deg2rad(jnp.minimum(angle, 89.0))))
+    noise = jnp.float32(3.0 * np.sqrt(2.0)) * pp.depth_noise
+
+    def unsupported(pair, f):
+        t = d * (ratio / f + noise)
+        return (jnp.abs(pair[0] - d) > t) & (jnp.abs(pair[1] - d) > t)
+
+    return unsupported(rows, focal[0]) | unsupported(cols, focal[1])
+
+
+def _flying_planes(pp: PerceptionParams, d, intrinsics) -> jax.Array:
+    """(C, H, W) :func:`flying_pixels` of depth planes ``d`` (inf where invalid): each
+    neighbour shifted in by one pixel, the image border padded with the pixel itself."""
+    edge = dict(mode="edge")
+    up = jnp.pad(d[:, :-1], ((0, 0), (1, 0), (0, 0)), **edge)
+    down = jnp.pad(d[:, 1:], ((0, 0), (0, 1), (0, 0)), **edge)
+    left = jnp.pad(d[:, :, :-1], ((0, 0), (0, 0), (1, 0)), **edge)
+    right = jnp.pad(d[:, :, 1:], ((0, 0), (0, 0), (0, 1)), **edge)
+    k = jnp.asarray(intrinsics, jnp.float32)
+    return flying_pixels(pp, d, (left, right), (up, down), (k[:, 0, None, None], k[:, 1, None, None]))
 
 
 def robot_margins(pp: PerceptionParams, z) -> jax.Array:
@@ -214,19 +244,23 @@ def candidates(pp: PerceptionParams, frame: Frame, *, config: Config) -> Candida
 
 
 def point_codes(pp: PerceptionParams, frame: Frame, index, config: Config):
-    """``(code, margin)`` of the points at flat positions ``index`` (any shape, int32) of
-    the frame's inputs (depth pixels camera by camera, row-major, then ``Frame.points``):
-    ``code`` their source (camera; the point input is ``num_cameras``) plus
-    ``num_sources`` where the point is on an edge of its view (:func:`view_edges`, read at
-    the pixel's four neighbours in ``Frame.depth``), ``margin`` the self-filter's margin
-    (:func:`robot_margins` of the pixel's depth; the fixed margin for cloud points).
+    """``(code, margin, flying)`` of the points at flat positions ``index`` (any shape,
+    int32) of the frame's inputs (depth pixels camera by camera, row-major, then
+    ``Frame.points``): ``code`` their source (camera; the point input is ``num_cameras``)
+    plus ``num_sources`` where the point is on an edge of its view (:func:`view_edges`,
+    read at the pixel's four neighbours in ``Frame.depth``), ``margin`` the self-filter's
+    margin (:func:`robot_margins` of the pixel's depth; the fixed margin for cloud points),
+    ``flying`` the mixed-pixel rule (:func:`flying_pixels`, the same four neighbours;
+    False for cloud points).
 
-    The fused step calls it on the compacted candidates only: an edge test and a margin
-    for the few thousand points that can reach clustering instead of for every pixel."""
+    The fused step calls it on the compacted candidates only: an edge test, a mixed-pixel
+    test and a margin for the few thousand points that can reach clustering instead of for
+    every pixel."""
     c, h, w = config.num_cameras, config.image_height, config.image_width
     index = jnp.asarray(index, jnp.int32)
     if not c:
-        return jnp.zeros(index.shape, jnp.int32), robot_margins(pp, jnp.zeros(index.shape, jnp.float32))
+        return (jnp.zeros(index.shape, jnp.int32), robot_margins(pp, jnp.zeros(index.shape, jnp.float32)),
+                jnp.zeros(index.shape, bool))
     hw = h * w
     nd = c * hw
     is_px = index < nd
@@ -241,12 +275,16 @@ def point_codes(pp: PerceptionParams, frame: Frame, index, config: Config):
         return jnp.where(inside & jnp.isfinite(d) & (d > 0) & cam_ok, d, jnp.inf)
 
     d = seen(i, True)
-    nearest = jnp.minimum(jnp.minimum(seen(i - w, row > 0), seen(i + w, row < h - 1)),
-                          jnp.minimum(seen(i - 1, col > 0), seen(i + 1, col < w - 1)))
-    border = (row == 0) | (row == h - 1) | (col == 0) | (col == w - 1)
+    inside = (row > 0, row < h - 1, col > 0, col < w - 1)
+    up, down, left, right = (seen(j, k) for j, k in zip((i - w, i + w, i - 1, i + 1), inside))
+    nearest = jnp.minimum(jnp.minimum(up, down), jnp.minimum(left, right))
+    border = ~(inside[0] & inside[1] & inside[2] & inside[3])
     edge = is_px & ((nearest < d - jnp.float32(2.0 * config.voxel_size)) | border)
     code = jnp.where(is_px, cam, c) + int(config.num_sources) * edge.astype(jnp.int32)
-    return code, robot_margins(pp, jnp.where(is_px & jnp.isfinite(d), d, 0.0))
+    own = [jnp.where(k, v, d) for v, k in zip((up, down, left, right), inside)]   # off the image: no evidence
+    k = jnp.asarray(frame.intrinsics, jnp.float32)[cam]
+    flying = is_px & flying_pixels(pp, d, (own[2], own[3]), (own[0], own[1]), (k[..., 0], k[..., 1]))
+    return code, robot_margins(pp, jnp.where(is_px & jnp.isfinite(d), d, 0.0)), flying
 
 
 def _plane_codes(pp: PerceptionParams, frame: Frame, config: Config):
@@ -255,23 +293,24 @@ def _plane_codes(pp: PerceptionParams, frame: Frame, config: Config):
     stencil over the planes costs less than four gathers per pixel."""
     c, h, w, m = config.num_cameras, config.image_height, config.image_width, config.max_points
     source = np.concatenate([np.repeat(np.arange(c, dtype=np.int32), h * w), np.full(m, c, np.int32)])
-    z, finite = jnp.zeros((m,), jnp.float32), jnp.zeros((m,), bool)
+    z, finite, flying = jnp.zeros((m,), jnp.float32), jnp.zeros((m,), bool), jnp.zeros((m,), bool)
     if c:
         _, fin, depth = _camera_planes(frame)
+        fly = _flying_planes(pp, jnp.where(fin, depth, jnp.inf), frame.intrinsics)
         z, finite = jnp.concatenate([depth.reshape(-1), z]), jnp.concatenate([fin.reshape(-1), finite])
+        flying = jnp.concatenate([fly.reshape(-1), flying])
     code = jnp.asarray(source) + int(config.num_sources) * view_edges(z, finite, config).astype(jnp.int32)
-    return code, robot_margins(pp, z)
+    return code, robot_margins(pp, z), flying
 
 
 def candidate_codes(pp: PerceptionParams, frame: Frame, index, config: Config, full: bool):
-    """``(code, margin)`` of the compacted candidates at ``index`` (P,): :func:`point_codes`,
-    or with ``full`` (the last bucket: ``index`` is ``0 .. N-1`` padded to whole blocks) the
-    same values from :func:`_plane_codes`."""
+    """``(code, margin, flying)`` of the compacted candidates at ``index`` (P,):
+    :func:`point_codes`, or with ``full`` (the last bucket: ``index`` is ``0 .. N-1`` padded
+    to whole blocks) the same values from :func:`_plane_codes`."""
     if not full:
         return point_codes(pp, frame, index, config)
     pad = index.shape[0] - config.total_points
-    code, margin = _plane_codes(pp, frame, config)
-    return jnp.pad(code, (0, pad)), jnp.pad(margin, (0, pad))
+    return tuple(jnp.pad(a, (0, pad)) for a in _plane_codes(pp, frame, config))
 
 
 def _bucket_sizes(config: Config, per_camera: bool) -> tuple[int, ...]:
@@ -334,7 +373,9 @@ def perceive(params: Params, frame: Frame, *, config: Config, robot=None) -> Per
     def body(xs, full):
         x, y, z, c, index = xs
         # computed once (see below): XLA would otherwise redo the gathers in every consumer
-        code, margin = _materialize(candidate_codes(pp, frame, index, config, full), c)
+        code, margin, flying = _materialize(candidate_codes(pp, frame, index, config, full), c)
+        flying = c & flying
+        c = c & ~flying   # mixed pixels float between two surfaces: on neither (flying_pixels)
         pts = jnp.stack([x, y, z], axis=-1)
         if robot is not None:
             keep, sdf = _filter_candidates(pp, frame, config, robot, transforms, (pts, c, margin, code), full)
@@ -352,9 +393,9 @@ def perceive(params: Params, frame: Frame, *, config: Config, robot=None) -> Per
         with jax.named_scope("cluster"):
             res = _cluster.cluster_candidates(pts, keep, sdf, code, pp.min_cluster_points, config)
         per = (res.labels, keep) if config.point_labels else ()
-        return (dataclasses.replace(res, labels=None), on_robot, on_background, on_plane), per
+        return (dataclasses.replace(res, labels=None), _count(flying), on_robot, on_background, on_plane), per
 
-    (res, on_robot, on_background, on_plane), per = _compact.bucketed(
+    (res, flying, on_robot, on_background, on_plane), per = _compact.bucketed(
         cand.candidate, (cand.x, cand.y, cand.z, cand.candidate, cand.index), body,
         points=_bucket_sizes(config, per_camera), fills=(-1, False) if config.point_labels else ())
     counts = PerceptionCounts(
@@ -362,6 +403,7 @@ def perceive(params: Params, frame: Frame, *, config: Config, robot=None) -> Per
         invalid=cand.invalid,
         out_of_range=cand.out_of_range,
         outside_crop=cand.outside_crop,
+        flying=flying,
         on_robot=on_robot,
         on_background=on_background,
         on_plane=on_plane,

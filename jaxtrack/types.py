@@ -483,7 +483,8 @@ class PerceptionCounts:
     """What perception took and dropped this frame (int32 scalars).
 
     points_in (all pixel + point slots offered), invalid (0/NaN/inf or masked camera/point),
-    out_of_range (outside [range_min, range_max]), outside_crop, on_robot, on_background (in a
+    out_of_range (outside [range_min, range_max]), outside_crop, flying (mixed pixels between
+    two surfaces, ``PerceptionParams.flying_angle``), on_robot, on_background (in a
     learned background voxel), on_plane (on a support plane, not already background), outside_grid,
     clustered (points in a valid cluster), noise (points in clusters below
     min_cluster_points), voxels_dropped (points whose voxel did not fit max_voxels),
@@ -494,6 +495,7 @@ class PerceptionCounts:
     invalid: Int[Array, ""]
     out_of_range: Int[Array, ""]
     outside_crop: Int[Array, ""]
+    flying: Int[Array, ""]
     on_robot: Int[Array, ""]
     on_background: Int[Array, ""]
     on_plane: Int[Array, ""]

@@ -281,7 +281,8 @@ def test_self_filter_margin_grows_with_depth_noise_as_in_the_reference(sigmas):
                  max_clusters=8, max_tracks=8, max_voxels=2048, **PAPER_CONFIG)
     counts = {}
     for s in (0.0, sigmas):
-        p = Params().replace(robot_sigmas=s, depth_noise=0.01)
+        # the reference has no mixed-pixel filter (it would take robot pixels before the self-filter)
+        p = Params().replace(robot_sigmas=s, depth_noise=0.01, flying_angle=90.0)
         frame = Frame(stamp=np.float32(0.0), joints=q, depth=depth, intrinsics=k, extrinsics=ext,
                       camera_valid=np.ones(1, bool))
         per = jax.jit(lambda pp, fr: pipeline.perceive(pp, fr, config=cfg, robot=robot))(p, frame)

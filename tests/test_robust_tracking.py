@@ -6,6 +6,7 @@ exercised end to end through the clustering stage and the track life cycle.
 """
 
 import dataclasses
+import math
 
 import jax
 import jax.numpy as jnp
@@ -446,6 +447,33 @@ def test_view_edges_match_loops(seed):
     np.testing.assert_array_equal(np.asarray(got), _edges_oracle(depth, finite, 0.05))
 
 
+def _flying_oracle(depth, finite, focal, angle, noise):
+    """Plain loops of the mixed-pixel rule: a seen pixel whose depth differs from both
+    neighbours along its row, or both along its column, by more than
+    ``z * (tan(angle) / f + 3 sqrt(2) noise)``; a neighbour without a return differs, one off
+    the image does not; angle 90 never fires."""
+    c, h, w = depth.shape
+    out = np.zeros((c, h, w), bool)
+    if angle >= 90:
+        return out.reshape(-1)
+    for k in range(c):
+        for i in range(h):
+            for j in range(w):
+                if not finite[k, i, j]:
+                    continue
+                d = float(depth[k, i, j])
+                for pair, f in ((((i, j - 1), (i, j + 1)), focal[0]), (((i - 1, j), (i + 1, j)), focal[1])):
+                    t = d * (math.tan(math.radians(angle)) / f + 3 * math.sqrt(2) * noise)
+                    jumps = []
+                    for a, b in pair:
+                        if not (0 <= a < h and 0 <= b < w):
+                            jumps.append(False)
+                        else:
+                            jumps.append(not finite[k, a, b] or abs(float(depth[k, a, b]) - d) > t)
+                    out[k, i, j] |= all(jumps)
+    return out.reshape(-1)
+
+
 _POINT_CODES_CFG = Config(num_cameras=3, image_height=7, image_width=9, max_points=11, voxel_size=0.05)
 _POINT_CODES_FN = {}
 
@@ -454,10 +482,12 @@ _POINT_CODES_FN = {}
 @given(seed=st.integers(0, 10_000))
 def test_point_codes_at_any_index_match_loops(seed):
     """``pipeline.point_codes`` (what the step computes for its compacted candidates: source,
-    view edge, margin, read at each point's flat index) against the loop oracle of the view
-    edges (``_edges_oracle``) and the margin formula in numpy, at every index in a shuffled
-    order with repeats; NaN and 0 depths, a masked camera and a point-cloud part included.
-    The whole-plane path (``candidate_codes(full=True)``, the last bucket) gives the same."""
+    view edge, margin and the mixed-pixel flag, read at each point's flat index) against the
+    loop oracles of the view edges (``_edges_oracle``) and of the mixed-pixel rule
+    (``_flying_oracle``, fx != fy, the filter's angle drawn, 90 = off) and the margin formula
+    in numpy, at every index in a shuffled order with repeats; NaN and 0 depths, a masked
+    camera and a point-cloud part included. The whole-plane path (``candidate_codes(full=True)``,
+    the last bucket) gives the same."""
     from jaxtrack import Frame, pipeline
 
     cfg = _POINT_CODES_CFG
@@ -467,31 +497,35 @@ def test_point_codes_at_any_index_match_loops(seed):
                        p=[0.18, 0.18, 0.18, 0.18, 0.18, 0.05, 0.05]).astype(np.float32)
     cam_ok = rng.random(c) > 0.3
     frame = Frame(stamp=jnp.float32(0.0), joints=jnp.zeros(0, jnp.float32), depth=jnp.asarray(depth),
-                  intrinsics=jnp.tile(jnp.asarray([[5.0, 5.0, 4.0, 3.0]]), (c, 1)),
+                  intrinsics=jnp.tile(jnp.asarray([[5.0, 7.0, 4.0, 3.0]]), (c, 1)),
                   extrinsics=jnp.tile(jnp.eye(4)[None], (c, 1, 1)), camera_valid=jnp.asarray(cam_ok),
                   points=jnp.zeros((m, 3), jnp.float32), valid=jnp.ones(m, bool))
+    angle = float(rng.choice([5.0, 20.0, 45.0, 90.0]))   # thresholds of 4-9 cm .. 1.1 m at 1 m, and off
     pp = dataclasses.replace(Params().perception, robot_margin=jnp.float32(0.02), robot_sigmas=jnp.float32(2.0),
-                             depth_noise=jnp.float32(0.01))
+                             depth_noise=jnp.float32(0.01), flying_angle=jnp.float32(angle))
     finite = np.isfinite(depth) & (depth > 0) & cam_ok[:, None, None]
     want_edge = np.concatenate([_edges_oracle(depth, finite, 0.05), np.zeros(m, bool)])
     want_src = np.concatenate([np.repeat(np.arange(c), h * w), np.full(m, c)])
     want_code = want_src + cfg.num_sources * want_edge
     z = np.concatenate([np.where(finite, depth, 0.0).reshape(-1), np.zeros(m)])
     want_margin = 0.02 + 2.0 * 0.01 * z
+    want_flying = np.concatenate([_flying_oracle(depth, finite, (5.0, 7.0), angle, 0.01), np.zeros(m, bool)])
     n = cfg.total_points
     idx = np.concatenate([rng.permutation(n), rng.integers(0, n, 17)]).astype(np.int32)
     if "fn" not in _POINT_CODES_FN:  # one compilation for every example
         _POINT_CODES_FN["fn"] = jax.jit(lambda p, f, i: pipeline.point_codes(p, f, i, cfg))
         _POINT_CODES_FN["full"] = jax.jit(lambda p, f: pipeline.candidate_codes(
             p, f, jnp.arange(n + 5, dtype=jnp.int32), cfg, full=True))
-    code, margin = _POINT_CODES_FN["fn"](pp, frame, jnp.asarray(idx))
+    code, margin, flying = _POINT_CODES_FN["fn"](pp, frame, jnp.asarray(idx))
     cand = finite.reshape(-1)[np.minimum(idx, c * h * w - 1)] | (idx >= c * h * w)  # what can reach the body
     np.testing.assert_array_equal(np.asarray(code)[cand], want_code[idx][cand])
     np.testing.assert_allclose(np.asarray(margin)[cand], want_margin[idx][cand], atol=1e-7)
-    full_code, full_margin = _POINT_CODES_FN["full"](pp, frame)
+    np.testing.assert_array_equal(np.asarray(flying)[cand], want_flying[idx][cand])
+    full_code, full_margin, full_flying = _POINT_CODES_FN["full"](pp, frame)
     ok = np.concatenate([finite.reshape(-1), np.ones(m, bool)])
     np.testing.assert_array_equal(np.asarray(full_code)[:n][ok], want_code[ok])
     np.testing.assert_allclose(np.asarray(full_margin)[:n][ok], want_margin[ok], atol=1e-7)
+    np.testing.assert_array_equal(np.asarray(full_flying)[:n][ok], want_flying[ok])
 
 
 def test_cluster_table_counts_and_averages_edge_points():

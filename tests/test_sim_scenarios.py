@@ -187,7 +187,7 @@ def test_simulate_without_robot_from_a_mapping():
 # The scenarios that exist to provoke tracker failures (short runs at small image sizes)
 # --------------------------------------------------------------------------------------
 
-NEW_SCENARIOS = ("handover", "merge", "occlusion", "fragment", "workcell", "async_rig", "async_rig_sync")
+NEW_SCENARIOS = ("handover", "merge", "occlusion", "fragment", "workcell", "async_rig", "async_rig_sync", "mixed_pixels")
 SMALL = (96, 72)  # image size of the short runs (the rigs' fields of view are kept)
 CHUNK = 10  # one chunk shape for every short run: one compilation per rig
 HIDDEN_FRACTION = 0.02  # "hidden": fewer visible pixels than this fraction of the unoccluded median
@@ -413,3 +413,33 @@ def test_write_recording_puts_each_image_at_its_capture_stamp(tmp_path):
     for topic in ("/camera0/depth/image_raw", "/camera0/depth/camera_info"):
         np.testing.assert_array_equal(sorted(times[topic]), want)
     assert len(times["/joint_states"]) == len(rec)
+
+
+def test_mixed_pixels_make_false_tracks_that_the_flying_pixel_filter_removes():
+    """``mixed_pixels`` (crossing with time-of-flight mixed pixels) provokes the failure it
+    exists for, and the default's mixed-pixel filter (``flying_angle``) cures it. The same
+    compiled step runs twice (the angle is a traced parameter), scored by py-motmetrics
+    (``metrics.evaluate``, the demo's scorer): with the filter off (90 deg, the paper's
+    pipeline) the blended pixels around the silhouettes start tracks far from both objects;
+    with the default the two objects are the only tracks, each keeping one id."""
+    from jaxtrack import metrics
+    from jaxtrack.config import load_config
+    from jaxtrack.pipeline import Tracker
+
+    robot = _builtin()
+    rec = simulate(_small("mixed_pixels"), robot=robot, frames=90, first=90, chunk=CHUNK, progress=False)
+    s = load_config("default")
+    tracker = Tracker(s.config.replace(image_width=SMALL[0], image_height=SMALL[1]), s.params, robot)
+    stacked = rec.stacked()
+    scores, flying = {}, {}
+    for angle in (float(s.params.perception.flying_angle), 90.0):
+        _, out = tracker.run(tracker.init(), stacked, params=s.params.replace(flying_angle=angle))
+        out = jax.device_get(out)
+        scores[angle] = metrics.evaluate(rec.truth, out.tracks, rec.stamps)
+        flying[angle] = int(np.sum(out.counts.perception.flying))
+    on, off = scores[float(s.params.perception.flying_angle)], scores[90.0]
+    assert flying[90.0] == 0 and flying[float(s.params.perception.flying_angle)] > 20 * len(rec)
+    # the failure (at this image size, 90 frames: MOTA 0.82, 20 false positives, 12 misses)
+    assert off["num_false_positives"] >= 10 and off["mota"] < 0.9
+    assert on["num_false_positives"] == 0 and on["num_switches"] == 0
+    assert on["mota"] >= 0.98 and on["idf1"] >= 0.98
