@@ -113,7 +113,8 @@ def flying_pixels(pp: PerceptionParams, d, rows: tuple, cols: tuple, focal: tupl
     along its column (``cols = (up, down)``) by more than ``d * (tan(flying_angle) / f +
     3 sqrt(2) depth_noise)``, ``f`` the focal length in pixels along that axis (``focal =
     (fx, fy)``). A neighbour without a return is ``inf`` (it differs); one off the image is
-    ``d`` itself (no evidence). Shapes broadcast; ``d`` inf gives False."""
+    ``d`` itself (no evidence). Shapes broadcast; ``d`` inf gives False. Angles between 89
+    and 90 act as 89 (tan is finite there); 90 or more turns the rule off."""
     angle = pp.flying_angle
     ratio = jnp.where(angle >= 90.0, jnp.inf, jnp.tan(jnp.deg2rad(jnp.minimum(angle, 89.0))))
     noise = jnp.float32(3.0 * np.sqrt(2.0)) * pp.depth_noise
