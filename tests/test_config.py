@@ -39,6 +39,8 @@ def test_default_yaml_matches_code_defaults():
         ({"params": {"q_acc": [1, 2]}}, "params.q_acc"),
         ({"params": {"d_th1": -1}}, "params.d_th1"),
         ({"params": {"min_hits": 1.5}}, "params.min_hits"),
+        ({"params": {"flying_angle": 95.0}}, "params.flying_angle"),
+        ({"params": {"flying_angle": 0.0}}, "params.flying_angle"),
         ({"bogus": 1}, "bogus"),
         ({"params": {"crop_min": [0, 0, 3]}}, "crop_min"),
     ],
