@@ -96,15 +96,18 @@ def _edge_planes(d, voxel_size: float) -> jax.Array:
     shifted in by one pixel with inf padding (cheaper on XLA:CPU than one padded copy
     sliced four ways), and the image border."""
     _, h, w = d.shape
-    inf = jnp.inf
-    up = jnp.pad(d[:, :-1], ((0, 0), (1, 0), (0, 0)), constant_values=inf)
-    down = jnp.pad(d[:, 1:], ((0, 0), (0, 1), (0, 0)), constant_values=inf)
-    left = jnp.pad(d[:, :, :-1], ((0, 0), (0, 0), (1, 0)), constant_values=inf)
-    right = jnp.pad(d[:, :, 1:], ((0, 0), (0, 0), (0, 1)), constant_values=inf)
+    up, down, left, right = _neighbour_planes(d, mode="constant", constant_values=jnp.inf)
     nearest = jnp.minimum(jnp.minimum(up, down), jnp.minimum(left, right))
     rows, cols = jnp.arange(h), jnp.arange(w)
     border = (rows[:, None] == 0) | (rows[:, None] == h - 1) | (cols[None, :] == 0) | (cols[None, :] == w - 1)
     return (nearest < d - jnp.float32(2.0 * voxel_size)) | border[None]
+
+
+def _neighbour_planes(d, **pad):
+    """``(up, down, left, right)``: each 4-neighbour of the (C, H, W) planes ``d`` shifted in
+    by one pixel, the image border filled as ``jnp.pad(**pad)`` says."""
+    return (jnp.pad(d[:, :-1], ((0, 0), (1, 0), (0, 0)), **pad), jnp.pad(d[:, 1:], ((0, 0), (0, 1), (0, 0)), **pad),
+            jnp.pad(d[:, :, :-1], ((0, 0), (0, 0), (1, 0)), **pad), jnp.pad(d[:, :, 1:], ((0, 0), (0, 0), (0, 1)), **pad))
 
 
 def flying_pixels(pp: PerceptionParams, d, rows: tuple, cols: tuple, focal: tuple) -> jax.Array:
@@ -129,11 +132,7 @@ def flying_pixels(pp: PerceptionParams, d, rows: tuple, cols: tuple, focal: tupl
 def _flying_planes(pp: PerceptionParams, d, intrinsics) -> jax.Array:
     """(C, H, W) :func:`flying_pixels` of depth planes ``d`` (inf where invalid): each
     neighbour shifted in by one pixel, the image border padded with the pixel itself."""
-    edge = dict(mode="edge")
-    up = jnp.pad(d[:, :-1], ((0, 0), (1, 0), (0, 0)), **edge)
-    down = jnp.pad(d[:, 1:], ((0, 0), (0, 1), (0, 0)), **edge)
-    left = jnp.pad(d[:, :, :-1], ((0, 0), (0, 0), (1, 0)), **edge)
-    right = jnp.pad(d[:, :, 1:], ((0, 0), (0, 0), (0, 1)), **edge)
+    up, down, left, right = _neighbour_planes(d, mode="edge")
     k = jnp.asarray(intrinsics, jnp.float32)
     return flying_pixels(pp, d, (left, right), (up, down), (k[:, 0, None, None], k[:, 1, None, None]))
 
