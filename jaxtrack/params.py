@@ -175,20 +175,22 @@ class LifeParams(_ParamGroup):
     Attributes:
       max_coast: a confirmed track without a measurement is predicted ("coasting") for at
         most this many seconds, then deleted (the same behaviour at any frame rate).
-      max_coast_tentative: the same for a tentative track (not yet confirmed), usually
-        much shorter: a false cluster that is not seen again is dropped at once.
+      max_coast_tentative: the same for a track matched fewer than ``max(min_hits, 2)``
+        times (tentative, or reported at first sight but not yet seen again), usually much
+        shorter: a false cluster that is not seen again is dropped at once.
       max_hidden: seconds a confirmed or tentative track's coast may last beyond its limit
         while the cameras that could see it deliver nothing (a camera drop-out: no
         evidence the object left), see ``TrackerState.hidden``. 0: every second counts.
-      min_hits: a track is confirmed after this many matched frames (2: at its second
-        match, as ByteTrack activates tracks; a tentative track dies once it has coasted
-        more than ``max_coast_tentative``, the third miss at 45 fps).
+      min_hits: a track is confirmed (reported) after this many matched frames. 1: from
+        the frame it is born in, as collision avoidance wants an obstacle the first time it
+        is seen; until its second match it keeps ``max_coast_tentative``, so a one-frame
+        false cluster is reported for that frame and gone by the third miss at 45 fps.
     """
 
     max_coast: Array = _f(0.6)
     max_coast_tentative: Array = _f(0.05)
     max_hidden: Array = _f(2.0)
-    min_hits: Array = _i(2)
+    min_hits: Array = _i(1)
 
 
 PARAM_GROUPS: dict[str, type] = {

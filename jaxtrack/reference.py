@@ -48,7 +48,7 @@ the previous one:
 8. Life cycle (:meth:`ReferenceTracker._life_cycle`): matched -> ``hits += 1``,
    ``missed = 0``; unmatched -> ``missed += 1``; every alive track ``age += 1``; a track
    whose time since its last match exceeds ``max_coast`` s (``max_coast_tentative`` while
-   ``hits < min_hits``) dies; ``has_velocity`` once ``hits >= 2`` (the second
+   ``hits < max(min_hits, 2)``: a track seen once is a blip until seen again) dies; ``has_velocity`` once ``hits >= 2`` (the second
    observation); status tentative while ``hits < min_hits``, then confirmed when matched
    this frame and coasting when not. Clusters no
    track matched are born, in cluster order (largest first), into the lowest free track
@@ -539,7 +539,7 @@ class ReferenceTracker:
                 tr.missed = 0
             else:
                 tr.missed += 1
-            limit = p["max_coast"] if tr.hits >= int(p["min_hits"]) else p["max_coast_tentative"]
+            limit = p["max_coast"] if tr.hits >= max(int(p["min_hits"]), 2) else p["max_coast_tentative"]
             if np.float32(stamp) - np.float32(tr.last_match_stamp) > np.float32(limit):
                 died += 1
             else:

@@ -26,8 +26,10 @@ shape fixed (M track slots, K cluster slots). Per frame, in order:
    the per-camera view are taken from the measurement; ``since_update = 0``, ``hits += 1``,
    ``missed = 0``; the velocity is valid from the second observation (birth counts as the
    first). Tracks without a measurement are predicted only ("coasting"): ``missed += 1``.
-5. Death: a confirmed track dies once ``since_update > max_coast`` seconds, a tentative one
-   once ``since_update > max_coast_tentative`` (the same behaviour at any frame rate); up
+5. Death: a track matched at least ``max(min_hits, 2)`` times dies once
+   ``since_update > max_coast`` seconds, any other (tentative, or confirmed at first sight
+   with ``min_hits`` 1 but not seen again) once ``since_update > max_coast_tentative`` (the
+   same behaviour at any frame rate); up
    to ``max_hidden`` seconds spent where only cameras without data could see it (a
    drop-out, ``hidden_fn``) do not count.
 6. Birth: valid clusters that no track took, shared or folded, in cluster-slot order
@@ -523,7 +525,8 @@ def _deaths(life, state: TrackerState, u: TrackerState, measured, duplicate, hid
     it spent where only silent cameras could see it (``hid``), passes its limit, or when it
     duplicates another track."""
     alive = state.alive
-    limit = jnp.where(u.hits >= life.min_hits, life.max_coast, life.max_coast_tentative)
+    # a track seen once is a blip until seen again, whatever min_hits reports it at
+    limit = jnp.where(u.hits >= jnp.maximum(life.min_hits, 2), life.max_coast, life.max_coast_tentative)
     hidden_u = jnp.where(measured, 0.0, state.hidden + jnp.where(alive & hid, dt, 0.0))
     counted = u.since_update - jnp.minimum(hidden_u, jnp.maximum(life.max_hidden, 0.0))
     died = alive & ((counted > limit) | duplicate)

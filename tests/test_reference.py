@@ -435,23 +435,26 @@ def _cluster_table(cl, K):
 def test_fused_track_stage_reproduces_reference(mode):
     """The jitted track life cycle (jaxtrack.tracks.step) fed the reference's cluster tables
     gives the reference's tracks: ids, slots, positions, velocities. Voxel volumes with
-    f_V = f_n = 0.3 make tracks die and get born (no exact-ratio ties at the gate)."""
+    f_V = f_n = 0.3 make tracks die and get born (no exact-ratio ties at the gate). Run with
+    the paper config's min_hits (3) and with confirmation at first sight (1), where a track
+    seen once still dies after max_coast_tentative (one compiled step: min_hits is traced)."""
     import jax
 
     tracks = pytest.importorskip("jaxtrack.tracks")
     from jaxtrack.types import TrackerState
 
     cfg = _config(assignment=mode, volume_mode="voxels")
-    p = PAPER_PARAMS.replace(f_V=0.3, f_n=0.3)
-    ref = ReferenceTracker(cfg, p)
-    res = ref.run([_frame(i * DT) for i in range(30)])
-    table = stack_track_tables(res, cfg.max_tracks)
-    assert table.id.max() >= 3   # the scene does exercise deaths and births
-    step = jax.jit(lambda s, c, t: tracks.step(p, s, c, t, cfg))
-    state = TrackerState.init(cfg.max_tracks)
-    for t, r in enumerate(res):
-        state, out, _ = step(state, _cluster_table(r["clusters"], cfg.max_clusters), np.float32(r["stamp"]))
-        np.testing.assert_array_equal(np.asarray(out.id), table.id[t])
-        np.testing.assert_allclose(np.asarray(out.position), table.position[t], atol=JAX_POS_TOL)
-        np.testing.assert_allclose(np.asarray(out.velocity), table.velocity[t], atol=JAX_VEL_TOL)
-        np.testing.assert_array_equal(np.asarray(out.status), table.status[t])
+    step = jax.jit(lambda p, s, c, t: tracks.step(p, s, c, t, cfg))
+    for min_hits in (3, 1):
+        p = PAPER_PARAMS.replace(f_V=0.3, f_n=0.3, min_hits=min_hits, max_coast_tentative=2.5 * DT)
+        ref = ReferenceTracker(cfg, p)
+        res = ref.run([_frame(i * DT) for i in range(30)])
+        table = stack_track_tables(res, cfg.max_tracks)
+        assert table.id.max() >= 3   # the scene does exercise deaths and births
+        state = TrackerState.init(cfg.max_tracks)
+        for t, r in enumerate(res):
+            state, out, _ = step(p, state, _cluster_table(r["clusters"], cfg.max_clusters), np.float32(r["stamp"]))
+            np.testing.assert_array_equal(np.asarray(out.id), table.id[t])
+            np.testing.assert_allclose(np.asarray(out.position), table.position[t], atol=JAX_POS_TOL)
+            np.testing.assert_allclose(np.asarray(out.velocity), table.velocity[t], atol=JAX_VEL_TOL)
+            np.testing.assert_array_equal(np.asarray(out.status), table.status[t])

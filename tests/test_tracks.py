@@ -7,7 +7,7 @@ import pytest
 
 from conftest import PAPER_CONFIG, PAPER_PARAMS
 from jaxtrack import ClusterTable, Config, Params, TrackerState, kalman, tracks
-from jaxtrack.types import TRACK_CONFIRMED, TRACK_EMPTY, TRACK_TENTATIVE
+from jaxtrack.types import TRACK_COASTING, TRACK_CONFIRMED, TRACK_EMPTY, TRACK_TENTATIVE
 
 M, K = 4, 8
 T_S = 1.0 / 45.0
@@ -129,6 +129,22 @@ def test_death_after_max_coast_and_ids_never_reused(jstep):
     # predicted-only frames widen the position uncertainty
     stds = [float(o[1].position_std[0, 0]) for o in out[:3]]
     assert stds[0] < stds[1] < stds[2]
+
+
+def test_first_sight_confirmation_keeps_a_blip_short(jstep):
+    """min_hits 1: a track is confirmed (reported) in the frame it is born in, but until it
+    is seen a second time it dies after max_coast_tentative like a tentative one: a
+    one-frame false cluster is reported for one frame and coasts no longer than that."""
+    p = PAPER_PARAMS.replace(min_hits=1, max_coast=5.5 * T_S, max_coast_tentative=1.5 * T_S)
+    a, b = ([0.0, 0.0, 1.0], 60), ([1.0, 0.0, 1.0], 40)
+    frames = [(0.0, [a, b]), (T_S, [a])] + [(i * T_S, []) for i in range(2, 8)]
+    out = run(jstep, frames, p)
+    status = [[int(x) for x in o[1].status[:2]] for o in out]
+    assert status[0] == [TRACK_CONFIRMED, TRACK_CONFIRMED]          # reported at first sight
+    assert status[1] == [TRACK_CONFIRMED, TRACK_COASTING]           # the blip coasts one frame
+    assert all(st[1] == TRACK_EMPTY for st in status[2:])           # ... and dies at its 2nd miss
+    assert [st[0] for st in status[2:]] == [TRACK_COASTING] * 5 + [TRACK_EMPTY]  # seen twice: max_coast
+    assert [int(o[2].tracks_died) for o in out] == [0, 0, 1, 0, 0, 0, 0, 1]
 
 
 def test_ids_unique_over_a_long_run_with_churn(jstep):
