@@ -296,18 +296,37 @@ def _frame_points(parts, cap=4096):
     return jnp.asarray(out), jnp.asarray(valid)
 
 
-def _run(cfg, params, frames):
-    @jax.jit
-    def one(s, pts, valid, t):
-        res = cluster.cluster_points(pts, valid, params.perception.min_cluster_points, cfg)
-        return tracks.step(params, s, res.table, t, cfg, voxels=res.voxels), res.clusters
+#: the clustering + track step of these scenes, one jitted function per (config, variant), the
+#: parameters traced (as in the tracker): tests that differ only in parameters share a program
+_SCENE_STEPS: dict = {}
 
+
+def _scene_step(cfg, near_robot: bool = False, hidden: bool = False):
+    """jit((params, state, points, valid, stamp) -> ((state, table, counts), n_clusters)).
+    ``near_robot``: the robot is the plane x = 0 (robot distance = x); ``hidden``: every
+    predicted position counts as seen only by a silent camera (``hidden_fn``)."""
+    key = (cfg, near_robot, hidden)
+    if key not in _SCENE_STEPS:
+        fn = (lambda pos: jnp.ones(pos.shape[:1], bool)) if hidden else None
+
+        def one(params, s, pts, valid, t):
+            rd = pts[:, 0] if near_robot else None
+            res = cluster.cluster_points(pts, valid, params.perception.min_cluster_points, cfg, robot_distance=rd)
+            return tracks.step(params, s, res.table, t, cfg, voxels=res.voxels, hidden_fn=fn), res.clusters
+
+        _SCENE_STEPS[key] = jax.jit(one)
+    return _SCENE_STEPS[key]
+
+
+def _run(cfg, params, frames, **variant):
+    """frames: [(stamp, [points (n,3)])] -> [(TrackTable, TrackCounts, n_clusters)]."""
+    one = _scene_step(cfg, **variant)
     s = TrackerState.init(cfg.max_tracks, cfg.num_sources)
     out = []
     for t, parts in frames:
-        (s, tab, c), n_clusters = one(s, *_frame_points(parts), jnp.float32(t))
+        (s, tab, c), n_clusters = one(params, s, *_frame_points(parts), jnp.float32(t))
         out.append((tab, c, int(n_clusters)))
-    return out
+    return out, s
 
 
 ROBUST_PARAMS = Params().replace(r_diag=[1e-4] * 3, p0_pos=1e-4, p0_vel=4.0, q_diag=[1e-6] * 3 + [0.1] * 3,
@@ -328,7 +347,7 @@ def test_merge_and_split_keep_both_ids(robust):
         frames.append((i * T_S, [_box_points([-x, 0.0, 0.5], [0.12] * 3, rng),
                                  _box_points([x, 0.0, 0.5], [0.12] * 3, rng)]))
     cfg = _scene_config(**ROBUST) if robust else _scene_config(gating="mahalanobis")
-    out = _run(cfg, ROBUST_PARAMS, frames)
+    out, _ = _run(cfg, ROBUST_PARAMS, frames)
     merged = [i for i, (_, _, n) in enumerate(out) if n == 1]
     assert len(merged) >= 5                                             # the scene really merges
     ids = [sorted(int(j) for j in tab.id if j >= 0) for tab, _, _ in out]
@@ -359,7 +378,7 @@ def test_a_track_coasting_through_another_objects_extent_takes_nothing_from_it()
         if i >= 12:
             parts.append(_box_points([0.0, 0.0, 0.5], [0.1] * 3, rng, n=150))
         frames.append((i * T_S, parts))
-    out = _run(_scene_config(**ROBUST), ROBUST_PARAMS, frames)
+    out, _ = _run(_scene_config(**ROBUST), ROBUST_PARAMS, frames)
     small = []
     for tab, _, _ in out[14:]:
         near = [int(j) for j, p, st_ in zip(tab.id, tab.position, tab.status)
@@ -384,7 +403,7 @@ def test_fragments_fold_into_one_track():
         else:
             parts = [_box_points([x, 0, 0.5], [0.3, 0.1, 0.1], rng, 400)]
         frames.append((i * T_S, parts))
-    out = _run(_scene_config(**ROBUST), ROBUST_PARAMS, frames)
+    out, _ = _run(_scene_config(**ROBUST), ROBUST_PARAMS, frames)
     assert out[12][2] == 2                                              # really two pieces
     ids = {int(j) for tab, _, _ in out for j in tab.id if j >= 0}
     assert ids == {0}
@@ -404,7 +423,7 @@ def test_coasting_status_and_life_in_seconds():
             t = i * dt
             hidden = 0.4 <= t < 0.7
             frames.append((t, [] if hidden else [_box_points([0.5 * t - 0.3, 0, 0.5], [0.1] * 3, rng)]))
-        out = _run(_scene_config(**ROBUST), ROBUST_PARAMS, frames)
+        out, _ = _run(_scene_config(**ROBUST), ROBUST_PARAMS, frames)
         ids = {int(j) for tab, _, _ in out for j in tab.id if j >= 0}
         assert ids == {0}, fps
         hid = [k for k, (t, p) in enumerate(frames) if not p]
@@ -685,19 +704,7 @@ def test_robot_part_matches_rule(seed, shell, margin):
 
 def _run_near_robot(params, frames):
     """Clusters whose robot distance is the points' x (the robot is the plane x = 0)."""
-    cfg = _scene_config(**ROBUST)
-
-    @jax.jit
-    def one(s, pts, valid, t):
-        res = cluster.cluster_points(pts, valid, params.perception.min_cluster_points, cfg, robot_distance=pts[:, 0])
-        return tracks.step(params, s, res.table, t, cfg, voxels=res.voxels)
-
-    s = TrackerState.init(cfg.max_tracks, cfg.num_sources)
-    out = []
-    for t, parts in frames:
-        s, tab, _ = one(s, *_frame_points(parts), jnp.float32(t))
-        out.append(tab)
-    return out
+    return [tab for tab, _, _ in _run(_scene_config(**ROBUST), params, frames, near_robot=True)[0]]
 
 
 @pytest.mark.parametrize("shell", [0.05, 0.0])
@@ -911,24 +918,13 @@ def test_a_camera_drop_out_does_not_kill_the_track_it_hides(hidden):
     coasts through max_coast 0.5 s + the hidden time (max_hidden 2 s) and takes the box back
     under its id; without, it dies after 0.5 s and the box comes back with a new id."""
     rng = np.random.default_rng(12)
-    cfg = _scene_config(**ROBUST)
     params = ROBUST_PARAMS.replace(max_hidden=2.0)
-    fn = (lambda pos: jnp.ones(pos.shape[:1], bool)) if hidden else None
-
-    @jax.jit
-    def one(s, pts, valid, t):
-        res = cluster.cluster_points(pts, valid, params.perception.min_cluster_points, cfg)
-        return tracks.step(params, s, res.table, t, cfg, voxels=res.voxels, hidden_fn=fn)
-
-    s = TrackerState.init(cfg.max_tracks, cfg.num_sources)
-    ids, deaths = [], []
     n = 10 + int(1.2 / T_S) + 10
-    for i in range(n):
-        seen = i < 10 or i >= n - 10
-        parts = [_box_points([0.1 * i * T_S, 0.0, 0.5], [0.1] * 3, rng)] if seen else []
-        s, tab, c = one(s, *_frame_points(parts), jnp.float32(i * T_S))
-        ids.append(sorted(int(j) for j in tab.id if j >= 0))
-        deaths.append(int(c.tracks_died))
+    frames = [(i * T_S, [_box_points([0.1 * i * T_S, 0.0, 0.5], [0.1] * 3, rng)] if i < 10 or i >= n - 10 else [])
+              for i in range(n)]
+    out, s = _run(_scene_config(**ROBUST), params, frames, hidden=hidden)
+    ids = [sorted(int(j) for j in tab.id if j >= 0) for tab, _, _ in out]
+    deaths = [int(c.tracks_died) for _, c, _ in out]
     if hidden:
         assert all(x == [0] for x in ids) and sum(deaths) == 0
         assert float(np.max(np.asarray(s.hidden))) == 0.0                # measured again: reset
