@@ -153,7 +153,7 @@ def test_vmap_over_8_parameter_sets_equals_8_runs(tracker):
     gates = np.linspace(0.02, 0.3, 8).astype(np.float32)
     batch = jax.tree_util.tree_map(lambda x: jnp.stack([x] * 8), PARAMS)
     batch = batch.replace(d_th1=jnp.asarray(gates), d_th2=jnp.asarray(gates * 2))
-    frames = stack(FRAMES[:20])
+    frames = STACKED  # the module's run length: tracker.run reuses run_out's compiled scan
     fn = jax.vmap(lambda p: pipeline.run(p, TrackerState.init(CFG.max_tracks), jax.tree_util.tree_map(jnp.asarray, frames),
                                          config=CFG, robot=None))
     bs, bo = jax.jit(fn)(batch)
