@@ -427,22 +427,30 @@ def run_soak(minutes: float, cases: dict | None = None, robot=None, config: Conf
     and die across segments for the whole run.
 
     Returns a dict: ``minutes`` (per wall-clock minute: frames, step median/p99 ms, the
-    median CPU time of a step ``cpu_ms`` (the process's, all threads), RSS MB at its end),
-    ``first``/``last`` (the first and last minutes), ``step_drift`` (last minute's median /
-    first's - 1), ``cpu_drift`` (the same for ``cpu_ms``: a slowdown of the program itself
-    moves it, time spent waiting for a core that other processes hold does not; their
-    contention for caches and memory still can), ``rss_growth`` (RSS at the end of the last
-    minute / at the end of the first - 1), ``frames``, ``compile_s``, ``targets`` (pass/fail against
-    ``SOAK_STEP_DRIFT_MAX`` and ``SOAK_RSS_GROWTH_MAX``; judged only when at least two
-    minutes ran).
+    median CPU time of a step ``cpu_ms`` (the process's, all threads), RSS MB at its end,
+    and ``case_median_ms`` / ``case_cpu_ms``: the same medians over each case's frames
+    alone), ``first``/``last`` (the first and last minutes), ``case_drift`` (per case: the
+    last minute's median over that case's frames / the first's - 1), ``step_drift`` (the
+    case drift largest in size), ``cpu_drift`` (the same from the CPU medians: a slowdown
+    of the program itself moves it, time spent waiting for a core that other processes
+    hold does not; their contention for caches and memory still can), ``rss_growth`` (RSS
+    at the end of the last minute / at the end of the first - 1), ``frames``,
+    ``compile_s``, ``targets`` (pass/fail against ``SOAK_STEP_DRIFT_MAX`` and
+    ``SOAK_RSS_GROWTH_MAX``; judged only when at least two minutes ran).
+
+    Why per case: the cases differ in cost (``heavy`` takes about three times ``paper``'s
+    step) and alternate in equal numbers of frames, so a minute's median over all its
+    frames lies between the two modes and moves far when a minute holds one segment more
+    of either -- a drift of the content, not of the program. The rule compares each case's
+    first minute with its last.
     """
     if cases is None:
         robot, cases = bench_cases(segment)
     tracker = _soak_tracker(cases, robot, config, params)
     rng = np.random.default_rng(seed)
-    pool = list(cases.values())
+    pool = list(cases.items())
     t0 = time.perf_counter()
-    state, _ = tracker.step(tracker.init(), _soak_frame(pool[0], 0, 0.0, rng))
+    state, _ = tracker.step(tracker.init(), _soak_frame(pool[0][1], 0, 0.0, rng))
     jax.block_until_ready(state)
     compile_s = time.perf_counter() - t0
     per_minute, k = _soak_loop(tracker, state, pool, minutes, segment, rng, progress)
@@ -462,21 +470,31 @@ def _soak_tracker(cases: dict, robot, config: Config | None, params: Params | No
     return pipeline.Tracker(config, params, robot)
 
 
+def _minute_row(number: int, times: list, cpu: list, names: list) -> dict:
+    """One minute of the soak: overall and per-case medians of the step's wall and CPU times."""
+    ms, cms, nm = np.asarray(times) * 1e3, np.asarray(cpu) * 1e3, np.asarray(names)
+    return {"minute": number, "frames": int(ms.size), "median_ms": float(np.median(ms)),
+            "p99_ms": float(np.percentile(ms, 99)), "cpu_ms": float(np.median(cms)), "rss_mb": _rss_mb(),
+            "case_median_ms": {str(c): float(np.median(ms[nm == c])) for c in dict.fromkeys(names)},
+            "case_cpu_ms": {str(c): float(np.median(cms[nm == c])) for c in dict.fromkeys(names)}}
+
+
 def _soak_loop(tracker, state, pool: list, minutes: float, segment: int, rng, progress: bool):
-    """Step the tracker in real time for ``minutes``: (per wall-clock minute stats, frames)."""
+    """Step the tracker in real time for ``minutes`` over ``pool`` ([(case name, recording)]):
+    (per wall-clock minute stats, frames)."""
     period = 1.0 / 45.0
     bar = None
     if progress:
         from tqdm.auto import tqdm
 
         bar = tqdm(total=int(minutes * 60), desc="soak", unit="s", leave=False)
-    per_minute, times, cpu, k, stamp = [], [], [], 0, period
+    per_minute, times, cpu, names, k, stamp = [], [], [], [], 0, period
     start = time.perf_counter()
     minute_end = start + 60.0
     end = start + minutes * 60.0
     shown = 0
     while True:
-        rec = pool[(k // segment) % len(pool)]
+        name, rec = pool[(k // segment) % len(pool)]
         frame = _soak_frame(rec, k % len(rec), stamp, rng)
         a, ca = time.perf_counter(), time.process_time()
         state, out = tracker.step(state, frame)
@@ -484,14 +502,12 @@ def _soak_loop(tracker, state, pool: list, minutes: float, segment: int, rng, pr
         now = time.perf_counter()
         times.append(now - a)
         cpu.append(time.process_time() - ca)
+        names.append(name)
         k += 1
         stamp += period * (2 if rng.random() < 0.02 else 1)
         if now >= minute_end or now >= end:
-            ms = np.asarray(times) * 1e3
-            per_minute.append({"minute": len(per_minute) + 1, "frames": int(ms.size), "median_ms": float(np.median(ms)),
-                               "p99_ms": float(np.percentile(ms, 99)), "cpu_ms": float(np.median(cpu) * 1e3),
-                               "rss_mb": _rss_mb()})
-            times, cpu = [], []
+            per_minute.append(_minute_row(len(per_minute) + 1, times, cpu, names))
+            times, cpu, names = [], [], []
             minute_end += 60.0
         if bar is not None and int(now - start) > shown:
             bar.update(int(now - start) - shown)
@@ -506,14 +522,16 @@ def _soak_loop(tracker, state, pool: list, minutes: float, segment: int, rng, pr
 def _soak_report(per_minute: list, minutes: float, k: int, compile_s: float, cases: list, segment: int) -> dict:
     """The soak's report: first/last minute, drift, RSS growth and the targets."""
     first_m, last_m = per_minute[0], per_minute[-1]
-    drift = last_m["median_ms"] / first_m["median_ms"] - 1.0
-    cpu_drift = last_m["cpu_ms"] / first_m["cpu_ms"] - 1.0 if first_m["cpu_ms"] > 0 else float("nan")
+    case_drift = _case_drift(first_m["case_median_ms"], last_m["case_median_ms"])
+    cpu_case = _case_drift(first_m["case_cpu_ms"], last_m["case_cpu_ms"])
+    drift = max(case_drift.values(), key=abs, default=float("nan"))
+    cpu_drift = max(cpu_case.values(), key=abs, default=float("nan"))
     growth = last_m["rss_mb"] / first_m["rss_mb"] - 1.0
     judged = len(per_minute) >= 2
     return {
         "backend": jax.default_backend(), "seconds": float(minutes * 60.0), "frames": k + 1, "compile_s": compile_s,
         "cases": cases, "segment_frames": segment, "minutes": per_minute, "first": first_m, "last": last_m,
-        "step_drift": drift, "cpu_drift": cpu_drift, "rss_growth": growth,
+        "case_drift": case_drift, "step_drift": drift, "cpu_drift": cpu_drift, "rss_growth": growth,
         "targets": {
             "step_drift": {"value": drift, "target": f"within {SOAK_STEP_DRIFT_MAX:.0%}",
                            "pass": bool(abs(drift) <= SOAK_STEP_DRIFT_MAX) if judged else None},
@@ -523,13 +541,22 @@ def _soak_report(per_minute: list, minutes: float, k: int, compile_s: float, cas
     }
 
 
+def _case_drift(first: dict, last: dict) -> dict:
+    """{case: last / first - 1} over the cases both minutes ran with a positive median."""
+    return {c: last[c] / first[c] - 1.0 for c in first if c in last and first[c] > 0}
+
+
 def _print_soak(r: dict) -> None:
     print(f"soak: {r['seconds'] / 60:.1f} min, {r['frames']} frames ({', '.join(r['cases'])}, segments of "
           f"{r['segment_frames']}), backend {r['backend']}, compile {r['compile_s']:.1f} s")
-    print(f"  {'minute':>6} {'frames':>7} {'median ms':>10} {'p99 ms':>8} {'CPU ms':>7} {'RSS MB':>8}")
+    cases = list(r["first"]["case_median_ms"])
+    print(f"  {'minute':>6} {'frames':>7} {'median ms':>10} {'p99 ms':>8} {'CPU ms':>7} {'RSS MB':>8}"
+          + "".join(f" {c + ' ms':>12}" for c in cases))
     for m in r["minutes"]:
         print(f"  {m['minute']:>6} {m['frames']:>7} {m['median_ms']:>10.2f} {m['p99_ms']:>8.2f} {m['cpu_ms']:>7.2f} "
-              f"{m['rss_mb']:>8.0f}")
+              f"{m['rss_mb']:>8.0f}" + "".join(f" {m['case_median_ms'].get(c, float('nan')):>12.2f}" for c in cases))
+    print("  case drift  " + ", ".join(f"{c} {100 * d:+.1f} %" for c, d in r["case_drift"].items())
+          + " (last minute's median over the case's frames / the first's; step_drift: the largest)")
     for key in ("step_drift", "rss_growth"):
         t = r["targets"][key]
         verdict = "n/a (under 2 minutes)" if t["pass"] is None else ("pass" if t["pass"] else "FAIL")
