@@ -57,8 +57,9 @@ class PerceptionParams(_ParamGroup):
         of its model (cables, a tool, visual vs collision geometry): a cluster whose points
         all lie within its margin (``ClusterTable.margin``, which grows with the depth noise
         at its range) ``+ robot_shell`` of the robot (``ClusterTable.robot_reach``)
-        is taken for a part of the robot and never starts or confirms a track (it may still
-        measure a confirmed track: an object that reached the arm). 0 turns the rule off.
+        is taken for a part of the robot and never starts a track nor makes one persist
+        (it may still measure a track seen ``max(min_hits, 2)`` times: an object that
+        reached the arm). 0 turns the rule off.
       flying_angle: degrees; the mixed-pixel ("flying pixel") filter. A depth pixel that
         straddles a depth discontinuity returns a blend of the near and the far surface and
         floats in the free space between them (time-of-flight cameras most of all). Such a

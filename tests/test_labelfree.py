@@ -206,7 +206,7 @@ def _short_lived_oracle(ids, hits, mask, stamps, min_hits):
     for i, t in last.items():
         if t < T - 1:   # not alive at the end: it died in frame t + 1
             deaths += 1
-            short += (last_hits[i] < min_hits) or (stamps[t + 1] - stamps[first[i]] < SHORT_LIFE)
+            short += (last_hits[i] < max(min_hits, 2)) or (stamps[t + 1] - stamps[first[i]] < SHORT_LIFE)
     return deaths, short
 
 

@@ -732,6 +732,22 @@ def test_parts_of_the_robot_start_no_track_but_objects_reaching_the_arm_stay_tra
         assert all(s_ == [TRACK_CONFIRMED] for s_ in slab[3:])
 
 
+def test_a_part_of_the_robot_does_not_keep_a_track_seen_once():
+    """A thin slab is seen once 8-11 cm from the robot (not a part: its far side lies beyond
+    margin 2 cm + shell 5 cm), then 3.5-6.5 cm from it in every frame (a part). The track its
+    first sighting started is reported at first sight (min_hits 1) but the part may not
+    measure it: it was seen once, so it dies after max_coast_tentative, and the part starts
+    no track (a robot part keeping a one-frame track alive would follow the arm)."""
+    rng = np.random.default_rng(8)
+    frames = [(i * T_S, [_box_points([0.095 if i == 0 else 0.05, 0.5, 0.5], [0.03, 0.2, 0.2], rng, 200)])
+              for i in range(12)]
+    out = _run_near_robot(ROBUST_PARAMS.replace(robot_shell=0.05, robot_margin=0.02, min_hits=1), frames)
+    alive = [[int(st_) for st_, j in zip(tab.status, tab.id) if j >= 0] for tab in out]
+    assert alive[0] == [TRACK_CONFIRMED]                  # reported at first sight
+    assert alive[1] == [TRACK_COASTING]                   # the part does not measure it
+    assert all(a == [] for a in alive[3:]), alive         # dead after max_coast_tentative, none born
+
+
 # ------------------------------------------------------------------ objects the robot cuts apart
 
 

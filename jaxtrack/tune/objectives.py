@@ -24,7 +24,8 @@ confirmed before the frame and measured in it (:func:`jaxtrack.kalman.innovation
   ``matched_fraction``.
 * ``stability`` (lower is better): ``births_per_min + short_per_min`` — track births and
   short-lived tracks per minute of recording. A track is *short-lived* when it dies before
-  it is confirmed or less than :data:`SHORT_LIFE` s after its birth (``deaths_per_min`` is
+  it is seen ``max(min_hits, 2)`` times (``tracks.established``) or less than
+  :data:`SHORT_LIFE` s after its birth (``deaths_per_min`` is
   reported too). It rewards settings that never let go of a track, so it says nothing of
   the filter's noise alone; use it with ``nll``.
 
@@ -89,7 +90,7 @@ def labelfree_counts_jax(tracks, counts, stamps, mask, min_hits) -> LabelFreeCou
     t_idx = jnp.arange(ids.shape[0] - 1)[:, None]
     born_at = stamps[jnp.clip(t_idx - age, 0)]
     life = stamps[1:, None] - born_at
-    short = gone & ((jnp.asarray(tracks.hits)[:-1] < min_hits) | (life < SHORT_LIFE))
+    short = gone & ((jnp.asarray(tracks.hits)[:-1] < jnp.maximum(min_hits, 2)) | (life < SHORT_LIFE))
 
     def total(a, dtype):
         return jnp.sum(jnp.where(m, jnp.asarray(a), 0)).astype(dtype)
