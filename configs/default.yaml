@@ -48,6 +48,6 @@ params:
                                 # surface 70 deg off face-on would (+ 3 sigma of noise) is a mixed ("flying") pixel: removed
   min_cluster_points: 10
   max_coast: 0.6                # s: a confirmed track is predicted this long without a measurement
-  max_coast_tentative: 0.05     # s: one seen only once is dropped at its first or second miss
+  max_coast_tentative: 0.05     # s: one seen fewer than max(min_hits, 2) times is dropped at its third miss at 45 fps
   max_hidden: 2.0               # s a coast may last longer while the cameras that cover the track deliver nothing
   min_hits: 1                   # reported from its first frame (a blip still dies after max_coast_tentative)

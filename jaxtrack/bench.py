@@ -524,8 +524,9 @@ def _soak_report(per_minute: list, minutes: float, k: int, compile_s: float, cas
     first_m, last_m = per_minute[0], per_minute[-1]
     case_drift = _case_drift(first_m["case_median_ms"], last_m["case_median_ms"])
     cpu_case = _case_drift(first_m["case_cpu_ms"], last_m["case_cpu_ms"])
-    drift = max(case_drift.values(), key=abs, default=float("nan"))
-    cpu_drift = max(cpu_case.values(), key=abs, default=float("nan"))
+    # None (JSON null, "not judged") when no case ran in both the first and the last minute
+    drift = max(case_drift.values(), key=abs, default=None)
+    cpu_drift = max(cpu_case.values(), key=abs, default=None)
     growth = last_m["rss_mb"] / first_m["rss_mb"] - 1.0
     judged = len(per_minute) >= 2
     return {
@@ -534,7 +535,7 @@ def _soak_report(per_minute: list, minutes: float, k: int, compile_s: float, cas
         "case_drift": case_drift, "step_drift": drift, "cpu_drift": cpu_drift, "rss_growth": growth,
         "targets": {
             "step_drift": {"value": drift, "target": f"within {SOAK_STEP_DRIFT_MAX:.0%}",
-                           "pass": bool(abs(drift) <= SOAK_STEP_DRIFT_MAX) if judged else None},
+                           "pass": bool(abs(drift) <= SOAK_STEP_DRIFT_MAX) if judged and drift is not None else None},
             "rss_growth": {"value": growth, "target": f"<= {SOAK_RSS_GROWTH_MAX:.0%}",
                            "pass": bool(growth <= SOAK_RSS_GROWTH_MAX) if judged else None},
         },
@@ -549,7 +550,7 @@ def _case_drift(first: dict, last: dict) -> dict:
 def _print_soak(r: dict) -> None:
     print(f"soak: {r['seconds'] / 60:.1f} min, {r['frames']} frames ({', '.join(r['cases'])}, segments of "
           f"{r['segment_frames']}), backend {r['backend']}, compile {r['compile_s']:.1f} s")
-    cases = list(r["first"]["case_median_ms"])
+    cases = list(r["cases"])
     print(f"  {'minute':>6} {'frames':>7} {'median ms':>10} {'p99 ms':>8} {'CPU ms':>7} {'RSS MB':>8}"
           + "".join(f" {c + ' ms':>12}" for c in cases))
     for m in r["minutes"]:
@@ -557,11 +558,13 @@ def _print_soak(r: dict) -> None:
               f"{m['rss_mb']:>8.0f}" + "".join(f" {m['case_median_ms'].get(c, float('nan')):>12.2f}" for c in cases))
     print("  case drift  " + ", ".join(f"{c} {100 * d:+.1f} %" for c, d in r["case_drift"].items())
           + " (last minute's median over the case's frames / the first's; step_drift: the largest)")
+    pct = lambda v: "n/a" if v is None else f"{100 * v:+.1f} %"  # noqa: E731
     for key in ("step_drift", "rss_growth"):
         t = r["targets"][key]
-        verdict = "n/a (under 2 minutes)" if t["pass"] is None else ("pass" if t["pass"] else "FAIL")
-        print(f"  {key:<11} {100 * t['value']:+.1f} %  (target {t['target']}): {verdict}")
-    print(f"  cpu_drift   {100 * r['cpu_drift']:+.1f} %  (the step's CPU time, all threads; time waiting for a core "
+        why = "under 2 minutes" if len(r["minutes"]) < 2 else "no case in both the first and the last minute"
+        verdict = f"n/a ({why})" if t["pass"] is None else ("pass" if t["pass"] else "FAIL")
+        print(f"  {key:<11} {pct(t['value'])}  (target {t['target']}): {verdict}")
+    print(f"  cpu_drift   {pct(r['cpu_drift'])}  (the step's CPU time, all threads; time waiting for a core "
           "is not in it; not a target)")
 
 

@@ -33,7 +33,8 @@ Definitions used in the report (all distances in m, speeds in m/s):
   A *jump* object is tracked through its jump when the track id it is matched to in its
   last counted frame before the jump is the id it is matched to in every counted frame
   after the jump. Matching here counts tentative tracks too (linking the second frame to the
-  first happens before a track is confirmed; the MOT scores count confirmed tracks only).
+  first happens before a track is confirmed when ``min_hits`` > 1; the MOT scores count
+  confirmed tracks only).
   Limits marked: ``d_th2 / T_s`` and ``d_th1 / T_s``.
 * ``volume_stability``: per object, the frame-to-frame relative change ``|dV|/V`` and
   ``|dn|/n`` of the cluster matched to it (consecutive matched frames), the quantities the
@@ -138,7 +139,7 @@ def _matched_ids(truth, tracks, include_tentative: bool = False):
     """Per-frame pairs: (slot (T,O) matched track slot or -1, ids (T,O) its track id or -1,
     counted (T,O) the object counts as ground truth). ``include_tentative``: tentative
     tracks are hypotheses too (the speed sweep asks whether the tracker links an object's
-    second frame to its first, which happens before a track is confirmed)."""
+    second frame to its first, which with ``min_hits`` > 1 happens before a track is confirmed)."""
     from . import metrics
 
     inp = metrics.clear_mot_inputs(truth, tracks, metrics.Counting(include_tentative=include_tentative))

@@ -39,7 +39,7 @@ def test_soak_needs_a_positive_length(capsys):
     assert len(err) == 1 and "--soak" in err[0]
 
 
-def test_soak_drift_compares_each_case_with_itself():
+def test_soak_drift_compares_each_case_with_itself(capsys):
     """Two cases of different cost in (almost) equal numbers of frames: the median over all a
     minute's frames jumps from one case's mode to the other's when a minute holds one frame
     more of the slow case, a change of content; the drift rule compares each case's first
@@ -57,3 +57,12 @@ def test_soak_drift_compares_each_case_with_itself():
     assert np.isclose(slow["case_drift"]["heavy"], 0.12) and abs(slow["case_drift"]["paper"]) < 1e-12
     assert np.isclose(slow["step_drift"], 0.12) and 0.12 > SOAK_STEP_DRIFT_MAX
     assert slow["targets"]["step_drift"]["pass"] is False
+    fast = _soak_report([first, minute(2, 49, 50, b_ms=9.0 / 1.12)], 2.0, 198, 1.0, ["paper", "heavy"], 300)
+    assert fast["step_drift"] < -SOAK_STEP_DRIFT_MAX and fast["targets"]["step_drift"]["pass"] is False  # faster too
+    # no case in both minutes: not judged (None, not NaN: the JSON stays valid)
+    only_b = _minute_row(2, [9e-3] * 10, [4.5e-3] * 10, ["heavy"] * 10)
+    only_a = _minute_row(1, [3e-3] * 10, [1.5e-3] * 10, ["paper"] * 10)
+    none = _soak_report([only_a, only_b], 2.0, 20, 1.0, ["paper", "heavy"], 300)
+    assert none["case_drift"] == {} and none["step_drift"] is None and none["targets"]["step_drift"]["pass"] is None
+    _print_soak(none)
+    assert "n/a (no case in both the first and the last minute)" in capsys.readouterr().out
