@@ -319,13 +319,13 @@ def bridge_owners(clusters: ClusterTable, left: Bool[Array, "K"], track_cluster:
     return jnp.where(left & clusters.valid & (hi >= 0) & (lo == hi), hi, -1).astype(jnp.int32)
 
 
-def established(hits, life) -> Array:
+def established(hits, min_hits) -> Array:
     """Tracks seen often enough to be taken for an object, not a blip: matched at least
     ``max(min_hits, 2)`` times. ``min_hits`` decides when a track is reported (confirmed);
     this decides when it persists (``max_coast``), may take part in a merge or be another
     track's duplicate, may be measured by a part of the robot, and counts in the innovation
     statistics (its velocity is measured). With ``min_hits`` >= 2 the two coincide."""
-    return jnp.asarray(hits) >= jnp.maximum(life.min_hits, 2)
+    return jnp.asarray(hits) >= jnp.maximum(min_hits, 2)
 
 
 def view_change(view: Float[Array, "M S"], n_track: Int[Array, "M"], camera_points: Int[Array, "M S"],
@@ -423,7 +423,7 @@ def _measure(params: Params, state: TrackerState, a: Association, clusters: Clus
     pred, cost, gate, track_cluster, cluster_used = a.pred, a.cost, a.gate, a.track_cluster, a.cluster_used
     if not config.split_merges:
         return _direct(track_cluster, clusters, dtype), cluster_used, jnp.zeros_like(state.alive), zero, zero
-    confirmed = state.alive & established(state.hits, params.life)
+    confirmed = state.alive & established(state.hits, params.life.min_hits)
     history = associate.TrackHistory(confirmed, state.hits, state.age, state.missed)
     track_cluster, duplicate, holds = associate.duplicate_tracks(
         cost, gate, track_cluster, pred, jnp.maximum(-state.box_lo, state.box_hi), history)
@@ -471,7 +471,7 @@ def _update(params: Params, state: TrackerState, xp, Pp, meas: Measurement, meas
     r_axes = ((1.0 - w) * gain * partial[:, None] * half) ** 2 + w**2 * jnp.asarray(fp.r_diag, dtype)
     r_cut = cut_noise(meas, half, fp.cut_gain, w)
     xu, Pu = kalman.update(xp, Pp, z, measured, fp, anchor=anchor, r_extra=r_axes, r_cut=r_cut)
-    stats = kalman.innovation_stats(xp, Pp, z, measured & established(state.hits, params.life), fp,
+    stats = kalman.innovation_stats(xp, Pp, z, measured & established(state.hits, params.life.min_hits), fp,
                                     r_extra=r_axes, r_cut=r_cut)
     m3 = measured[:, None]
     n_m = jnp.maximum(meas.n_points, 1).astype(dtype)[:, None]
@@ -535,7 +535,7 @@ def _deaths(life, state: TrackerState, u: TrackerState, measured, duplicate, hid
     duplicates another track."""
     alive = state.alive
     # a track seen once is a blip until seen again, whatever min_hits reports it at
-    limit = jnp.where(established(u.hits, life), life.max_coast, life.max_coast_tentative)
+    limit = jnp.where(established(u.hits, life.min_hits), life.max_coast, life.max_coast_tentative)
     hidden_u = jnp.where(measured, 0.0, state.hidden + jnp.where(alive & hid, dt, 0.0))
     counted = u.since_update - jnp.minimum(hidden_u, jnp.maximum(life.max_hidden, 0.0))
     died = alive & ((counted > limit) | duplicate)
@@ -627,7 +627,7 @@ def step(params: Params, state: TrackerState, clusters: ClusterTable, stamp, con
         # established track: an object that reached the arm)
         part = robot_part(clusters, params.perception)
         on_part = (meas.cluster >= 0) & part[jnp.clip(meas.cluster, 0)]
-        measured = meas.has & state.alive & ~(on_part & ~established(state.hits, life))
+        measured = meas.has & state.alive & ~(on_part & ~established(state.hits, life.min_hits))
     with jax.named_scope("tracks_update"):
         u, innov = _update(params, state, pr.x, pr.P, meas, measured, pr.dt, pr.since)
     with jax.named_scope("tracks_death"):

@@ -39,6 +39,7 @@ import math
 import jax.numpy as jnp
 import numpy as np
 
+from ..tracks import established
 from ..types import pytree_dataclass
 
 __all__ = ["SHORT_LIFE", "OBJECTIVES", "LABELFREE_TOTALS", "LABELFREE_SCORES", "LABELFREE_RATES", "LabelFreeCounts",
@@ -90,7 +91,7 @@ def labelfree_counts_jax(tracks, counts, stamps, mask, min_hits) -> LabelFreeCou
     t_idx = jnp.arange(ids.shape[0] - 1)[:, None]
     born_at = stamps[jnp.clip(t_idx - age, 0)]
     life = stamps[1:, None] - born_at
-    short = gone & ((jnp.asarray(tracks.hits)[:-1] < jnp.maximum(min_hits, 2)) | (life < SHORT_LIFE))
+    short = gone & (~established(jnp.asarray(tracks.hits)[:-1], min_hits) | (life < SHORT_LIFE))
 
     def total(a, dtype):
         return jnp.sum(jnp.where(m, jnp.asarray(a), 0)).astype(dtype)
