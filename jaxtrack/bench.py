@@ -46,7 +46,8 @@ def stage_functions(config: Config, robot):
         from . import compact
 
         c = pipeline.candidates(params.perception, frame, config=config)
-        x, y, z, cand, index = compact.gather(c.candidate, (c.x, c.y, c.z, c.candidate, c.index), points)
+        x, y, z, cand, index = compact.gather(c.candidate, (c.x, c.y, c.z, c.candidate, c.index), points,
+                                                 pipeline._by_points(config))
         code, margin, flying = pipeline.point_codes(params.perception, frame, index, config)
         return jnp.stack([x, y, z], axis=-1), cand & ~flying, margin, code
 
@@ -80,8 +81,8 @@ def _buckets_used(config: Config, params: Params, frames: list, robot) -> list[i
     out = []
     for fr in frames:
         per_camera = robot is not None and fr.camera_joints is not None and bool(config.num_cameras)
-        out.append(compact.bucket_points(compact.active_blocks(fn(params, fr)), config.total_points,
-                                         pipeline._bucket_sizes(config, per_camera)))
+        sizes = pipeline._bucket_sizes(config, per_camera)
+        out.append(compact.bucket_points(compact.blocks_needed(fn(params, fr), pipeline._by_points(config)), config.total_points, sizes))
     return out
 
 

@@ -16,16 +16,27 @@ How
 The flat ``(N,)`` inputs are cut into blocks of ``block`` consecutive entries (16: one cache
 line of float32). A block is *active* when it holds any candidate; an exclusive prefix
 count over the ``N / block`` block flags (:func:`exclusive_count`, blocked triangular
-matmuls) gives each active block its row in the bucket, and each input is gathered row by
-row (a gather of ``block``-wide rows, not of single points). Candidates stay in input order,
-so camera ``c``'s pixels still come before camera ``c + 1``'s. Per-point results are
-scattered back to ``N`` rows only where a caller asks for them (``Config.point_labels``).
+matmuls) gives each active block its rows in the bucket, and each input is gathered at
+those rows. Candidates stay in input order, so camera ``c``'s pixels still come before
+camera ``c + 1``'s. Per-point results are scattered back to ``N`` rows only where a caller
+asks for them (``Config.point_labels``).
+
+Blocks suit depth images, where a surface fills runs of neighbouring pixels. A point
+cloud in no scan order (merged, shuffled or voxel-downsampled clouds) spreads its
+candidates over nearly every block, and by blocks it would take the whole-input bucket
+however few the candidates are. With ``by_points`` (the step's choice when its input is a
+point cloud alone, ``Config.num_cameras == 0``) the candidates are gathered one by one
+instead: an exclusive prefix count and a scatter over all ``N`` entries, in input order,
+and the bucket sized by their number. The choice is static: choosing per frame (a
+``lax.cond`` on the index vector) cost the paper rig's cuts stage about 0.3 ms more than
+either way alone on XLA:CPU, and the one-by-one way's ``N``-wide scatter costs more than
+the gather by blocks on a depth image.
 
 Under ``vmap`` a ``lax.switch`` with a batched index runs every branch (still correct,
 slower): a sweep over perception parameters pays for all buckets.
 
-Public: :func:`bucketed`, :func:`gather` / :func:`bucket_points` / :func:`active_blocks` (one
-bucket's input, for timing a stage alone), :func:`exclusive_count`, :func:`bucket_index`,
+Public: :func:`bucketed`, :func:`gather` / :func:`bucket_points` / :func:`blocks_needed` /
+:func:`active_blocks` (one bucket's input, for timing a stage alone), :func:`exclusive_count`, :func:`bucket_index`,
 :func:`bucket_sizes`, :func:`block_size`, ``POINT_BUCKETS``.
 """
 
@@ -39,7 +50,7 @@ import numpy as np
 from jax import lax
 from jaxtyping import Array, Bool
 
-__all__ = ["POINT_BUCKETS", "bucketed", "gather", "bucket_points", "active_blocks", "exclusive_count", "bucket_index", "bucket_sizes", "block_size"]
+__all__ = ["POINT_BUCKETS", "bucketed", "gather", "bucket_points", "active_blocks", "blocks_needed", "exclusive_count", "bucket_index", "bucket_sizes", "block_size"]
 
 #: Point buckets (points after the cuts, in whole blocks) tried in order; the input size N
 #: is always appended as the last one.
@@ -114,26 +125,48 @@ def _plan(mask, total: int, block: int):
     return act, rank, nact
 
 
-def _gather(xs: tuple, act, rank, nblocks: int, total: int, block: int):
-    """The first ``nblocks`` active blocks of every input, and their block numbers ``src``."""
+def _source_blocks(act, rank, nblocks: int, total: int, block: int):
+    """The input rows (``nblocks * block``,) of the first ``nblocks`` active blocks, in input
+    order; ``>= N`` marks a padding row."""
     src = jnp.full((nblocks,), total, jnp.int32).at[jnp.where(act, rank, nblocks)].set(
         jnp.arange(total, dtype=jnp.int32), mode="drop", unique_indices=True)
-    cx = tuple(_rows(x, total, block).at[src].get(mode="fill", fill_value=0).reshape(
-        (nblocks * block,) + x.shape[1:]) for x in xs)
-    return cx, src
+    return (src[:, None] * block + jnp.arange(block, dtype=jnp.int32)).reshape(nblocks * block)
 
 
-def gather(mask: Bool[Array, "N"], inputs: tuple, points: int) -> tuple:
+def _source_points(mask, pos, rows: int):
+    """The input rows (``rows``,) of the first ``rows`` entries where ``mask`` holds, in input
+    order (``pos``: their exclusive prefix count); ``N`` marks a padding row."""
+    n = mask.shape[0]
+    return jnp.full((rows,), n, jnp.int32).at[jnp.where(mask, pos, rows)].set(
+        jnp.arange(n, dtype=jnp.int32), mode="drop", unique_indices=True)
+
+
+def _take(xs: tuple, src) -> tuple:
+    """Rows ``src`` of every input (zeros for a padding row)."""
+    return tuple(x.at[src].get(mode="fill", fill_value=0) for x in xs)
+
+
+def _put(p, fill, src, n: int):
+    """A bucket's per-point result (P, ...) back to the N input rows ``src`` (``fill`` elsewhere)."""
+    return jnp.full((n,) + p.shape[1:], fill, p.dtype).at[src].set(p, mode="drop", unique_indices=True)
+
+
+def gather(mask: Bool[Array, "N"], inputs: tuple, points: int, by_points: bool = False) -> tuple:
     """What the body of the bucket of ``points`` points sees (for timing a stage alone):
     the inputs' rows in the blocks where ``mask`` holds any True, in order, padded with
-    zeros; those beyond the bucket are left out."""
+    zeros -- with ``by_points``, the entries where ``mask`` holds, in order (as
+    :func:`bucketed`); those beyond the bucket are left out."""
     block, total = _layout(mask.shape[0])
+    nblocks = int(min(-(-points // block), total))
+    if by_points:
+        return _take(tuple(inputs), _source_points(mask, exclusive_count(mask)[0], nblocks * block))
     act, rank, _ = _plan(mask, total, block)
-    return _gather(tuple(inputs), act, rank, int(min(-(-points // block), total)), total, block)[0]
+    return _take(tuple(inputs), _source_blocks(act, rank, nblocks, total, block))
 
 
 def bucket_points(count_blocks: int, n: int, points: Sequence[int] = POINT_BUCKETS) -> int:
-    """The bucket (in points) :func:`bucketed` uses when ``count_blocks`` blocks are active."""
+    """The bucket (in points) :func:`bucketed` uses when the candidates need ``count_blocks``
+    blocks (:func:`blocks_needed`)."""
     block, total = _layout(n)
     return int(next(s for s in _block_sizes(points, block, total) if s >= count_blocks)) * block
 
@@ -145,12 +178,23 @@ def active_blocks(mask) -> int:
     return int(np.pad(m, (0, total * block - m.shape[0])).reshape(total, block).any(axis=1).sum())
 
 
+def blocks_needed(mask, by_points: bool = False) -> int:
+    """Host helper: the blocks :func:`bucketed` sizes the bucket of ``mask`` (N,) by: its
+    active blocks, or with ``by_points`` its True entries in whole blocks."""
+    m = np.asarray(mask, bool)
+    if by_points:
+        return -(-int(m.sum()) // _layout(m.shape[0])[0])
+    return active_blocks(m)
+
+
 def bucketed(mask: Bool[Array, "N"], inputs: tuple, body: Callable, *, points: Sequence[int] = POINT_BUCKETS,
-             fills: tuple = ()):
-    """Run ``body`` on the entries of ``inputs`` in the blocks where ``mask`` holds any True.
+             fills: tuple = (), by_points: bool = False):
+    """Run ``body`` on the entries of ``inputs`` in the blocks where ``mask`` holds any True
+    (with ``by_points``: on the entries where it holds, gathered one by one).
 
     Args:
-      mask: (N,) bool, the entries the body must see (the rest of a block rides along).
+      mask: (N,) bool, the entries the body must see (gathered by blocks, the rest of a
+        block rides along).
       inputs: tuple of arrays with leading axis N (``mask`` itself should be one of them
         when the body needs it).
       body: ``body(compacted inputs (P, ...), full) -> (result, per_point)``; ``full`` (static
@@ -158,14 +202,21 @@ def bucketed(mask: Bool[Array, "N"], inputs: tuple, body: Callable, *, points: S
         to whole blocks). ``result`` is any pytree of fixed shapes; ``per_point`` a tuple of
         (P, ...) arrays, returned scattered back to N rows.
       points: static bucket sizes in points (N is appended).
-      fills: one fill value per ``per_point`` array for the rows outside the active blocks.
+      fills: one fill value per ``per_point`` array for the rows the body did not see.
+      by_points: static; gather the True entries one by one (for input in no scan order:
+        the bucket is sized by their number, at the cost of a prefix count and a scatter
+        over all N entries) instead of by blocks.
     Returns:
       ``(result, per_point (N, ...) tuple)``.
     """
     n = mask.shape[0]
     block, total = _layout(n)
     with jax.named_scope("compact"):
-        act, rank, nact = _plan(mask, total, block)
+        if by_points:
+            act, (rank, npts) = mask, exclusive_count(mask)   # the entries' own prefix count
+            need = (npts + block - 1) // block
+        else:
+            act, rank, need = _plan(mask, total, block)
     sizes = _block_sizes(points, block, total)
 
     def branch(nblocks: int):
@@ -174,18 +225,16 @@ def bucketed(mask: Bool[Array, "N"], inputs: tuple, body: Callable, *, points: S
                 res, per = body(tuple(_rows(x, total, block).reshape((-1,) + x.shape[1:]) for x in xs), True)
                 return res, tuple(p[:n] for p in per)
             with jax.named_scope("compact"):
-                cx, src = _gather(xs, act, rank, nblocks, total, block)
+                src = (_source_points(act, rank, nblocks * block) if by_points
+                       else _source_blocks(act, rank, nblocks, total, block))
+                cx = _take(xs, src)
             res, per = body(cx, False)
             if len(per) != len(fills):
                 raise ValueError(f"bucketed: {len(per)} per-point outputs but {len(fills)} fill values")
             with jax.named_scope("scatter_back"):
-                out = []
-                for p, fill in zip(per, fills):
-                    full = jnp.full((total, block) + p.shape[1:], fill, p.dtype).at[src].set(
-                        p.reshape((nblocks, block) + p.shape[1:]), mode="drop", unique_indices=True)
-                    out.append(full.reshape((total * block,) + p.shape[1:])[:n])
-            return res, tuple(out)
+                out = tuple(_put(p, fill, src, n) for p, fill in zip(per, fills))
+            return res, out
 
         return run
 
-    return lax.switch(bucket_index(nact, sizes), [branch(s) for s in sizes], act, rank, *inputs)
+    return lax.switch(bucket_index(need, sizes), [branch(s) for s in sizes], act, rank, *inputs)

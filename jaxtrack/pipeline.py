@@ -313,6 +313,12 @@ def candidate_codes(pp: PerceptionParams, frame: Frame, index, config: Config, f
     return tuple(jnp.pad(a, (0, pad)) for a in _plane_codes(pp, frame, config))
 
 
+def _by_points(config: Config) -> bool:
+    """Whether the candidates are compacted one by one (a point cloud alone: no scan order to
+    rely on) rather than by blocks of neighbouring pixels (:mod:`jaxtrack.compact`)."""
+    return not config.num_cameras
+
+
 def _bucket_sizes(config: Config, per_camera: bool) -> tuple[int, ...]:
     """Point buckets of the step: with the robot posed per camera the compacted points are
     filtered against every camera's pose (:func:`jaxtrack.robot.filter.self_filter_by_source`),
@@ -397,7 +403,8 @@ def perceive(params: Params, frame: Frame, *, config: Config, robot=None) -> Per
 
     (res, flying, on_robot, on_background, on_plane), per = _compact.bucketed(
         cand.candidate, (cand.x, cand.y, cand.z, cand.candidate, cand.index), body,
-        points=_bucket_sizes(config, per_camera), fills=(-1, False) if config.point_labels else ())
+        points=_bucket_sizes(config, per_camera), fills=(-1, False) if config.point_labels else (),
+        by_points=_by_points(config))
     counts = PerceptionCounts(
         points_in=jnp.asarray(config.total_points, jnp.int32),
         invalid=cand.invalid,

@@ -52,6 +52,50 @@ def test_bucketed_equals_the_body_on_all_points(n, density):
         np.testing.assert_array_equal(np.asarray(yv[i]), np.asarray(yi))
 
 
+def test_spread_candidates_are_gathered_one_by_one_into_a_small_bucket():
+    """Candidates in no scan order touch nearly every block; gathered one by one, the bucket
+    is sized by their number (oracle: numpy on all points), under jit and vmap."""
+    n, k = 4096, 100
+    rng = np.random.default_rng(7)
+    x = rng.normal(size=n).astype(np.float32)
+    m = np.zeros(n, bool)
+    m[rng.choice(n, k, replace=False)] = True
+    m[::16] = True  # one candidate in every block of 16 at least: blocks alone would need all of them
+    assert compact.active_blocks(m) == n // 16 and compact.blocks_needed(m, by_points=True) == -(-int(m.sum()) // 16)
+    # by blocks (the default: depth images) a partly filled block counts whole
+    img = np.zeros(n, bool)
+    img[np.arange(0, 1024, 2)] = True   # 512 candidates in 64 blocks: the 1024-point bucket by blocks
+    assert compact.blocks_needed(img) == compact.active_blocks(img) == 64
+    assert compact.bucket_points(compact.blocks_needed(img), n, (512, 1024)) == 1024
+
+    def body(xs, full):
+        (s, c), per = _body(xs, full)
+        return (s, c, jnp.int32(xs[0].shape[0])), per
+
+    fn = jax.jit(lambda x, m: compact.bucketed(m, (x, m), body, points=(64, 512), fills=(-7.0, False), by_points=True))
+    (s, c, rows), (y, mm) = fn(x, m)
+    assert int(rows) == 512 < n  # the 512-point bucket, not the whole input
+    want = np.where(m, 2.0 * x + 1.0, 0.0)
+    np.testing.assert_allclose(float(s), want.sum(), rtol=1e-5, atol=1e-4)
+    assert int(c) == int(m.sum())
+    np.testing.assert_array_equal(np.asarray(mm), m)
+    np.testing.assert_allclose(np.asarray(y), np.where(m, want, -7.0), atol=EXACT_TOL)  # only candidates seen
+    # the timing helpers pick and fill the same bucket
+    assert compact.bucket_points(compact.blocks_needed(m, by_points=True), n, (64, 512)) == 512
+    got = jax.jit(lambda x, m: compact.gather(m, (x, m), 512, by_points=True))(x, m)
+    np.testing.assert_array_equal(np.asarray(got[0])[: int(m.sum())], x[m])
+    assert not np.asarray(got[1])[int(m.sum()):].any()
+    (sv, cv, _), (yv, _) = jax.vmap(fn)(np.stack([x, -x]), np.stack([m, m]))
+    np.testing.assert_allclose(np.asarray(yv[0]), np.asarray(y), atol=EXACT_TOL)
+    np.testing.assert_allclose(float(sv[1]), np.where(m, -2.0 * x + 1.0, 0.0).sum(), rtol=1e-5, atol=1e-4)
+    # the image-like mask: its blocks' bucket, every candidate seen
+    fn2 = jax.jit(lambda x, m: compact.bucketed(m, (x, m), body, points=(512, 1024), fills=(-7.0, False)))
+    (s2, c2, rows2), (y2, _) = fn2(x, img)
+    assert int(rows2) == 1024 and int(c2) == int(img.sum())
+    seen = np.repeat(img.reshape(-1, 16).any(axis=1), 16)   # the rest of an active block rides along
+    np.testing.assert_allclose(np.asarray(y2), np.where(seen, np.where(img, 2.0 * x + 1.0, 0.0), -7.0), atol=EXACT_TOL)
+
+
 def test_bucket_index_picks_the_first_size_that_holds_the_count():
     sizes = compact.bucket_sizes([8, 2, 32], 100)
     assert sizes == (2, 8, 32, 100)
@@ -128,6 +172,32 @@ def test_compacted_perception_equals_perception_of_every_pixel(builtin, paper_fr
     assert int(small[0].counts.clusters) >= 1 and int(small[0].counts.on_robot) > 0
 
 
+def test_a_shuffled_point_cloud_is_perceived_in_a_small_bucket(builtin, paper_frames, monkeypatch):
+    """A point cloud in no scan order (a paper frame's pixels, shuffled): the compacted
+    perception equals the perception of every point although nearly every block holds a
+    candidate (oracle: the step's perception with only the last bucket)."""
+    from jaxtrack.cameras import deproject_numpy
+    from jaxtrack.types import Frame
+
+    fr = paper_frames[1]
+    pts = np.concatenate([deproject_numpy(fr.depth[c], fr.intrinsics[c], fr.extrinsics[c]) for c in
+                          range(fr.depth.shape[0])]).astype(np.float32)
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    pts = pts[np.random.default_rng(0).permutation(len(pts))]
+    s = load_config("default")
+    config = s.config.replace(num_cameras=0, max_points=len(pts), point_labels=True)
+    frame = Frame(stamp=np.float32(0.0), joints=np.asarray(fr.joints, np.float32), points=pts,
+                  valid=np.ones(len(pts), bool))
+    cand = jax.jit(lambda p, f: pipeline.candidates(p.perception, f, config=config).candidate)(
+        s.params, pipeline._as_jnp_frame(frame))
+    blocks, need = compact.active_blocks(cand), compact.blocks_needed(cand, by_points=True)
+    assert need * 16 <= 32768 < blocks * 16  # by blocks the whole cloud; by points a small bucket
+    small = _perceive_all(config, s.params, builtin, [frame], (8192, 16384, 32768), monkeypatch)
+    full = _perceive_all(config, s.params, builtin, [frame], (), monkeypatch)
+    _assert_same(small[0], full[0])
+    assert int(small[0].counts.clusters) >= 1 and int(small[0].counts.on_robot) > 0
+
+
 def test_bench_stages_time_the_steps_own_buckets(builtin):
     """``jaxtrack bench``'s stages on small images of the paper rig: every stage timed on
     every frame, the clustering stage fed the points the step clusters (oracle: the step's
@@ -148,5 +218,6 @@ def test_bench_stages_time_the_steps_own_buckets(builtin):
     for fr, pts in zip(frames, kept):
         per = fn(tracker.params, fr)
         want = np.asarray(per.points)[np.asarray(per.keep)]
-        np.testing.assert_array_equal(pts[np.lexsort(pts.T)], want[np.lexsort(want.T)])   # same points (rows)
+        # same points (rows); two compilations of the deprojection may round differently by an ulp
+        np.testing.assert_allclose(pts[np.lexsort(pts.T)], want[np.lexsort(want.T)], atol=EXACT_TOL, rtol=0)
         assert len(pts) > 0
