@@ -37,7 +37,7 @@ def _add_tuning(sub) -> None:
     u.add_argument("--holdout", default=None, help="a recording to hold out and score the best setting on")
     u.add_argument("--rank-by", choices=("mean", "pooled"), default="mean",
                    help="rank on each recording's scores averaged (default) or on scores pooled over the recordings")
-    u.add_argument("--objective", choices=("nll", "nis", "prediction", "stability"), default=None,
+    u.add_argument("--objective", choices=("nll", "nis", "prediction", "lead", "stability"), default=None,
                    help="rank by a label-free objective (no ground truth needed) instead of the space's rank")
     u.add_argument("--agreement", action="store_true",
                    help="also compare each label-free objective's pick with the truth-best per recording "

@@ -27,6 +27,7 @@ PER = {
     "nll": np.array([[-5.0, -3.0], [-4.0, -2.0], [-6.0, -1.0], [-1.0, NAN]]),      # a: 2, b: 0
     "nis_dev": np.array([[0.5, 0.1], [0.2, 0.3], [0.9, 0.2], [0.1, 0.4]]),        # a: 3, b: 0
     "pred_err": np.array([[0.01, 0.02], [0.005, 0.03], [0.02, 0.01], [0.03, 0.05]]),  # a: 1, b: 2
+    "lead_err": np.array([[0.04, 0.06], [0.05, 0.07], [0.03, 0.02], [0.02, 0.08]]),   # a: 3, b: 2
     "stability": np.array([[3.0, 1.0], [3.0, 1.0], [3.0, 2.0], [4.0, 0.5]]),       # a: 0 (tie), b: 3
 }
 
@@ -35,11 +36,13 @@ ORACLE = {
     ("a", "nll"): (2, 0.114 / 0.10, 0.0, True),
     ("a", "nis"): (3, 3.0, 0.25, False),
     ("a", "prediction"): (1, 1.0, 0.02, False),
+    ("a", "lead"): (3, 3.0, 0.25, False),
     ("a", "stability"): (0, 2.0, 0.05, False),
     ("a", "truth"): (2, 0.114 / 0.10, 0.0, True),     # IDF1 first
     ("b", "nll"): (0, 0.50 / 0.30, 0.19, False),
     ("b", "nis"): (0, 0.50 / 0.30, 0.19, False),
     ("b", "prediction"): (2, 1.0, 0.14, False),
+    ("b", "lead"): (2, 1.0, 0.14, False),
     ("b", "stability"): (3, NAN, 0.0, False),          # no velocity score: cannot pass
     ("b", "truth"): (3, NAN, 0.0, False),
 }
@@ -70,7 +73,7 @@ def test_agreement_target_recording_mask_and_summary():
     assert {r["recording"] for r in only_b} == {"b"}
     with pytest.raises(ValueError, match="unknown objective"):
         agreement_rows(PER, ["a", "b"], ["idf1"])
-    ag = tune.Agreement(rows=agreement_rows(PER, ["a", "b"]), objectives=("nll", "nis", "prediction", "stability"))
+    ag = tune.Agreement(rows=agreement_rows(PER, ["a", "b"]), objectives=tuple(tune.OBJECTIVES))
     s = ag.summary
     assert s["nll"]["passed"] == 1 and s["nll"]["of"] == 2 and s["nll"]["failed"] == ["b"]
     assert s["nis"]["passed"] == 0 and s["nis"]["worst_velocity_ratio"] == pytest.approx(3.0)
@@ -98,7 +101,7 @@ def toy_agreement():
 
 def test_agreement_reads_each_sweeps_per_setting_scores(toy_agreement, tmp_path):
     ag = toy_agreement
-    assert len(ag.rows) == 2 * 5 and [s.names for s in ag.sweeps] == [["a"], ["b"]]
+    assert len(ag.rows) == 2 * (len(tune.OBJECTIVES) + 1) and [s.names for s in ag.sweeps] == [["a"], ["b"]]
     for row in ag.rows:
         res = ag.sweeps[["a", "b"].index(row["recording"])]
         per = {k: v[:, 0] for k, v in res.per_recording.items()}

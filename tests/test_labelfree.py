@@ -142,6 +142,62 @@ def test_step_innovation_sums_match_oracle_under_jit_and_vmap(toy_tables):
     assert checked > 20
 
 
+# ---------------------------------------------------------------------------- extrapolation error
+
+def _lead_oracle(tab, centroids, stamps, n, horizon):
+    """Plain loop: (sum, count) of ``lead_err``'s extrapolation errors, the reference frame
+    picked in the same float32 arithmetic as the program (the last stamp <= t - horizon)."""
+    st = np.asarray(stamps, np.float32)
+    h = np.float32(horizon)
+    total, count = 0.0, 0
+    for t in range(n):
+        early = [s for s in range(n) if st[s] <= np.float32(st[t] - h)]
+        if not early:
+            continue
+        s = max(early)
+        span = np.float32(st[t] - st[s])
+        if not (h <= span <= np.float32(2 * h)):
+            continue
+        for m in range(tab.id.shape[1]):
+            if (tab.status[t, m] == 2 and tab.cluster[t, m] >= 0 and tab.id[t, m] >= 0 and tab.id[s, m] == tab.id[t, m]
+                    and tab.status[s, m] in (2, 3) and tab.velocity_valid[s, m]):
+                pred = tab.position[s, m].astype(np.float64) + tab.velocity[s, m] * float(span)
+                total += float(np.linalg.norm(centroids[t, tab.cluster[t, m]] - pred))
+                count += 1
+    return total, count
+
+
+def test_lead_errors_match_a_loop_oracle_under_jit_and_vmap():
+    """``lead_err``'s extrapolations on two settings' runs of a toy recording (vmapped over the
+    settings, jitted), against the loop oracle; the smooth filter and the jumpy one differ."""
+    from jaxtrack import pipeline
+    from jaxtrack.capacity import fit_config, stacked_frames
+    from jaxtrack.sim.toy import toy_config, toy_recording
+    from jaxtrack.tune.objectives import LEAD_HORIZON, lead_errors
+    from jaxtrack.types import TrackerState
+
+    rec = toy_recording(60, seed=4, name="l")
+    cfg = fit_config(toy_config(), [rec])
+    frames = jax.tree_util.tree_map(jnp.asarray, stacked_frames(rec, len(rec), cfg.max_points))
+    ps = [PAPER_PARAMS.replace(r_diag=np.full(3, 1e-4, np.float32)),
+          PAPER_PARAMS.replace(r_diag=np.full(3, 1e-6, np.float32), q_diag=np.full(6, 10.0, np.float32))]
+    pstack = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *ps)
+    init = TrackerState.init(cfg.max_tracks, cfg.num_sources)
+    _, out = jax.jit(jax.vmap(lambda p: pipeline.run(p, init, frames, config=cfg)))(pstack)
+    stamps = jnp.asarray(rec.stamps, jnp.float32)
+    mask = jnp.ones(len(rec), bool)
+    err, counted = jax.jit(jax.vmap(lambda tr, c: lead_errors(tr, c, stamps, mask)))(out.tracks, out.clusters.centroid)
+    means = []
+    for k in range(len(ps)):
+        tab = jax.tree_util.tree_map(lambda a, k=k: np.asarray(a[k]), out.tracks)
+        total, count = _lead_oracle(tab, np.asarray(out.clusters.centroid[k], np.float64), rec.stamps, len(rec),
+                                    LEAD_HORIZON)
+        assert int(np.sum(counted[k])) == count and count > 50
+        np.testing.assert_allclose(float(np.sum(err[k])), total, rtol=SUM_RTOL * 10)
+        means.append(total / count)
+    assert means[1] > means[0] * 1.2   # velocities that follow every centroid jump extrapolate worse
+
+
 # ---------------------------------------------------------------------------- the gradient fit
 
 #: jax.grad of the fit's objective vs central finite differences (float32 sums over ~60
@@ -211,6 +267,7 @@ def _short_lived_oracle(ids, hits, mask, stamps, min_hits):
 
 
 SHORT_LIFE = 0.5
+LEAD_HORIZON = 0.2
 
 
 @pytest.fixture(scope="module")
@@ -260,6 +317,11 @@ def test_labelfree_totals_equal_ordinary_runs_and_need_no_truth(blind, lf_space)
             np.testing.assert_allclose(per["nll_sum"][i, r], c.nll_sum, rtol=SUM_RTOL)
             np.testing.assert_allclose(per["nis_sum"][i, r], c.nis_sum, rtol=SUM_RTOL)
             np.testing.assert_allclose(per["pred_err_sum"][i, r], c.pred_err_sum, rtol=SUM_RTOL)
+            lead, n_lead = _lead_oracle(jax.tree_util.tree_map(np.asarray, o.tracks),
+                                        np.asarray(o.clusters.centroid, np.float64), rec.stamps, len(rec), LEAD_HORIZON)
+            assert per["lead_n"][i, r] == n_lead
+            np.testing.assert_allclose(per["lead_err_sum"][i, r], lead, rtol=SUM_RTOL * 10)
+            np.testing.assert_allclose(per["lead_err"][i, r], lead / n_lead, rtol=SUM_RTOL * 10)
             d, s = _short_lived_oracle(np.asarray(o.tracks.id), np.asarray(o.tracks.hits), np.ones(len(rec), bool),
                                        np.asarray(rec.stamps), int(p.life.min_hits))
             assert (per["deaths"][i, r], per["short_lived"][i, r]) == (d, s)
@@ -270,7 +332,7 @@ def test_labelfree_totals_equal_ordinary_runs_and_need_no_truth(blind, lf_space)
     assert per["short_lived"][2, 1] > 5 and per["short_lived"][:2].sum() == 0   # only the blinking, impatient one
     # the same recordings with truth: the same label-free scores, the MOT scores beside them
     seen = tune.sweep(recs, lf_space, config=toy_config(), options=tune.SweepOptions(objective="nll"))
-    for k in ("nll", "nis_dev", "pred_err", "stability", "matched_fraction"):
+    for k in ("nll", "nis_dev", "pred_err", "lead_err", "stability", "matched_fraction"):
         np.testing.assert_array_equal(seen.scores[k], res.scores[k], err_msg=k)
     assert np.all(np.isfinite(seen.scores["idf1"]))
     assert res.best == 0 and list(res.order[-1:]) == [1]   # R = 1 m^2 explains the clusters worst

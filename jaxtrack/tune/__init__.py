@@ -19,7 +19,7 @@ Modules:
   budget, gathering across processes, per-recording-averaged or pooled ranking.
 * :mod:`jaxtrack.tune.report` — the ranked table, heatmaps and output files.
 * :mod:`jaxtrack.tune.objectives` — the label-free objectives (innovation NLL, NIS,
-  prediction error, stability) for recordings without ground truth.
+  prediction error, 0.2 s lead error, stability) for recordings without ground truth.
 * :mod:`jaxtrack.tune.agreement` — each label-free objective's pick against the
   truth-best on recordings with ground truth (``jaxtrack tune --agreement``).
 * :mod:`jaxtrack.tune.fit` — ``jaxtrack fit``: a gradient fit of the filter's noise on the

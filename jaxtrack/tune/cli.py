@@ -1,5 +1,5 @@
 """``jaxtrack tune RECORDINGS... --space FILE [--config FILE] [--out DIR] [--holdout NAME]
-[--rank-by mean|pooled] [--objective nll|nis|prediction|stability] [--agreement] [--json]``.
+[--rank-by mean|pooled] [--objective nll|nis|prediction|lead|stability] [--agreement] [--json]``.
 
 Writes ``DIR/results.csv`` (ranked), ``DIR/best.yaml`` (the best setting as a tracker
 config), ``DIR/mota_heatmap.png``, ``DIR/velocity_rmse.png`` (with ground truth),
@@ -119,8 +119,8 @@ def _print_summary(res, report: dict) -> None:
     space, timing = res.space, report["timing"]
     mot = ["mota", "idf1", "num_switches", "velocity_rmse"] if _has_truth(res) else []
     lf = [k for k in space.rank if k in LABEL_FREE_TABLE]
-    lf += [k for k in ("nll", "matched_fraction", "nis_dev", "nis_in_band", "pred_err", "stability") if k not in lf] if lf \
-        else []
+    shown = ("nll", "matched_fraction", "nis_dev", "nis_in_band", "pred_err", "lead_err", "stability")
+    lf += [k for k in shown if k not in lf] if lf else []
     cols = ["rank", "setting", *space.keys, *mot, *lf]
     print(res.table[cols].head(15).to_string(index=False, float_format=lambda v: f"{v:.4g}"))
     print(f"\n{len(space)} settings x {len(res.names)} recordings in {timing['perception_s'] + timing['sweep_s']:.1f} s "

@@ -22,6 +22,18 @@ confirmed before the frame and measured in it (:func:`jaxtrack.kalman.innovation
 * ``pred_err`` (lower is better): mean one-step prediction error ``|z - H x_pred|`` (m).
   Like the plain NLL it does not see clusters that were never matched: read it with
   ``matched_fraction``.
+* ``lead_err`` (lower is better): mean error (m) of the tracker's linear extrapolation over
+  :data:`LEAD_HORIZON` s. For every confirmed track measured at frame ``t`` whose slot held
+  the same confirmed track, with a valid velocity, at the last frame ``s`` at least the
+  horizon earlier (and at most twice the horizon: no gap): ``|c_t - (p_s + v_s (t_t -
+  t_s))|``, ``c_t`` the centroid of the cluster that measured it at ``t``, ``p_s, v_s`` the
+  track's reported position and velocity at ``s`` — the extrapolation collision avoidance
+  makes from the tracker's output. The one-step ``pred_err`` is dominated by the
+  measurement noise (over one period a velocity error of 0.1 m/s moves the prediction by
+  2 mm, less than the centroid's own noise), so it favours filters that follow every
+  jump of the centroid; over the horizon a velocity error moves the extrapolation by
+  ``horizon x error`` and a filter is rewarded for velocities that hold. Only matched
+  tracks count: read it with ``matched_fraction``.
 * ``stability`` (lower is better): ``births_per_min + short_per_min`` — track births and
   short-lived tracks per minute of recording. A track is *short-lived* when it dies before
   it is seen ``max(min_hits, 2)`` times (``tracks.established``) or less than
@@ -40,20 +52,25 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..tracks import established
-from ..types import pytree_dataclass
+from ..types import TRACK_COASTING, TRACK_CONFIRMED, pytree_dataclass
 
-__all__ = ["SHORT_LIFE", "OBJECTIVES", "LABELFREE_TOTALS", "LABELFREE_SCORES", "LABELFREE_RATES", "LabelFreeCounts",
-           "labelfree_counts_jax", "labelfree_totals", "labelfree_scores", "log_volume"]
+__all__ = ["SHORT_LIFE", "LEAD_HORIZON", "OBJECTIVES", "LABELFREE_TOTALS", "LABELFREE_SCORES", "LABELFREE_RATES", "LabelFreeCounts",
+           "lead_errors", "labelfree_counts_jax", "labelfree_totals", "labelfree_scores", "log_volume"]
 
 #: a track that dies less than this many seconds after its birth is short-lived.
 SHORT_LIFE = 0.5
+#: the extrapolation horizon (s) of ``lead_err``: a fifth of a second, about what an arm
+#: moving at 1 m/s needs to stop, and 9 frames at the paper's 45 Hz.
+LEAD_HORIZON = 0.2
 #: ``--objective`` name -> ranking keys (lexicographic, see ``jaxtrack.tune.space.RANK_METRICS``).
-OBJECTIVES = {"nll": ("nll",), "nis": ("nis_dev",), "prediction": ("pred_err",), "stability": ("stability",)}
+OBJECTIVES = {"nll": ("nll",), "nis": ("nis_dev",), "prediction": ("pred_err",), "lead": ("lead_err",),
+              "stability": ("stability",)}
 #: additive per-(setting, recording) totals.
-LABELFREE_TOTALS = ("updates", "nis_sum", "nll_sum", "pred_err_sum", "nis_in_band_n", "births", "dropped",
-                    "deaths", "short_lived", "seconds", "unexplained_nll")
+LABELFREE_TOTALS = ("updates", "nis_sum", "nll_sum", "pred_err_sum", "nis_in_band_n", "lead_n", "lead_err_sum",
+                    "births", "dropped", "deaths", "short_lived", "seconds", "unexplained_nll")
 #: the scores (higher is better for nis_in_band and matched_fraction, lower for the rest).
-LABELFREE_SCORES = ("nll", "nis_mean", "nis_dev", "nis_in_band", "pred_err", "matched_fraction", "births_per_min",
+LABELFREE_SCORES = ("nll", "nis_mean", "nis_dev", "nis_in_band", "pred_err", "lead_err", "matched_fraction",
+                    "births_per_min",
                     "deaths_per_min", "short_per_min", "stability")
 #: scores that are rates (averaged per recording under ``rank_by="mean"``).
 LABELFREE_RATES = LABELFREE_SCORES
@@ -63,14 +80,17 @@ LABELFREE_RATES = LABELFREE_SCORES
 class LabelFreeCounts:
     """Per (setting, recording) sums over the real frames (see the module docstring):
     updates (confirmed-track updates), nis_sum, nll_sum (nats), pred_err_sum (m),
-    nis_in_band_n, births, dropped (unmatched clusters without a free slot), deaths,
-    short_lived, seconds (recording time)."""
+    nis_in_band_n, lead_n / lead_err_sum (m) (the extrapolations of ``lead_err``), births,
+    dropped (unmatched clusters without a free slot), deaths, short_lived, seconds
+    (recording time)."""
 
     updates: jnp.ndarray
     nis_sum: jnp.ndarray
     nll_sum: jnp.ndarray
     pred_err_sum: jnp.ndarray
     nis_in_band_n: jnp.ndarray
+    lead_n: jnp.ndarray
+    lead_err_sum: jnp.ndarray
     births: jnp.ndarray
     dropped: jnp.ndarray
     deaths: jnp.ndarray
@@ -78,11 +98,32 @@ class LabelFreeCounts:
     seconds: jnp.ndarray
 
 
-def labelfree_counts_jax(tracks, counts, stamps, mask, min_hits) -> LabelFreeCounts:
-    """Track tables (T, M), TrackCounts (T,), stamps (T,) and the real-frame mask (T,) of one
-    run -> LabelFreeCounts (jittable). A slot's track died at frame t when it held an id at
-    t-1 and holds another (or none) at t (ids are never reused); its life is the stamp
-    difference back to its birth (``age`` frames earlier)."""
+def lead_errors(tracks, centroids, stamps, mask, horizon: float = LEAD_HORIZON):
+    """``(errors (T, M), counted (T, M) bool)``: the extrapolation errors of ``lead_err`` (see
+    the module docstring) from track tables (T, M), the cluster centroids (T, K, 3), stamps
+    (T,) non-decreasing (padding repeats the last) and the real-frame mask (T,); 0 where not
+    counted (jittable)."""
+    st = jnp.asarray(stamps)
+    m = jnp.asarray(mask, bool)
+    s = jnp.clip(jnp.searchsorted(st, st - horizon, side="right") - 1, 0)     # (T,) the frame to extrapolate from
+    span = st - st[s]
+    ok_t = m & m[s] & (span >= horizon) & (span <= 2.0 * horizon)
+    ids, status, cluster = jnp.asarray(tracks.id), jnp.asarray(tracks.status), jnp.asarray(tracks.cluster)
+    confirmed = (status == TRACK_CONFIRMED) | (status == TRACK_COASTING)
+    counted = (ok_t[:, None] & (status == TRACK_CONFIRMED) & (cluster >= 0) & (ids >= 0) & (ids == ids[s])
+               & confirmed[s] & jnp.asarray(tracks.velocity_valid)[s])
+    c = jnp.take_along_axis(jnp.asarray(centroids), jnp.clip(cluster, 0)[:, :, None], axis=1)   # (T, M, 3)
+    pred = jnp.asarray(tracks.position)[s] + jnp.asarray(tracks.velocity)[s] * span[:, None, None]
+    d = jnp.where(counted[:, :, None], c - pred, 0.0)
+    err = jnp.sqrt(jnp.where(counted, jnp.sum(d * d, axis=-1), 1.0))
+    return jnp.where(counted, err, 0.0), counted
+
+
+def labelfree_counts_jax(tracks, counts, stamps, mask, min_hits, centroids) -> LabelFreeCounts:
+    """Track tables (T, M), TrackCounts (T,), stamps (T,), the real-frame mask (T,) and the
+    cluster centroids (T, K, 3) of one run -> LabelFreeCounts (jittable). A slot's track died
+    at frame t when it held an id at t-1 and holds another (or none) at t (ids are never
+    reused); its life is the stamp difference back to its birth (``age`` frames earlier)."""
     m = jnp.asarray(mask)
     ids = jnp.asarray(tracks.id)
     prev = ids[:-1]
@@ -98,9 +139,11 @@ def labelfree_counts_jax(tracks, counts, stamps, mask, min_hits) -> LabelFreeCou
 
     dt = jnp.where(m[1:] & m[:-1], stamps[1:] - stamps[:-1], 0.0)
     i32, f32 = jnp.int32, jnp.float32
+    lead, counted = lead_errors(tracks, centroids, stamps, m)
     return LabelFreeCounts(
         updates=total(counts.innov_n, i32), nis_sum=total(counts.nis_sum, f32), nll_sum=total(counts.nll_sum, f32),
         pred_err_sum=total(counts.pred_err_sum, f32), nis_in_band_n=total(counts.nis_in_band, i32),
+        lead_n=jnp.sum(counted).astype(i32), lead_err_sum=jnp.sum(lead).astype(f32),
         births=total(counts.tracks_born, i32), dropped=total(counts.tracks_dropped, i32),
         deaths=jnp.sum(gone).astype(i32), short_lived=jnp.sum(short).astype(i32),
         seconds=jnp.sum(dt).astype(f32))
@@ -136,6 +179,7 @@ def labelfree_scores(t: dict) -> dict:
         "nis_mean": nis_mean, "nis_dev": np.abs(nis_mean - 3.0),
         "nis_in_band": _div(t["nis_in_band_n"], t["updates"]),
         "pred_err": _div(t["pred_err_sum"], t["updates"]),
+        "lead_err": _div(t["lead_err_sum"], t["lead_n"]),
         "matched_fraction": _div(t["updates"], t["updates"] + unexplained),
         "births_per_min": births, "deaths_per_min": _div(t["deaths"], minutes), "short_per_min": short,
         "stability": births + short,

@@ -80,15 +80,15 @@ class Scoring:
     settle: float = 1.0
 
 
-def _score(params: Params, tracks, counts, truth: ScoreInputs, scoring: Scoring):
-    """Track tables (T,M) and TrackCounts (T,) of one (setting, recording) ->
-    (MOTCounts, LabelFreeCounts)."""
+def _score(params: Params, tracks, counts, centroids, truth: ScoreInputs, scoring: Scoring):
+    """Track tables (T,M), TrackCounts (T,) and cluster centroids (T,K,3) of one (setting,
+    recording) -> (MOTCounts, LabelFreeCounts)."""
     hyp = metrics.hypothesis_mask(tracks, xp=jnp) & truth.mask[:, None]
     mot = metrics.clear_mot_jax(
         truth.gt_pos, truth.gt_valid & truth.mask[:, None], tracks.position, tracks.id, hyp, scoring.threshold,
         id_capacity=ID_CAPACITY, velocity=metrics.VelocityInputs(truth.stamps, truth.gt_vel, tracks.velocity,
                                                                  tracks.velocity_valid, scoring.settle))
-    return mot, labelfree_counts_jax(tracks, counts, truth.stamps, truth.mask, params.life.min_hits)
+    return mot, labelfree_counts_jax(tracks, counts, truth.stamps, truth.mask, params.life.min_hits, centroids)
 
 
 def camera_view(rec: Recording, t: int, config: Config):
@@ -131,14 +131,14 @@ def _one_tracking(params: Params, clusters, truth: ScoreInputs, *, config: Confi
     valid = None if view is None else view[0]
     init = _tracks.empty_state(config)
     _, (tracks, counts) = jax.lax.scan(body, init, ((cl, vx), valid, truth.stamps, truth.mask))
-    return _score(params, tracks, counts, truth, scoring)
+    return _score(params, tracks, counts, cl.centroid, truth, scoring)
 
 
 def _one_full(params: Params, frames, robot, truth: ScoreInputs, *, config: Config, scoring: Scoring):
     """One setting, one recording: the fused step (``pipeline.run``)."""
     _, out = pipeline.run(params, _tracks.empty_state(config), frames, config=config,
                           robot=robot, mask=truth.mask)
-    return _score(params, out.tracks, out.counts.tracks, truth, scoring)
+    return _score(params, out.tracks, out.counts.tracks, out.clusters.centroid, truth, scoring)
 
 
 def program(kind: str, config: Config, scoring: Scoring, mesh: Mesh):

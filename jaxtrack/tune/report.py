@@ -17,10 +17,10 @@ from ..config import TrackerSettings, dump_config
 from .space import RANK_METRICS, SearchSpace, display_value
 
 #: the label-free scores of the ranked table (:mod:`jaxtrack.tune.objectives`).
-LABEL_FREE_TABLE = ("nll", "matched_fraction", "nis_mean", "nis_dev", "nis_in_band", "pred_err", "stability",
+LABEL_FREE_TABLE = ("nll", "matched_fraction", "nis_mean", "nis_dev", "nis_in_band", "pred_err", "lead_err", "stability",
                     "births_per_min", "deaths_per_min", "short_per_min")
 #: per-recording columns ``metric@name`` of the ranked table.
-PER_RECORDING = ("mota", "idf1", "num_switches", "velocity_rmse", "nll", "nis_dev", "pred_err", "stability")
+PER_RECORDING = ("mota", "idf1", "num_switches", "velocity_rmse", "nll", "nis_dev", "pred_err", "lead_err", "stability")
 
 __all__ = ["TABLE_SCORES", "LABEL_FREE_TABLE", "heatmap_metrics", "ranked_table", "plot_heatmap", "score_dict", "write_atomic", "write_outputs"]
 

@@ -46,10 +46,10 @@ SPACE_MODES = ("grid", "random", "list")
 RANK_METRICS = {"idf1": True, "mota": True, "motp": False, "velocity_rmse": False, "num_switches": False,
                 "num_false_positives": False, "num_misses": False, "num_fragmentations": False,
                 # label-free (jaxtrack.tune.objectives): need no ground truth
-                "nll": False, "nis_dev": False, "nis_in_band": True, "pred_err": False, "stability": False,
+                "nll": False, "nis_dev": False, "nis_in_band": True, "pred_err": False, "lead_err": False, "stability": False,
                 "births_per_min": False, "deaths_per_min": False, "short_per_min": False, "matched_fraction": True}
 #: the ranking metrics that need no ground truth.
-LABEL_FREE = ("nll", "nis_dev", "nis_in_band", "pred_err", "stability", "births_per_min", "deaths_per_min",
+LABEL_FREE = ("nll", "nis_dev", "nis_in_band", "pred_err", "lead_err", "stability", "births_per_min", "deaths_per_min",
               "short_per_min", "matched_fraction")
 DEFAULT_RANK = ("idf1", "mota", "velocity_rmse")
 _KEY_RE = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)(?:\[(-?\d*)(?::(-?\d*))?\])?$")

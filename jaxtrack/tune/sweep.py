@@ -98,7 +98,7 @@ class SweepOptions:
       min_visible: points an object must show to count (``jaxtrack.metrics.truth_mask``).
       rank_by: ``"mean"`` or ``"pooled"`` (see the module docstring).
       objective: a label-free objective (``"nll"``, ``"nis"``, ``"prediction"``,
-        ``"stability"``; :data:`jaxtrack.tune.objectives.OBJECTIVES`) that replaces the
+        ``"lead"``, ``"stability"``; :data:`jaxtrack.tune.objectives.OBJECTIVES`) that replaces the
         space's ``rank``; None keeps it.
     """
 
