@@ -145,8 +145,9 @@ def test_step_innovation_sums_match_oracle_under_jit_and_vmap(toy_tables):
 # ---------------------------------------------------------------------------- extrapolation error
 
 def _lead_oracle(tab, centroids, stamps, n, horizon):
-    """Plain loop: (sum, count) of ``lead_err``'s extrapolation errors, the reference frame
-    picked in the same float32 arithmetic as the program (the last stamp <= t - horizon)."""
+    """Plain loop: (sum, count) of ``lead_err``'s extrapolation errors as the docs define
+    them: from the last frame whose stamp is <= t - horizon (in float32, the stamps' type), no
+    more than twice the horizon back; a cluster that measured another track too is left out."""
     st = np.asarray(stamps, np.float32)
     h = np.float32(horizon)
     total, count = 0.0, 0
@@ -156,11 +157,12 @@ def _lead_oracle(tab, centroids, stamps, n, horizon):
             continue
         s = max(early)
         span = np.float32(st[t] - st[s])
-        if not (h <= span <= np.float32(2 * h)):
+        if span > np.float32(2 * h):
             continue
         for m in range(tab.id.shape[1]):
+            others = [j for j in range(tab.id.shape[1]) if j != m and tab.id[t, j] >= 0 and tab.cluster[t, j] == tab.cluster[t, m]]
             if (tab.status[t, m] == 2 and tab.cluster[t, m] >= 0 and tab.id[t, m] >= 0 and tab.id[s, m] == tab.id[t, m]
-                    and tab.status[s, m] in (2, 3) and tab.velocity_valid[s, m]):
+                    and not others and tab.status[s, m] in (2, 3) and tab.velocity_valid[s, m]):
                 pred = tab.position[s, m].astype(np.float64) + tab.velocity[s, m] * float(span)
                 total += float(np.linalg.norm(centroids[t, tab.cluster[t, m]] - pred))
                 count += 1

@@ -3,8 +3,10 @@
 Computed on device inside the sweep program beside the MOT counts
 (:func:`labelfree_counts_jax` on the scanned track tables and
 :class:`~jaxtrack.types.TrackCounts`), totalled per (setting, recording) and scored on the
-host (:func:`labelfree_scores`). Per recording, from the updates of tracks that were
-confirmed before the frame and measured in it (:func:`jaxtrack.kalman.innovation_stats`):
+host (:func:`labelfree_scores`). Per recording; ``nll``, ``nis_dev`` and ``pred_err`` from the
+updates of tracks that were confirmed before the frame and measured in it
+(:func:`jaxtrack.kalman.innovation_stats`), ``lead_err`` from the track tables and the
+cluster centroids, ``stability`` from the track ids over time:
 
 * ``nll`` (lower is better): mean negative log-likelihood (nats) per observed cluster. A
   confirmed track's update contributes its Gaussian innovation NLL; a cluster that no track
@@ -24,11 +26,14 @@ confirmed before the frame and measured in it (:func:`jaxtrack.kalman.innovation
   ``matched_fraction``.
 * ``lead_err`` (lower is better): mean error (m) of the tracker's linear extrapolation over
   :data:`LEAD_HORIZON` s. For every confirmed track measured at frame ``t`` whose slot held
-  the same confirmed track, with a valid velocity, at the last frame ``s`` at least the
-  horizon earlier (and at most twice the horizon: no gap): ``|c_t - (p_s + v_s (t_t -
-  t_s))|``, ``c_t`` the centroid of the cluster that measured it at ``t``, ``p_s, v_s`` the
-  track's reported position and velocity at ``s`` — the extrapolation collision avoidance
-  makes from the tracker's output. The one-step ``pred_err`` is dominated by the
+  the same confirmed track, with a valid velocity, at the last frame ``s`` whose stamp is at
+  most ``t_t - horizon`` (and at most twice the horizon back: no gap): ``|c_t - (p_s + v_s
+  (t_t - t_s))|``, ``c_t`` the raw centroid of the cluster that measured it at ``t`` (the
+  largest fragment when fragments were folded in; a cluster that measured several tracks,
+  a merge, is left out: its centroid is neither object's), ``p_s, v_s`` the track's reported
+  position and velocity at ``s`` — the extrapolation collision avoidance makes from the
+  tracker's output. The raw centroid, not the tracker's own measurement, so the tracker's
+  fragment and split decisions are not graded by themselves. The one-step ``pred_err`` is dominated by the
   measurement noise (over one period a velocity error of 0.1 m/s moves the prediction by
   2 mm, less than the centroid's own noise), so it favours filters that follow every
   jump of the centroid; over the horizon a velocity error moves the extrapolation by
@@ -105,12 +110,18 @@ def lead_errors(tracks, centroids, stamps, mask, horizon: float = LEAD_HORIZON):
     counted (jittable)."""
     st = jnp.asarray(stamps)
     m = jnp.asarray(mask, bool)
-    s = jnp.clip(jnp.searchsorted(st, st - horizon, side="right") - 1, 0)     # (T,) the frame to extrapolate from
+    # (T,) the frame to extrapolate from: the last whose stamp is <= t - horizon. The search
+    # alone decides it (a second test of the span against the horizon would disagree with it by
+    # one float32 ulp whenever the horizon is a whole number of frame periods)
+    idx = jnp.searchsorted(st, st - horizon, side="right") - 1
+    s = jnp.clip(idx, 0)
     span = st - st[s]
-    ok_t = m & m[s] & (span >= horizon) & (span <= 2.0 * horizon)
+    ok_t = m & m[s] & (idx >= 0) & (span <= 2.0 * horizon)
     ids, status, cluster = jnp.asarray(tracks.id), jnp.asarray(tracks.status), jnp.asarray(tracks.cluster)
     confirmed = (status == TRACK_CONFIRMED) | (status == TRACK_COASTING)
-    counted = (ok_t[:, None] & (status == TRACK_CONFIRMED) & (cluster >= 0) & (ids >= 0) & (ids == ids[s])
+    # a cluster that measured several tracks (a merge) has a centroid that is neither object's
+    alone = jnp.sum((cluster[:, :, None] == cluster[:, None, :]) & (ids[:, None, :] >= 0), axis=-1) == 1
+    counted = (ok_t[:, None] & (status == TRACK_CONFIRMED) & (cluster >= 0) & (ids >= 0) & (ids == ids[s]) & alone
                & confirmed[s] & jnp.asarray(tracks.velocity_valid)[s])
     c = jnp.take_along_axis(jnp.asarray(centroids), jnp.clip(cluster, 0)[:, :, None], axis=1)   # (T, M, 3)
     pred = jnp.asarray(tracks.position)[s] + jnp.asarray(tracks.velocity)[s] * span[:, None, None]
