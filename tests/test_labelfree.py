@@ -169,6 +169,51 @@ def _lead_oracle(tab, centroids, stamps, n, horizon):
     return total, count
 
 
+def test_lead_errors_count_every_frame_a_horizon_back_and_leave_merges_out():
+    """Hand-made tables (oracle: the definition): two tracks in uniform motion at 45 Hz,
+    float32 stamps k/45, centroids on their paths. Every frame from the 9th on (0.2 s = 9
+    periods: the ulp case) extrapolates exactly, with zero error; frames where both tracks
+    are measured by one cluster (a merge) are left out, as is everything after a gap of more
+    than twice the horizon."""
+    from types import SimpleNamespace
+
+    from jaxtrack.tune.objectives import LEAD_HORIZON, lead_errors
+    from jaxtrack.types import TRACK_CONFIRMED
+
+    T, fps = 60, 45.0
+    stamps = (np.arange(T) / fps).astype(np.float32)
+    stamps[40:] += np.float32(1.0)   # a gap of 1 s before frame 40
+    vel = np.array([[0.5, 0.0, 0.0], [0.0, -0.3, 0.1]], np.float32)
+    pos = np.array([[0.0, 0.0, 1.0], [0.5, 0.5, 1.0]], np.float32)[None] + stamps[:, None, None] * vel[None]
+    cluster = np.tile(np.array([0, 1], np.int32), (T, 1))
+    merged = np.arange(20, 24)
+    cluster[merged, 1] = 0   # both tracks measured by cluster 0
+    centroids = np.zeros((T, 3, 3), np.float32)
+    centroids[:, :2] = pos
+    tab = SimpleNamespace(id=np.tile(np.array([0, 1], np.int32), (T, 1)),
+                          status=np.full((T, 2), TRACK_CONFIRMED, np.int32), cluster=cluster,
+                          position=pos, velocity=np.broadcast_to(vel, (T, 2, 3)).copy(),
+                          velocity_valid=np.ones((T, 2), bool))
+    mask = np.ones(T, bool)
+    fields = ("id", "status", "cluster", "position", "velocity", "velocity_valid")
+    jitted = jax.jit(lambda arrays, c, st, m: lead_errors(SimpleNamespace(**dict(zip(fields, arrays))), c, st, m))
+    err, counted = jitted(tuple(getattr(tab, f) for f in fields), centroids, stamps, mask)
+    err, counted = np.asarray(err), np.asarray(counted)
+    want = np.zeros((T, 2), bool)
+    want[9:40] = True          # 9 periods back exist from frame 9 on
+    want[49:] = True           # after the gap: 9 frames into the new stretch
+    want[merged] = False       # a merged cluster is neither object's
+    np.testing.assert_array_equal(counted, want)
+    np.testing.assert_allclose(err[counted], 0.0, atol=1e-5)   # uniform motion extrapolates exactly
+    # a track whose velocity is off by 0.1 m/s at every frame misses by 0.1 m/s x the span
+    tab.velocity = tab.velocity + np.array([0.1, 0.0, 0.0], np.float32)
+    err2, _ = lead_errors(tab, centroids, stamps, mask, LEAD_HORIZON)
+    ref = [max(j for j in range(T) if stamps[j] <= np.float32(stamps[t] - np.float32(LEAD_HORIZON))) for t in range(9, 40)]
+    span = stamps[9:40] - stamps[ref]   # 9 periods back, or 10 where float32 puts t - 0.2 s just before the 9th
+    assert set(np.round(span * fps).astype(int)) <= {9, 10}
+    np.testing.assert_allclose(np.asarray(err2)[9:40, 0][want[9:40, 0]], 0.1 * span[want[9:40, 0]], rtol=1e-3)
+
+
 def test_lead_errors_match_a_loop_oracle_under_jit_and_vmap():
     """``lead_err``'s extrapolations on two settings' runs of a toy recording (vmapped over the
     settings, jitted), against the loop oracle; the smooth filter and the jumpy one differ."""
