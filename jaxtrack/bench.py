@@ -81,8 +81,8 @@ def _buckets_used(config: Config, params: Params, frames: list, robot) -> list[i
     out = []
     for fr in frames:
         per_camera = robot is not None and fr.camera_joints is not None and bool(config.num_cameras)
-        sizes = pipeline._bucket_sizes(config, per_camera)
-        out.append(compact.bucket_points(compact.blocks_needed(fn(params, fr), pipeline._by_points(config)), config.total_points, sizes))
+        need = compact.blocks_needed(fn(params, fr), pipeline._by_points(config))
+        out.append(compact.bucket_points(need, config.total_points, pipeline._bucket_sizes(config, per_camera)))
     return out
 
 

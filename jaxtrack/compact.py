@@ -27,10 +27,10 @@ candidates over nearly every block, and by blocks it would take the whole-input 
 however few the candidates are. With ``by_points`` (the step's choice when its input is a
 point cloud alone, ``Config.num_cameras == 0``) the candidates are gathered one by one
 instead: an exclusive prefix count and a scatter over all ``N`` entries, in input order,
-and the bucket sized by their number. The choice is static: choosing per frame (a
-``lax.cond`` on the index vector) cost the paper rig's cuts stage about 0.3 ms more than
-either way alone on XLA:CPU, and the one-by-one way's ``N``-wide scatter costs more than
-the gather by blocks on a depth image.
+and the bucket sized by their number. The choice is static: on XLA:CPU a per-frame
+choice (a ``lax.cond`` on the index vector) made the paper rig's cuts stage slower than
+either way alone, and on a depth image the one-by-one way's ``N``-wide scatter costs more
+than the gather by blocks.
 
 Under ``vmap`` a ``lax.switch`` with a batched index runs every branch (still correct,
 slower): a sweep over perception parameters pays for all buckets.
@@ -119,12 +119,6 @@ def _block_sizes(points: Sequence[int], block: int, total: int) -> tuple[int, ..
     return bucket_sizes([-(-b // block) for b in points], total)
 
 
-def _plan(mask, total: int, block: int):
-    act = _rows(mask, total, block).any(axis=1)
-    rank, nact = exclusive_count(act)
-    return act, rank, nact
-
-
 def _source_blocks(act, rank, nblocks: int, total: int, block: int):
     """The input rows (``nblocks * block``,) of the first ``nblocks`` active blocks, in input
     order; ``>= N`` marks a padding row."""
@@ -139,6 +133,24 @@ def _source_points(mask, pos, rows: int):
     n = mask.shape[0]
     return jnp.full((rows,), n, jnp.int32).at[jnp.where(mask, pos, rows)].set(
         jnp.arange(n, dtype=jnp.int32), mode="drop", unique_indices=True)
+
+
+def _prepare(mask, total: int, block: int, by_points: bool):
+    """``(act, rank, need)``: what a bucket's rows are picked from (the active blocks and their
+    exclusive count, or with ``by_points`` the entries and theirs) and the blocks they need."""
+    if by_points:
+        rank, npts = exclusive_count(mask)
+        return mask, rank, (npts + block - 1) // block
+    act = _rows(mask, total, block).any(axis=1)
+    rank, nact = exclusive_count(act)
+    return act, rank, nact
+
+
+def _source(act, rank, nblocks: int, total: int, block: int, by_points: bool):
+    """The input rows of the bucket of ``nblocks`` blocks (:func:`_prepare`'s ``act, rank``)."""
+    if by_points:
+        return _source_points(act, rank, nblocks * block)
+    return _source_blocks(act, rank, nblocks, total, block)
 
 
 def _take(xs: tuple, src) -> tuple:
@@ -157,11 +169,8 @@ def gather(mask: Bool[Array, "N"], inputs: tuple, points: int, by_points: bool =
     zeros -- with ``by_points``, the entries where ``mask`` holds, in order (as
     :func:`bucketed`); those beyond the bucket are left out."""
     block, total = _layout(mask.shape[0])
-    nblocks = int(min(-(-points // block), total))
-    if by_points:
-        return _take(tuple(inputs), _source_points(mask, exclusive_count(mask)[0], nblocks * block))
-    act, rank, _ = _plan(mask, total, block)
-    return _take(tuple(inputs), _source_blocks(act, rank, nblocks, total, block))
+    act, rank, _ = _prepare(mask, total, block, by_points)
+    return _take(tuple(inputs), _source(act, rank, int(min(-(-points // block), total)), total, block, by_points))
 
 
 def bucket_points(count_blocks: int, n: int, points: Sequence[int] = POINT_BUCKETS) -> int:
@@ -193,8 +202,8 @@ def bucketed(mask: Bool[Array, "N"], inputs: tuple, body: Callable, *, points: S
     (with ``by_points``: on the entries where it holds, gathered one by one).
 
     Args:
-      mask: (N,) bool, the entries the body must see (gathered by blocks, the rest of a
-        block rides along).
+      mask: (N,) bool, the entries the body must see (by blocks the rest of a block rides
+        along).
       inputs: tuple of arrays with leading axis N (``mask`` itself should be one of them
         when the body needs it).
       body: ``body(compacted inputs (P, ...), full) -> (result, per_point)``; ``full`` (static
@@ -212,11 +221,7 @@ def bucketed(mask: Bool[Array, "N"], inputs: tuple, body: Callable, *, points: S
     n = mask.shape[0]
     block, total = _layout(n)
     with jax.named_scope("compact"):
-        if by_points:
-            act, (rank, npts) = mask, exclusive_count(mask)   # the entries' own prefix count
-            need = (npts + block - 1) // block
-        else:
-            act, rank, need = _plan(mask, total, block)
+        act, rank, need = _prepare(mask, total, block, by_points)
     sizes = _block_sizes(points, block, total)
 
     def branch(nblocks: int):
@@ -225,8 +230,7 @@ def bucketed(mask: Bool[Array, "N"], inputs: tuple, body: Callable, *, points: S
                 res, per = body(tuple(_rows(x, total, block).reshape((-1,) + x.shape[1:]) for x in xs), True)
                 return res, tuple(p[:n] for p in per)
             with jax.named_scope("compact"):
-                src = (_source_points(act, rank, nblocks * block) if by_points
-                       else _source_blocks(act, rank, nblocks, total, block))
+                src = _source(act, rank, nblocks, total, block, by_points)
                 cx = _take(xs, src)
             res, per = body(cx, False)
             if len(per) != len(fills):

@@ -448,3 +448,19 @@ def test_cli_tune_objective_on_a_recording_without_truth_and_fit(tmp_path, blind
     assert mcap.read_bytes() == before and not list(tmp_path.glob("*.tmp"))
     assert main(["fit", str(mcap), "--config", str(cfg), "--params", "d_th1", "--out", str(fitted)]) == 2
     assert "not a filter noise field" in capsys.readouterr().err
+
+
+def test_cli_objective_choices_are_the_objectives():
+    """The command line lists its ``--objective`` choices without importing JAX; they must be
+    :data:`jaxtrack.tune.objectives.OBJECTIVES`'s names."""
+    import argparse
+
+    from jaxtrack.cli import build_parser
+    from jaxtrack.tune.objectives import OBJECTIVES
+
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    for name in ("tune", "agreement"):
+        acts = [a for a in sub.choices[name]._actions if "--objective" in a.option_strings]
+        for a in acts:
+            assert tuple(a.choices) == tuple(OBJECTIVES)
+    assert any("--objective" in a.option_strings for a in sub.choices["tune"]._actions)
