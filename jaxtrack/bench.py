@@ -1,5 +1,6 @@
 """``jaxtrack bench``: the fused step at the paper's size, its stages, the reference
-pipeline on the same frames, a scaling table, reading throughput and peak memory.
+pipeline on the same frames, a scaling table, reading throughput and peak memory
+(``--soak``: :mod:`jaxtrack.soak`).
 
 Timing rules (:mod:`jaxtrack.timing`): compile is timed separately (``lower().compile()``);
 every timed call ends in ``jax.block_until_ready``; we report medians and p99 over many
@@ -385,190 +386,6 @@ def bench_read(cameras: int, height: int, width: int, seconds: float = 4.0, repe
     return {k: r[k] for k in keys} | {"repeats": repeats}
 
 
-# --------------------------------------------------------------------------------------
-# Soak (`jaxtrack bench --soak MINUTES`)
-# --------------------------------------------------------------------------------------
-
-#: targets of the soak: RSS growth and step-median drift from the first to the last minute
-SOAK_RSS_GROWTH_MAX = 0.05
-SOAK_STEP_DRIFT_MAX = 0.10
-
-
-def _rss_mb() -> float:
-    """The process's current resident memory (not the peak), MB."""
-    try:
-        with open("/proc/self/statm") as fh:
-            return int(fh.read().split()[1]) * resource.getpagesize() / 1e6
-    except OSError:  # pragma: no cover - no /proc: fall back to the peak
-        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-
-
-def _soak_frame(rec: Recording, i: int, stamp: float, rng: np.random.Generator) -> Frame:
-    """Frame ``i`` of ``rec`` with varied content: multiplicative depth noise (0.2 %, one
-    factor per image column), each camera dropped for the frame with probability 2 %, and
-    the given stamp."""
-    f = rec.frame(i)
-    depth = f.depth
-    if depth is not None:
-        depth = depth * (1.0 + rng.normal(0.0, 0.002, size=depth.shape[-1]).astype(np.float32))
-    cams = None if f.camera_valid is None else np.asarray(f.camera_valid, bool) & (rng.random(len(f.camera_valid)) > 0.02)
-    return Frame(stamp=np.float32(stamp), joints=f.joints, depth=depth, intrinsics=f.intrinsics,
-                 extrinsics=f.extrinsics, camera_valid=cams, points=f.points, valid=f.valid)
-
-
-def run_soak(minutes: float, cases: dict | None = None, robot=None, config: Config | None = None,
-             params: Params | None = None, seed: int = 0, segment: int = 300, progress: bool = True) -> dict:
-    """The compiled step for ``minutes`` of wall time over simulated frames, in the
-    real-time loop (state carried, each step blocked until ready).
-
-    Content varies all the time: the frames cycle through the cases (``paper``: pendulum
-    and plank; ``heavy``: a person-sized object near the cameras) in segments of
-    ``segment`` frames, each frame with fresh depth noise and a random camera dropout, and
-    one frame in 50 skipped (a longer dt); stamps run on continuously, so tracks are born
-    and die across segments for the whole run.
-
-    Returns a dict: ``minutes`` (per wall-clock minute: frames, step median/p99 ms, the
-    median CPU time of a step ``cpu_ms`` (the process's, all threads), RSS MB at its end,
-    and ``case_median_ms`` / ``case_cpu_ms``: the same medians over each case's frames
-    alone), ``first``/``last`` (the first and last minutes), ``case_drift`` (per case: the
-    last minute's median over that case's frames / the first's - 1), ``step_drift`` (the
-    case drift largest in size), ``cpu_drift`` (the same from the CPU medians: a slowdown
-    of the program itself moves it, time spent waiting for a core that other processes
-    hold does not; their contention for caches and memory still can), ``rss_growth`` (RSS
-    at the end of the last minute / at the end of the first - 1), ``frames``,
-    ``compile_s``, ``targets`` (pass/fail against ``SOAK_STEP_DRIFT_MAX`` and
-    ``SOAK_RSS_GROWTH_MAX``; judged only when at least two minutes ran).
-
-    Why per case: the cases differ in cost (``heavy`` takes about three times ``paper``'s
-    step) and alternate in equal numbers of frames, so a minute's median over all its
-    frames lies between the two modes and moves far when a minute holds one segment more
-    of either -- a drift of the content, not of the program. The rule compares each case's
-    first minute with its last.
-    """
-    if cases is None:
-        robot, cases = bench_cases(segment)
-    tracker = _soak_tracker(cases, robot, config, params)
-    rng = np.random.default_rng(seed)
-    pool = list(cases.items())
-    t0 = time.perf_counter()
-    state, _ = tracker.step(tracker.init(), _soak_frame(pool[0][1], 0, 0.0, rng))
-    jax.block_until_ready(state)
-    compile_s = time.perf_counter() - t0
-    per_minute, k = _soak_loop(tracker, state, pool, minutes, segment, rng, progress)
-    return _soak_report(per_minute, minutes, k, compile_s, list(cases), segment)
-
-
-def _soak_tracker(cases: dict, robot, config: Config | None, params: Params | None):
-    """The tracker of the soak: the default config/params unless given, sized to the
-    cases' depth images."""
-    if config is None or params is None:
-        s = load_config("default")
-        config, params = config or s.config, params or s.params
-    first = next(iter(cases.values()))
-    if first.depth is not None:
-        c, h, w = first.depth.shape[1:]
-        config = config.replace(num_cameras=c, image_height=h, image_width=w)
-    return pipeline.Tracker(config, params, robot)
-
-
-def _minute_row(number: int, times: list, cpu: list, names: list) -> dict:
-    """One minute of the soak: overall and per-case medians of the step's wall and CPU times."""
-    ms, cms, nm = np.asarray(times) * 1e3, np.asarray(cpu) * 1e3, np.asarray(names)
-    return {"minute": number, "frames": int(ms.size), "median_ms": float(np.median(ms)),
-            "p99_ms": float(np.percentile(ms, 99)), "cpu_ms": float(np.median(cms)), "rss_mb": _rss_mb(),
-            "case_median_ms": {str(c): float(np.median(ms[nm == c])) for c in dict.fromkeys(names)},
-            "case_cpu_ms": {str(c): float(np.median(cms[nm == c])) for c in dict.fromkeys(names)}}
-
-
-def _soak_loop(tracker, state, pool: list, minutes: float, segment: int, rng, progress: bool):
-    """Step the tracker in real time for ``minutes`` over ``pool`` ([(case name, recording)]):
-    (per wall-clock minute stats, frames)."""
-    period = 1.0 / 45.0
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=int(minutes * 60), desc="soak", unit="s", leave=False)
-    per_minute, times, cpu, names, k, stamp = [], [], [], [], 0, period
-    start = time.perf_counter()
-    minute_end = start + 60.0
-    end = start + minutes * 60.0
-    shown = 0
-    while True:
-        name, rec = pool[(k // segment) % len(pool)]
-        frame = _soak_frame(rec, k % len(rec), stamp, rng)
-        a, ca = time.perf_counter(), time.process_time()
-        state, out = tracker.step(state, frame)
-        jax.block_until_ready(out)
-        now = time.perf_counter()
-        times.append(now - a)
-        cpu.append(time.process_time() - ca)
-        names.append(name)
-        k += 1
-        stamp += period * (2 if rng.random() < 0.02 else 1)
-        if now >= minute_end or now >= end:
-            per_minute.append(_minute_row(len(per_minute) + 1, times, cpu, names))
-            times, cpu, names = [], [], []
-            minute_end += 60.0
-        if bar is not None and int(now - start) > shown:
-            bar.update(int(now - start) - shown)
-            shown = int(now - start)
-        if now >= end:
-            break
-    if bar is not None:
-        bar.close()
-    return per_minute, k
-
-
-def _soak_report(per_minute: list, minutes: float, k: int, compile_s: float, cases: list, segment: int) -> dict:
-    """The soak's report: first/last minute, drift, RSS growth and the targets."""
-    first_m, last_m = per_minute[0], per_minute[-1]
-    case_drift = _case_drift(first_m["case_median_ms"], last_m["case_median_ms"])
-    cpu_case = _case_drift(first_m["case_cpu_ms"], last_m["case_cpu_ms"])
-    # None (JSON null, "not judged") when no case ran in both the first and the last minute
-    drift = max(case_drift.values(), key=abs, default=None)
-    cpu_drift = max(cpu_case.values(), key=abs, default=None)
-    growth = last_m["rss_mb"] / first_m["rss_mb"] - 1.0
-    judged = len(per_minute) >= 2
-    return {
-        "backend": jax.default_backend(), "seconds": float(minutes * 60.0), "frames": k + 1, "compile_s": compile_s,
-        "cases": cases, "segment_frames": segment, "minutes": per_minute, "first": first_m, "last": last_m,
-        "case_drift": case_drift, "step_drift": drift, "cpu_drift": cpu_drift, "rss_growth": growth,
-        "targets": {
-            "step_drift": {"value": drift, "target": f"within {SOAK_STEP_DRIFT_MAX:.0%}",
-                           "pass": bool(abs(drift) <= SOAK_STEP_DRIFT_MAX) if judged and drift is not None else None},
-            "rss_growth": {"value": growth, "target": f"<= {SOAK_RSS_GROWTH_MAX:.0%}",
-                           "pass": bool(growth <= SOAK_RSS_GROWTH_MAX) if judged else None},
-        },
-    }
-
-
-def _case_drift(first: dict, last: dict) -> dict:
-    """{case: last / first - 1} over the cases both minutes ran with a positive median."""
-    return {c: last[c] / first[c] - 1.0 for c in first if c in last and first[c] > 0}
-
-
-def _print_soak(r: dict) -> None:
-    print(f"soak: {r['seconds'] / 60:.1f} min, {r['frames']} frames ({', '.join(r['cases'])}, segments of "
-          f"{r['segment_frames']}), backend {r['backend']}, compile {r['compile_s']:.1f} s")
-    cases = list(r["cases"])
-    print(f"  {'minute':>6} {'frames':>7} {'median ms':>10} {'p99 ms':>8} {'CPU ms':>7} {'RSS MB':>8}"
-          + "".join(f" {c + ' ms':>12}" for c in cases))
-    for m in r["minutes"]:
-        print(f"  {m['minute']:>6} {m['frames']:>7} {m['median_ms']:>10.2f} {m['p99_ms']:>8.2f} {m['cpu_ms']:>7.2f} "
-              f"{m['rss_mb']:>8.0f}" + "".join(f" {m['case_median_ms'].get(c, float('nan')):>12.2f}" for c in cases))
-    print("  case drift  " + ", ".join(f"{c} {100 * d:+.1f} %" for c, d in r["case_drift"].items())
-          + " (last minute's median over the case's frames / the first's; step_drift: the largest)")
-    pct = lambda v: "n/a" if v is None else f"{100 * v:+.1f} %"  # noqa: E731
-    for key in ("step_drift", "rss_growth"):
-        t = r["targets"][key]
-        why = "under 2 minutes" if len(r["minutes"]) < 2 else "no case in both the first and the last minute"
-        verdict = f"n/a ({why})" if t["pass"] is None else ("pass" if t["pass"] else "FAIL")
-        print(f"  {key:<11} {pct(t['value'])}  (target {t['target']}): {verdict}")
-    print(f"  cpu_drift   {pct(r['cpu_drift'])}  (the step's CPU time, all threads; time waiting for a core "
-          "is not in it; not a target)")
-
-
 def _cpus() -> int:
     import os
 
@@ -632,11 +449,13 @@ def main(args) -> int:
             from .errors import UsageError
 
             raise UsageError(f"--soak {args.soak}: give the soak's length in minutes (> 0), e.g. --soak 60")
+        from .soak import print_soak, run_soak
+
         r = run_soak(args.soak, progress=not args.json)
         if args.json:
             print(json.dumps(r, indent=2))
         else:
-            _print_soak(r)
+            print_soak(r)
         return 0
     r = run_bench(n_frames=args.frames, quick=args.quick, scaling=not args.no_scaling,
                   reference=not args.no_reference, progress=not args.json, live=getattr(args, "live", False),

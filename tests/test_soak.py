@@ -5,8 +5,16 @@ import os
 
 import numpy as np
 
-from jaxtrack.bench import SOAK_STEP_DRIFT_MAX, _minute_row, _print_soak, _soak_report, run_soak
 from jaxtrack.cli import main
+from jaxtrack.soak import (
+    SOAK_STEP_DRIFT_MAX,
+    SOAK_TWIN_WARMUP,
+    _fresh_twin,
+    _minute_row,
+    _soak_report,
+    print_soak,
+    run_soak,
+)
 from jaxtrack.types import Config, Params
 
 
@@ -27,8 +35,13 @@ def test_soak_reports_per_minute_rows_and_drift(capsys):
     assert 0 < row["cpu_ms"] <= row["median_ms"] * os.cpu_count() and r["cpu_drift"] == 0.0
     assert set(row["case_median_ms"]) == {"a", "b"} and r["case_drift"] == {"a": 0.0, "b": 0.0}
     assert r["targets"]["step_drift"]["pass"] is None  # under two minutes: not judged
+    # every frame after the twin's warm-up is paired (one ratio per frame), and one minute has no drift
+    assert row.get("paired_frames", 0) == max(0, row["frames"] - SOAK_TWIN_WARMUP)
+    if "paired_ratio" in row:
+        assert row["paired_ratio"] > 0 and r["paired_drift"] == 0.0
+    assert r["targets"]["paired_drift"]["pass"] is None
     assert np.isfinite(r["compile_s"])
-    _print_soak(r)
+    print_soak(r)
     text = capsys.readouterr().out
     assert "minute" in text and "CPU ms" in text and "cpu_drift" in text
 
@@ -64,5 +77,45 @@ def test_soak_drift_compares_each_case_with_itself(capsys):
     only_a = _minute_row(1, [3e-3] * 10, [1.5e-3] * 10, ["paper"] * 10)
     none = _soak_report([only_a, only_b], 2.0, 20, 1.0, ["paper", "heavy"], 300)
     assert none["case_drift"] == {} and none["step_drift"] is None and none["targets"]["step_drift"]["pass"] is None
-    _print_soak(none)
+    print_soak(none)
     assert "n/a (no case in both the first and the last minute)" in capsys.readouterr().out
+
+
+def test_soak_twin_shares_the_program_not_the_time_base():
+    """The fresh twin runs the soak tracker's compiled step (no second compilation) with a
+    time base of its own, so re-initialising it never re-anchors the soak state's stamps."""
+    from conftest import box_recording
+    from jaxtrack.pipeline import Tracker
+
+    cfg = Config(num_cameras=1, image_height=24, image_width=32, voxel_size=0.05, grid_origin=(-1.0, -1.0, -0.2),
+                 grid_shape=(40, 40, 16), max_voxels=512, max_clusters=8, max_tracks=4)
+    tracker = Tracker(cfg, Params().replace(crop_min=[-1.0, -1.0, 0.0], min_cluster_points=3))
+    twin = _fresh_twin(tracker)
+    assert twin._step is tracker._step and twin.timebase is not tracker.timebase
+    rec = box_recording(t=3)
+    state = tracker.init()
+    state, _ = tracker.step(state, rec.frame(0))
+    anchor = tracker.timebase.anchor_ns
+    fresh = twin.init()
+    fresh, _ = twin.step(fresh, rec.frame(1))
+    assert tracker.timebase.anchor_ns == anchor
+    assert tracker._step._cache_size() == 1
+
+
+def test_soak_paired_drift_cancels_the_machines_load():
+    """A busier machine slows every step of a minute, the soak state's and the fresh twin's
+    alike: the first-to-last rule fails while the paired ratio holds; a slowdown of the
+    soak state alone moves the paired drift."""
+    def minute(i, scale, ratio):
+        times = [3e-3 * scale] * 100
+        return _minute_row(i, times, [t / 2 for t in times], ["paper"] * 100, [ratio] * 55)
+
+    busy = _soak_report([minute(1, 1.0, 1.0), minute(2, 1.3, 1.0)], 2.0, 200, 1.0, ["paper"], 300)
+    assert np.isclose(busy["step_drift"], 0.3) and busy["targets"]["step_drift"]["pass"] is False
+    assert busy["paired_drift"] == 0.0 and busy["targets"]["paired_drift"]["pass"] is True
+    aged = _soak_report([minute(1, 1.0, 1.0), minute(2, 1.0, 1.15)], 2.0, 200, 1.0, ["paper"], 300)
+    assert np.isclose(aged["paired_drift"], 0.15) and aged["targets"]["paired_drift"]["pass"] is False
+    # a minute without pairs (shorter than the twin's warm-up): not judged
+    short = _minute_row(2, [3e-3] * 10, [1.5e-3] * 10, ["paper"] * 10, [])
+    none = _soak_report([minute(1, 1.0, 1.0), short], 2.0, 110, 1.0, ["paper"], 300)
+    assert none["paired_drift"] is None and none["targets"]["paired_drift"]["pass"] is None

@@ -1,0 +1,275 @@
+"""The soak (``jaxtrack bench --soak MINUTES``): the compiled step in the real-time loop for
+minutes to hours of frames of varying content, reporting resident memory and step-time
+drift from the first minute to the last.
+
+Drift is read three ways, because on a shared machine the step's speed moves with other
+work: case by case (each case's first minute against its last), by CPU time, and paired
+against a fresh twin state stepped on the same frames (see :func:`run_soak`).
+"""
+
+from __future__ import annotations
+
+import resource
+import time
+
+import jax
+import numpy as np
+
+from . import pipeline
+from .config import load_config
+from .types import Config, Frame, Params, Recording
+
+__all__ = ["run_soak", "print_soak", "SOAK_RSS_GROWTH_MAX", "SOAK_STEP_DRIFT_MAX", "SOAK_TWIN_WARMUP"]
+
+
+#: targets of the soak: RSS growth and step-median drift from the first to the last minute
+SOAK_RSS_GROWTH_MAX = 0.05
+SOAK_STEP_DRIFT_MAX = 0.10
+
+
+def _rss_mb() -> float:
+    """The process's current resident memory (not the peak), MB."""
+    try:
+        with open("/proc/self/statm") as fh:
+            return int(fh.read().split()[1]) * resource.getpagesize() / 1e6
+    except OSError:  # pragma: no cover - no /proc: fall back to the peak
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def _soak_frame(rec: Recording, i: int, stamp: float, rng: np.random.Generator) -> Frame:
+    """Frame ``i`` of ``rec`` with varied content: multiplicative depth noise (0.2 %, one
+    factor per image column), each camera dropped for the frame with probability 2 %, and
+    the given stamp."""
+    f = rec.frame(i)
+    depth = f.depth
+    if depth is not None:
+        depth = depth * (1.0 + rng.normal(0.0, 0.002, size=depth.shape[-1]).astype(np.float32))
+    cams = None if f.camera_valid is None else np.asarray(f.camera_valid, bool) & (rng.random(len(f.camera_valid)) > 0.02)
+    return Frame(stamp=np.float32(stamp), joints=f.joints, depth=depth, intrinsics=f.intrinsics,
+                 extrinsics=f.extrinsics, camera_valid=cams, points=f.points, valid=f.valid)
+
+
+def run_soak(minutes: float, cases: dict | None = None, robot=None, config: Config | None = None,
+             params: Params | None = None, seed: int = 0, segment: int = 300, progress: bool = True) -> dict:
+    """The compiled step for ``minutes`` of wall time over simulated frames, in the
+    real-time loop (state carried, each step blocked until ready).
+
+    Content varies all the time: the frames cycle through the cases (``paper``: pendulum
+    and plank; ``heavy``: a person-sized object near the cameras) in segments of
+    ``segment`` frames, each frame with fresh depth noise and a random camera dropout, and
+    one frame in 50 skipped (a longer dt); stamps run on continuously, so tracks are born
+    and die across segments for the whole run.
+
+    Returns a dict: ``minutes`` (per wall-clock minute: frames, step median/p99 ms, the
+    median CPU time of a step ``cpu_ms`` (the process's, all threads), RSS MB at its end,
+    and ``case_median_ms`` / ``case_cpu_ms``: the same medians over each case's frames
+    alone), ``first``/``last`` (the first and last minutes), ``case_drift`` (per case: the
+    last minute's median over that case's frames / the first's - 1), ``step_drift`` (the
+    case drift largest in size), ``cpu_drift`` (the same from the CPU medians: a slowdown
+    of the program itself moves it, time spent waiting for a core that other processes
+    hold does not; their contention for caches and memory still can), ``rss_growth`` (RSS
+    at the end of the last minute / at the end of the first - 1), ``frames``,
+    ``compile_s``, ``paired_drift`` (each minute's ``paired_ratio``, the median over its
+    frames of the soak state's step time / a fresh twin state's on the same frame, last
+    minute over first, minus 1; see ``_soak_loop``), ``targets`` (pass/fail of
+    ``step_drift`` and ``paired_drift`` against ``SOAK_STEP_DRIFT_MAX`` and of
+    ``rss_growth`` against ``SOAK_RSS_GROWTH_MAX``; judged only when at least two minutes
+    ran).
+
+    Why per case: the cases differ in cost (``heavy`` takes about three times ``paper``'s
+    step) and alternate in equal numbers of frames, so a minute's median over all its
+    frames lies between the two modes and moves far when a minute holds one segment more
+    of either -- a drift of the content, not of the program. The rule compares each case's
+    first minute with its last.
+
+    Why paired: on a machine shared with other work, the step's speed moves by tens of
+    per cent from minute to minute with the others' load, which the first-to-last rule
+    cannot tell from a slower program. The fresh twin runs the same program on the same
+    frame a millisecond away, so the load cancels in the ratio; what the ratio keeps is a
+    slowdown that the long-lived state brings. A slowdown of the whole process (the
+    allocator, the runtime) would slow the twin as well: resident memory and the
+    first-to-last rule are what see that.
+    """
+    if cases is None:
+        from .bench import bench_cases
+
+        robot, cases = bench_cases(segment)
+    tracker = _soak_tracker(cases, robot, config, params)
+    rng = np.random.default_rng(seed)
+    pool = list(cases.items())
+    t0 = time.perf_counter()
+    state, _ = tracker.step(tracker.init(), _soak_frame(pool[0][1], 0, 0.0, rng))
+    jax.block_until_ready(state)
+    compile_s = time.perf_counter() - t0
+    per_minute, k = _soak_loop(tracker, state, pool, minutes, segment, rng, progress)
+    return _soak_report(per_minute, minutes, k, compile_s, list(cases), segment)
+
+
+def _soak_tracker(cases: dict, robot, config: Config | None, params: Params | None):
+    """The tracker of the soak: the default config/params unless given, sized to the
+    cases' depth images."""
+    if config is None or params is None:
+        s = load_config("default")
+        config, params = config or s.config, params or s.params
+    first = next(iter(cases.values()))
+    if first.depth is not None:
+        c, h, w = first.depth.shape[1:]
+        config = config.replace(num_cameras=c, image_height=h, image_width=w)
+    return pipeline.Tracker(config, params, robot)
+
+
+def _minute_row(number: int, times: list, cpu: list, names: list, ratios: list | None = None) -> dict:
+    """One minute of the soak: overall and per-case medians of the step's wall and CPU times,
+    and the median of the paired ratios (the aged state's step / the fresh twin's on the same
+    frame) when given."""
+    ms, cms, nm = np.asarray(times) * 1e3, np.asarray(cpu) * 1e3, np.asarray(names)
+    row = {"minute": number, "frames": int(ms.size), "median_ms": float(np.median(ms)),
+           "p99_ms": float(np.percentile(ms, 99)), "cpu_ms": float(np.median(cms)), "rss_mb": _rss_mb(),
+           "case_median_ms": {str(c): float(np.median(ms[nm == c])) for c in dict.fromkeys(names)},
+           "case_cpu_ms": {str(c): float(np.median(cms[nm == c])) for c in dict.fromkeys(names)}}
+    if ratios:
+        row["paired_ratio"] = float(np.median(ratios))
+        row["paired_frames"] = len(ratios)
+    return row
+
+
+def _fresh_twin(tracker):
+    """A second tracker on ``tracker``'s compiled step (the same program: no compilation)
+    with its own time base, for the soak's fresh control state."""
+    import copy
+
+    from .timebase import TimeBase
+
+    twin = copy.copy(tracker)
+    twin.timebase = TimeBase()
+    return twin
+
+
+#: frames at the start of each minute, after the fresh twin's re-initialisation, left out of
+#: the paired ratios (one second at 45 Hz: its tracks are born and confirmed in it)
+SOAK_TWIN_WARMUP = 45
+
+
+def _soak_loop(tracker, state, pool: list, minutes: float, segment: int, rng, progress: bool):
+    """Step the tracker in real time for ``minutes`` over ``pool`` ([(case name, recording)]):
+    (per wall-clock minute stats, frames).
+
+    Every frame is stepped twice: by the soak's state, carried from the start, and by a fresh
+    twin's state, re-initialised at the start of each minute, in alternating order (neither
+    always runs with the other's caches warm). Both run the same program on the same frame
+    within a millisecond or two, so whatever load the machine carries then slows both alike;
+    their ratio moves only if the long-lived state (or something that grows with it) makes
+    the step slower."""
+    period = 1.0 / 45.0
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=int(minutes * 60), desc="soak", unit="s", leave=False)
+    twin = _fresh_twin(tracker)
+    fresh = twin.init()
+    per_minute, times, cpu, names, ratios, k, stamp, in_minute = [], [], [], [], [], 0, period, 0
+    start = time.perf_counter()
+    minute_end = start + 60.0
+    end = start + minutes * 60.0
+    shown = 0
+    while True:
+        name, rec = pool[(k // segment) % len(pool)]
+        frame = _soak_frame(rec, k % len(rec), stamp, rng)
+        if k % 2:
+            fresh, dt_fresh = _timed_step(twin, fresh, frame)
+        a, ca = time.perf_counter(), time.process_time()
+        state, out = tracker.step(state, frame)
+        jax.block_until_ready(out)
+        now = time.perf_counter()
+        dt, dcpu = now - a, time.process_time() - ca
+        if not k % 2:
+            fresh, dt_fresh = _timed_step(twin, fresh, frame)
+            now = time.perf_counter()
+        times.append(dt)
+        cpu.append(dcpu)
+        names.append(name)
+        if in_minute >= SOAK_TWIN_WARMUP and dt_fresh > 0:
+            ratios.append(dt / dt_fresh)
+        k += 1
+        in_minute += 1
+        stamp += period * (2 if rng.random() < 0.02 else 1)
+        if now >= minute_end or now >= end:
+            per_minute.append(_minute_row(len(per_minute) + 1, times, cpu, names, ratios))
+            times, cpu, names, ratios, in_minute = [], [], [], [], 0
+            fresh = twin.init()
+            minute_end += 60.0
+        if bar is not None and int(now - start) > shown:
+            bar.update(int(now - start) - shown)
+            shown = int(now - start)
+        if now >= end:
+            break
+    if bar is not None:
+        bar.close()
+    return per_minute, k
+
+
+def _timed_step(tracker, state, frame):
+    """``(state, seconds)``: one blocked step."""
+    a = time.perf_counter()
+    state, out = tracker.step(state, frame)
+    jax.block_until_ready(out)
+    return state, time.perf_counter() - a
+
+
+def _soak_report(per_minute: list, minutes: float, k: int, compile_s: float, cases: list, segment: int) -> dict:
+    """The soak's report: first/last minute, drift, RSS growth and the targets."""
+    first_m, last_m = per_minute[0], per_minute[-1]
+    case_drift = _case_drift(first_m["case_median_ms"], last_m["case_median_ms"])
+    cpu_case = _case_drift(first_m["case_cpu_ms"], last_m["case_cpu_ms"])
+    # None (JSON null, "not judged") when no case ran in both the first and the last minute
+    drift = max(case_drift.values(), key=abs, default=None)
+    cpu_drift = max(cpu_case.values(), key=abs, default=None)
+    growth = last_m["rss_mb"] / first_m["rss_mb"] - 1.0
+    judged = len(per_minute) >= 2
+    paired = (last_m["paired_ratio"] / first_m["paired_ratio"] - 1.0
+              if "paired_ratio" in first_m and "paired_ratio" in last_m else None)
+    return {
+        "backend": jax.default_backend(), "seconds": float(minutes * 60.0), "frames": k + 1, "compile_s": compile_s,
+        "cases": cases, "segment_frames": segment, "minutes": per_minute, "first": first_m, "last": last_m,
+        "case_drift": case_drift, "step_drift": drift, "cpu_drift": cpu_drift, "rss_growth": growth,
+        "paired_drift": paired,
+        "targets": {
+            "step_drift": {"value": drift, "target": f"within {SOAK_STEP_DRIFT_MAX:.0%}",
+                           "pass": bool(abs(drift) <= SOAK_STEP_DRIFT_MAX) if judged and drift is not None else None},
+            "paired_drift": {"value": paired, "target": f"within {SOAK_STEP_DRIFT_MAX:.0%}",
+                             "pass": bool(abs(paired) <= SOAK_STEP_DRIFT_MAX) if judged and paired is not None else None},
+            "rss_growth": {"value": growth, "target": f"<= {SOAK_RSS_GROWTH_MAX:.0%}",
+                           "pass": bool(growth <= SOAK_RSS_GROWTH_MAX) if judged else None},
+        },
+    }
+
+
+def _case_drift(first: dict, last: dict) -> dict:
+    """{case: last / first - 1} over the cases both minutes ran with a positive median."""
+    return {c: last[c] / first[c] - 1.0 for c in first if c in last and first[c] > 0}
+
+
+def print_soak(r: dict) -> None:
+    print(f"soak: {r['seconds'] / 60:.1f} min, {r['frames']} frames ({', '.join(r['cases'])}, segments of "
+          f"{r['segment_frames']}), backend {r['backend']}, compile {r['compile_s']:.1f} s")
+    cases = list(r["cases"])
+    print(f"  {'minute':>6} {'frames':>7} {'median ms':>10} {'p99 ms':>8} {'CPU ms':>7} {'RSS MB':>8}"
+          + "".join(f" {c + ' ms':>12}" for c in cases) + f" {'aged/fresh':>10}")
+    for m in r["minutes"]:
+        print(f"  {m['minute']:>6} {m['frames']:>7} {m['median_ms']:>10.2f} {m['p99_ms']:>8.2f} {m['cpu_ms']:>7.2f} "
+              f"{m['rss_mb']:>8.0f}" + "".join(f" {m['case_median_ms'].get(c, float('nan')):>12.2f}" for c in cases)
+              + f" {m.get('paired_ratio', float('nan')):>10.3f}")
+    print("  case drift  " + ", ".join(f"{c} {100 * d:+.1f} %" for c, d in r["case_drift"].items())
+          + " (last minute's median over the case's frames / the first's; step_drift: the largest)")
+    pct = lambda v: "n/a" if v is None else f"{100 * v:+.1f} %"  # noqa: E731
+    for key in ("step_drift", "paired_drift", "rss_growth"):
+        t = r["targets"][key]
+        why = ("under 2 minutes" if len(r["minutes"]) < 2 else "no case in both the first and the last minute"
+               if key == "step_drift" else f"a minute with under {SOAK_TWIN_WARMUP} frames")
+        verdict = f"n/a ({why})" if t["pass"] is None else ("pass" if t["pass"] else "FAIL")
+        print(f"  {key:<11} {pct(t['value'])}  (target {t['target']}): {verdict}")
+    print("  paired_drift: the median of (soak state's step / fresh twin's step on the same frame) in the last "
+          "minute over the first's, minus 1: the machine's load slows both alike")
+    print(f"  cpu_drift   {pct(r['cpu_drift'])}  (the step's CPU time, all threads; time waiting for a core "
+          "is not in it; not a target)")
