@@ -19,7 +19,7 @@ from . import pipeline
 from .config import load_config
 from .types import Config, Frame, Params, Recording
 
-__all__ = ["run_soak", "print_soak", "SOAK_RSS_GROWTH_MAX", "SOAK_STEP_DRIFT_MAX", "SOAK_TWIN_WARMUP"]
+__all__ = ["run_soak", "print_soak", "SOAK_RSS_GROWTH_MAX", "SOAK_STEP_DRIFT_MAX", "SOAK_TWIN_SETTLE_S"]
 
 
 #: targets of the soak: RSS growth and step-median drift from the first to the last minute
@@ -45,7 +45,7 @@ def _soak_frame(rec: Recording, i: int, stamp: float, rng: np.random.Generator) 
     if depth is not None:
         depth = depth * (1.0 + rng.normal(0.0, 0.002, size=depth.shape[-1]).astype(np.float32))
     cams = None if f.camera_valid is None else np.asarray(f.camera_valid, bool) & (rng.random(len(f.camera_valid)) > 0.02)
-    return Frame(stamp=np.float32(stamp), joints=f.joints, depth=depth, intrinsics=f.intrinsics,
+    return Frame(stamp=np.float64(stamp), joints=f.joints, depth=depth, intrinsics=f.intrinsics,
                  extrinsics=f.extrinsics, camera_valid=cams, points=f.points, valid=f.valid)
 
 
@@ -69,12 +69,12 @@ def run_soak(minutes: float, cases: dict | None = None, robot=None, config: Conf
     of the program itself moves it, time spent waiting for a core that other processes
     hold does not; their contention for caches and memory still can), ``rss_growth`` (RSS
     at the end of the last minute / at the end of the first - 1), ``frames``,
-    ``compile_s``, ``paired_drift`` (each minute's ``paired_ratio``, the median over its
-    frames of the soak state's step time / a fresh twin state's on the same frame, last
-    minute over first, minus 1; see ``_soak_loop``), ``targets`` (pass/fail of
+    ``compile_s``, ``paired_drift`` (the last minute's ``paired_ratio`` over the second
+    minute's, minus 1; judged from three minutes on: see below), ``targets`` (pass/fail of
     ``step_drift`` and ``paired_drift`` against ``SOAK_STEP_DRIFT_MAX`` and of
-    ``rss_growth`` against ``SOAK_RSS_GROWTH_MAX``; judged only when at least two minutes
-    ran).
+    ``rss_growth`` against ``SOAK_RSS_GROWTH_MAX``; the first and the last judged only
+    when at least two minutes ran). Each minute also has ``paired_ratio`` and
+    ``paired_frames`` (:func:`_soak_loop`).
 
     Why per case: the cases differ in cost (``heavy`` takes about three times ``paper``'s
     step) and alternate in equal numbers of frames, so a minute's median over all its
@@ -85,10 +85,14 @@ def run_soak(minutes: float, cases: dict | None = None, robot=None, config: Conf
     Why paired: on a machine shared with other work, the step's speed moves by tens of
     per cent from minute to minute with the others' load, which the first-to-last rule
     cannot tell from a slower program. The fresh twin runs the same program on the same
-    frame a millisecond away, so the load cancels in the ratio; what the ratio keeps is a
-    slowdown that the long-lived state brings. A slowdown of the whole process (the
-    allocator, the runtime) would slow the twin as well: resident memory and the
-    first-to-last rule are what see that.
+    frame a millisecond away, so the load cancels in the ratio. What the ratio keeps is a
+    slowdown that needs more than a minute of state history to appear (the twin is never
+    older than a minute). It does not see what slows the twin too: a state effect that
+    builds up within a minute, or a slowdown of the whole process (dispatch, the allocator,
+    the runtime); resident memory and the first-to-last rule look for those. The baseline
+    is the second minute, not the first: in the first the soak state is as young as the
+    twin, in every later one it is older, so a constant old-versus-young difference would
+    otherwise read as drift.
     """
     if cases is None:
         from .bench import bench_cases
@@ -118,24 +122,37 @@ def _soak_tracker(cases: dict, robot, config: Config | None, params: Params | No
     return pipeline.Tracker(config, params, robot)
 
 
-def _minute_row(number: int, times: list, cpu: list, names: list, ratios: list | None = None) -> dict:
+def _minute_row(number: int, times: list, cpu: list, names: list, ratios: tuple = ((), ())) -> dict:
     """One minute of the soak: overall and per-case medians of the step's wall and CPU times,
-    and the median of the paired ratios (the aged state's step / the fresh twin's on the same
-    frame) when given."""
+    and the paired ratio when ``ratios`` = (soak step / twin step on the frames where the soak
+    stepped first, the same where it stepped second) holds both: the geometric mean of the
+    two orders' medians (:func:`_paired_ratio`)."""
     ms, cms, nm = np.asarray(times) * 1e3, np.asarray(cpu) * 1e3, np.asarray(names)
     row = {"minute": number, "frames": int(ms.size), "median_ms": float(np.median(ms)),
            "p99_ms": float(np.percentile(ms, 99)), "cpu_ms": float(np.median(cms)), "rss_mb": _rss_mb(),
            "case_median_ms": {str(c): float(np.median(ms[nm == c])) for c in dict.fromkeys(names)},
            "case_cpu_ms": {str(c): float(np.median(cms[nm == c])) for c in dict.fromkeys(names)}}
-    if ratios:
-        row["paired_ratio"] = float(np.median(ratios))
-        row["paired_frames"] = len(ratios)
+    if len(ratios[0]) and len(ratios[1]):
+        row["paired_ratio"] = _paired_ratio(*ratios)
+        row["paired_frames"] = len(ratios[0]) + len(ratios[1])
     return row
+
+
+def _paired_ratio(first: list, second: list) -> float:
+    """sqrt(median(first) * median(second)): each step order's median, then their geometric
+    mean. If going first or second changes a step's time, one median over both orders
+    would sit between the two groups and jump with one frame more of either; each order's
+    median is stable, and the geometric mean cancels an order effect that scales both
+    steps alike."""
+    return float(np.sqrt(np.median(first) * np.median(second)))
 
 
 def _fresh_twin(tracker):
     """A second tracker on ``tracker``'s compiled step (the same program: no compilation)
-    with its own time base, for the soak's fresh control state."""
+    with its own time base, for the soak's fresh control state. It shares every other
+    attribute: the config, params, robot (and its device copy), the state's dtype reference
+    and the compiled functions, none of which a step changes (``tests/test_soak.py`` lists
+    them, so that a new attribute of ``Tracker`` is looked at here)."""
     import copy
 
     from .timebase import TimeBase
@@ -145,21 +162,33 @@ def _fresh_twin(tracker):
     return twin
 
 
-#: frames at the start of each minute, after the fresh twin's re-initialisation, left out of
-#: the paired ratios (one second at 45 Hz: its tracks are born and confirmed in it)
-SOAK_TWIN_WARMUP = 45
+#: seconds after the fresh twin's re-initialisation in which its tracks are born and
+#: confirmed; the twin's settling time is this plus the longest a track of the soak state
+#: can live unmeasured (``max_coast + max_hidden``): after it, the two states hold tracks of
+#: the same objects, and only then are the frames paired
+SOAK_TWIN_SETTLE_S = 1.0
 
 
-def _soak_loop(tracker, state, pool: list, minutes: float, segment: int, rng, progress: bool):
+def _settle_frames(tracker, period: float) -> int:
+    """Frames after each twin re-initialisation left out of the paired ratios."""
+    life = tracker.params.life
+    span = SOAK_TWIN_SETTLE_S + float(np.asarray(life.max_coast)) + float(np.asarray(life.max_hidden))
+    return int(np.ceil(round(span / period, 3)))   # float32 params: 3.6 s at 45 Hz is 162 frames, not 163
+
+
+def _soak_loop(tracker, state, pool: list, minutes: float, segment: int, rng, progress: bool,
+               minute_s: float = 60.0):
     """Step the tracker in real time for ``minutes`` over ``pool`` ([(case name, recording)]):
     (per wall-clock minute stats, frames).
 
     Every frame is stepped twice: by the soak's state, carried from the start, and by a fresh
-    twin's state, re-initialised at the start of each minute, in alternating order (neither
-    always runs with the other's caches warm). Both run the same program on the same frame
-    within a millisecond or two, so whatever load the machine carries then slows both alike;
-    their ratio moves only if the long-lived state (or something that grows with it) makes
-    the step slower."""
+    twin's state (:func:`_fresh_twin`), re-initialised at the start of each minute, in
+    alternating order (neither always runs with the other's caches warm; the two orders'
+    ratios are kept apart, :func:`_paired_ratio`). Both run the same program on the same
+    frame within a millisecond or two, so whatever load the machine carries then slows both
+    alike. The frames of the twin's settling time (:func:`_settle_frames`) are not paired.
+    The CPU time of a soak step (``cpu_ms``) may include the other step's worker threads
+    winding down. ``minute_s``: the length of a reported "minute" (tests shorten it)."""
     period = 1.0 / 45.0
     bar = None
     if progress:
@@ -168,9 +197,10 @@ def _soak_loop(tracker, state, pool: list, minutes: float, segment: int, rng, pr
         bar = tqdm(total=int(minutes * 60), desc="soak", unit="s", leave=False)
     twin = _fresh_twin(tracker)
     fresh = twin.init()
-    per_minute, times, cpu, names, ratios, k, stamp, in_minute = [], [], [], [], [], 0, period, 0
+    settle = _settle_frames(tracker, period)
+    per_minute, times, cpu, names, ratios, k, stamp, in_minute = [], [], [], [], ([], []), 0, period, 0
     start = time.perf_counter()
-    minute_end = start + 60.0
+    minute_end = start + minute_s
     end = start + minutes * 60.0
     shown = 0
     while True:
@@ -189,16 +219,16 @@ def _soak_loop(tracker, state, pool: list, minutes: float, segment: int, rng, pr
         times.append(dt)
         cpu.append(dcpu)
         names.append(name)
-        if in_minute >= SOAK_TWIN_WARMUP and dt_fresh > 0:
-            ratios.append(dt / dt_fresh)
+        if in_minute >= settle and dt_fresh > 0:
+            ratios[k % 2].append(dt / dt_fresh)   # [0]: the soak stepped first, [1]: second
         k += 1
         in_minute += 1
         stamp += period * (2 if rng.random() < 0.02 else 1)
         if now >= minute_end or now >= end:
             per_minute.append(_minute_row(len(per_minute) + 1, times, cpu, names, ratios))
-            times, cpu, names, ratios, in_minute = [], [], [], [], 0
+            times, cpu, names, ratios, in_minute = [], [], [], ([], []), 0
             fresh = twin.init()
-            minute_end += 60.0
+            minute_end += minute_s
         if bar is not None and int(now - start) > shown:
             bar.update(int(now - start) - shown)
             shown = int(now - start)
@@ -227,8 +257,10 @@ def _soak_report(per_minute: list, minutes: float, k: int, compile_s: float, cas
     cpu_drift = max(cpu_case.values(), key=abs, default=None)
     growth = last_m["rss_mb"] / first_m["rss_mb"] - 1.0
     judged = len(per_minute) >= 2
-    paired = (last_m["paired_ratio"] / first_m["paired_ratio"] - 1.0
-              if "paired_ratio" in first_m and "paired_ratio" in last_m else None)
+    # the baseline is the second minute: in the first the soak state is as young as the twin
+    base_m = per_minute[1] if len(per_minute) >= 3 else None
+    paired = (last_m["paired_ratio"] / base_m["paired_ratio"] - 1.0
+              if base_m is not None and "paired_ratio" in base_m and "paired_ratio" in last_m else None)
     return {
         "backend": jax.default_backend(), "seconds": float(minutes * 60.0), "frames": k + 1, "compile_s": compile_s,
         "cases": cases, "segment_frames": segment, "minutes": per_minute, "first": first_m, "last": last_m,
@@ -238,7 +270,7 @@ def _soak_report(per_minute: list, minutes: float, k: int, compile_s: float, cas
             "step_drift": {"value": drift, "target": f"within {SOAK_STEP_DRIFT_MAX:.0%}",
                            "pass": bool(abs(drift) <= SOAK_STEP_DRIFT_MAX) if judged and drift is not None else None},
             "paired_drift": {"value": paired, "target": f"within {SOAK_STEP_DRIFT_MAX:.0%}",
-                             "pass": bool(abs(paired) <= SOAK_STEP_DRIFT_MAX) if judged and paired is not None else None},
+                             "pass": bool(abs(paired) <= SOAK_STEP_DRIFT_MAX) if paired is not None else None},
             "rss_growth": {"value": growth, "target": f"<= {SOAK_RSS_GROWTH_MAX:.0%}",
                            "pass": bool(growth <= SOAK_RSS_GROWTH_MAX) if judged else None},
         },
@@ -263,13 +295,15 @@ def print_soak(r: dict) -> None:
     print("  case drift  " + ", ".join(f"{c} {100 * d:+.1f} %" for c, d in r["case_drift"].items())
           + " (last minute's median over the case's frames / the first's; step_drift: the largest)")
     pct = lambda v: "n/a" if v is None else f"{100 * v:+.1f} %"  # noqa: E731
+    whys = {"step_drift": "under 2 minutes" if len(r["minutes"]) < 2 else "no case in both the first and the last minute",
+            "paired_drift": "under 3 minutes" if len(r["minutes"]) < 3 else "no paired frames in the second or the last minute",
+            "rss_growth": "under 2 minutes"}
     for key in ("step_drift", "paired_drift", "rss_growth"):
         t = r["targets"][key]
-        why = ("under 2 minutes" if len(r["minutes"]) < 2 else "no case in both the first and the last minute"
-               if key == "step_drift" else f"a minute with under {SOAK_TWIN_WARMUP} frames")
+        why = whys[key]
         verdict = f"n/a ({why})" if t["pass"] is None else ("pass" if t["pass"] else "FAIL")
         print(f"  {key:<11} {pct(t['value'])}  (target {t['target']}): {verdict}")
-    print("  paired_drift: the median of (soak state's step / fresh twin's step on the same frame) in the last "
-          "minute over the first's, minus 1: the machine's load slows both alike")
+    print("  paired_drift: the ratio soak state's step / fresh twin's step on the same frame, last minute over "
+          "the second, minus 1 (the machine's load slows both alike)")
     print(f"  cpu_drift   {pct(r['cpu_drift'])}  (the step's CPU time, all threads; time waiting for a core "
           "is not in it; not a target)")
