@@ -207,15 +207,11 @@ def _soak_loop(tracker, state, pool: list, minutes: float, segment: int, rng, pr
         name, rec = pool[(k // segment) % len(pool)]
         frame = _soak_frame(rec, k % len(rec), stamp, rng)
         if k % 2:
-            fresh, dt_fresh = _timed_step(twin, fresh, frame)
-        a, ca = time.perf_counter(), time.process_time()
-        state, out = tracker.step(state, frame)
-        jax.block_until_ready(out)
-        now = time.perf_counter()
-        dt, dcpu = now - a, time.process_time() - ca
+            fresh, dt_fresh, _ = _timed_step(twin, fresh, frame)
+        state, dt, dcpu = _timed_step(tracker, state, frame)
         if not k % 2:
-            fresh, dt_fresh = _timed_step(twin, fresh, frame)
-            now = time.perf_counter()
+            fresh, dt_fresh, _ = _timed_step(twin, fresh, frame)
+        now = time.perf_counter()
         times.append(dt)
         cpu.append(dcpu)
         names.append(name)
@@ -240,11 +236,12 @@ def _soak_loop(tracker, state, pool: list, minutes: float, segment: int, rng, pr
 
 
 def _timed_step(tracker, state, frame):
-    """``(state, seconds)``: one blocked step."""
-    a = time.perf_counter()
+    """``(state, wall seconds, CPU seconds)``: one step, blocked until its output is ready
+    (the CPU time is the process's, all threads)."""
+    a, ca = time.perf_counter(), time.process_time()
     state, out = tracker.step(state, frame)
     jax.block_until_ready(out)
-    return state, time.perf_counter() - a
+    return state, time.perf_counter() - a, time.process_time() - ca
 
 
 def _soak_report(per_minute: list, minutes: float, k: int, compile_s: float, cases: list, segment: int) -> dict:
