@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import json
 import platform
-import resource
 import sys
 import time
 
@@ -24,7 +23,7 @@ import numpy as np
 from . import pipeline
 from . import tracks as _tracks
 from .config import load_config
-from .timing import stats_ms, time_calls
+from .timing import peak_rss_mb, stats_ms, time_calls
 from .types import Config, Frame, Params, Recording
 
 __all__ = ["main", "time_calls", "bench_cases", "bench_read", "stage_functions"]
@@ -364,7 +363,7 @@ def run_bench(n_frames: int = 200, quick: bool = False, scaling: bool = True, re
 
         log("bench: live view overhead ...")
         report["live"] = bench_live(cases["paper"], config, params, robot, n_frames)
-    report["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    report["peak_rss_mb"] = peak_rss_mb()
     return report
 
 

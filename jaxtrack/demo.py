@@ -47,7 +47,6 @@ import contextlib
 import csv
 import dataclasses
 import json
-import resource
 import sys
 import time
 from pathlib import Path
@@ -57,6 +56,7 @@ import numpy as np
 
 from .capacity import fit_config, pad_frames
 from .jsonsafe import number as _finite
+from .timing import peak_rss_mb
 
 __all__ = ["run_demo", "DemoOptions", "main", "report_table", "PHANTOM_ROBOT_DISTANCE", "NEAR_ROBOT_GAP", "TARGETS"]
 
@@ -89,13 +89,6 @@ NO_IDENTITY_TARGET = ("speed_sweep", "heavy")
 
 def _now():
     return time.perf_counter(), time.process_time()
-
-
-def _peak_rss_mb() -> float:
-    r = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    return r / 1024.0 if sys.platform != "darwin" else r / 2**20
-
-
 
 
 # --------------------------------------------------------------------------------------
@@ -560,7 +553,7 @@ def run_demo(out="demo_out", scenario: str = "paper", config: Optional[str] = No
     files["report"] = str(outdir / "report.json")
     wall, cpu = _now()
     timing["wall_s"], timing["cpu_s"] = wall - w0, cpu - c0
-    timing["peak_rss_mb"] = _peak_rss_mb()
+    timing["peak_rss_mb"] = peak_rss_mb()
     report.update(timing=timing, files=files)
     report["targets"] = _targets(report, sc.name)
     with AtomicFile(outdir / "report.json", "w") as fh:

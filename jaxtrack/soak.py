@@ -17,6 +17,7 @@ import numpy as np
 
 from . import pipeline
 from .config import load_config
+from .timing import peak_rss_mb
 from .types import Config, Frame, Params, Recording
 
 __all__ = ["run_soak", "print_soak", "SOAK_RSS_GROWTH_MAX", "SOAK_STEP_DRIFT_MAX", "SOAK_TWIN_SETTLE_S"]
@@ -32,8 +33,8 @@ def _rss_mb() -> float:
     try:
         with open("/proc/self/statm") as fh:
             return int(fh.read().split()[1]) * resource.getpagesize() / 1e6
-    except OSError:  # pragma: no cover - no /proc: fall back to the peak
-        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    except OSError:  # pragma: no cover - no /proc: fall back to the peak (MiB -> MB)
+        return peak_rss_mb() * 2**20 / 1e6
 
 
 def _soak_frame(rec: Recording, i: int, stamp: float, rng: np.random.Generator) -> Frame:

@@ -1,5 +1,6 @@
 """Wall-time statistics of compiled calls (host side), shared by ``jaxtrack bench`` and
-``python -m jaxtrack.robot._bench``.
+``python -m jaxtrack.robot._bench``, and the process's peak memory that ``jaxtrack bench``,
+``jaxtrack demo``, the soak and the MCAP read bench report (:func:`peak_rss_mb`).
 
 Rules: compilation is timed apart from running (``lower().compile()``); every timed call
 ends in ``jax.block_until_ready`` so the time is the call's latency, not its dispatch; the
@@ -9,13 +10,22 @@ real-time loop cares about); a few warm-up calls run first and are not counted.
 
 from __future__ import annotations
 
+import resource
+import sys
 import time
 from typing import Callable, Sequence
 
 import jax
 import numpy as np
 
-__all__ = ["stats_ms", "time_calls", "time_compiled"]
+__all__ = ["peak_rss_mb", "stats_ms", "time_calls", "time_compiled"]
+
+
+def peak_rss_mb() -> float:
+    """This process's peak resident set size so far, in MiB (2^20 bytes): ``getrusage``'s
+    ``ru_maxrss``, which Linux gives in kilobytes and macOS in bytes."""
+    r = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return r / 2**20 if sys.platform == "darwin" else r / 1024.0
 
 
 def stats_ms(samples_s) -> dict:

@@ -61,3 +61,32 @@ def test_timing_statistics_and_compiled_calls():
     calls = []
     out = timing.time_calls(lambda x: calls.append(1) or jax.numpy.asarray(x), [(1.0,)] * 3, warmup=2)
     assert out["n"] == 3 and len(calls) == 5  # 2 warm-up calls are not counted
+
+
+
+def _proc_status_mib(key):
+    """A size of this process from the kernel (``key`` ``VmHWM``: peak resident set size,
+    ``VmRSS``: the current one; /proc/self/status, kB) in MiB; None where there is no /proc."""
+    try:
+        with open("/proc/self/status") as fh:
+            line = next(ln for ln in fh if ln.startswith(key + ":"))
+    except (OSError, StopIteration):
+        return None
+    return int(line.split()[1]) / 1024.0
+
+
+def test_peak_rss_is_the_kernels_peak_in_mib():
+    """``timing.peak_rss_mb`` against the kernel's own counters (Linux /proc; 1 MiB of slack
+    for their page accounting): between VmHWM read just before and just after, and with a
+    64 MiB block held, at least the current VmRSS, which includes the block. Without /proc:
+    positive and non-decreasing."""
+    before = _proc_status_mib("VmHWM")
+    got = timing.peak_rss_mb()
+    block = np.ones(64 * 2**20 // 8)  # 64 MiB, every page touched
+    grown = timing.peak_rss_mb()
+    now, after = _proc_status_mib("VmRSS"), _proc_status_mib("VmHWM")
+    assert got > 0 and grown >= got
+    if before is not None:
+        assert before - 1.0 <= got <= after + 1.0
+        assert grown >= now - 1.0 and now >= 64.0
+    assert block[-1] == 1.0

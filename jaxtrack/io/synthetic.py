@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import resource
 import shutil
 import subprocess
 import sys
@@ -26,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..cameras import look_at
+from ..timing import peak_rss_mb
 from .writer import CameraCalibration, RecordingEncoding, RecordingWriter
 
 __all__ = ["SyntheticRig", "write_synthetic", "measure_read", "main"]
@@ -110,7 +110,7 @@ has a core of its own) and this process's peak RSS."""
     cpu, main_cpu = time.process_time() - c0, time.thread_time() - m0
     return {"frames": n, "seconds": dt, "frames_per_s": n / dt,
             "cpu_ms_per_frame": 1e3 * cpu / max(n, 1), "main_thread_ms_per_frame": 1e3 * main_cpu / max(n, 1),
-            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+            "peak_rss_mb": peak_rss_mb()}
 
 
 def _subprocess_measure(path) -> dict:  # a fresh process: peak RSS of the read alone
