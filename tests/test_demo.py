@@ -108,14 +108,20 @@ def test_pngs_are_images(demo_run):
         assert np.std(img[..., :3]) > 0.02, f"{name} looks blank"
 
 
-def test_cli_json_prints_only_json(tiny_scenario, tmp_path, capsys):
-    rc = cli_main(["demo", "--scenario", str(tiny_scenario), "--config", "paper", "--out", str(tmp_path),
+def test_cli_json_prints_only_json(tmp_path, capsys):
+    """The tiny scene cut to 20 frames: the command line then tracks in one chunk of the
+    ``demo_run`` fixture's 20 frames, the program that fixture compiled (one compilation
+    for both; only the output is checked here)."""
+    scen = tmp_path / "tiny20.yaml"
+    scen.write_text(yaml.safe_dump(dict(TINY, duration=20 / FPS)))
+    rc = cli_main(["demo", "--scenario", str(scen), "--config", "paper", "--out", str(tmp_path / "out"),
                    "--no-recording", "--no-plots", "--json"])
     cap = capsys.readouterr()
     assert rc == 0, cap.err
     rep = json.loads(cap.out)  # the whole of stdout is one JSON document
-    assert rep["scenario"] == "tiny" and "recording" not in rep["files"] and "fig6" not in rep["files"]
-    assert not (tmp_path / "recording.mcap").exists()
+    assert rep["scenario"] == "tiny" and rep["frames"] == 20
+    assert "recording" not in rep["files"] and "fig6" not in rep["files"]
+    assert not (tmp_path / "out" / "recording.mcap").exists()
     assert "MOTA" in cap.err  # the table goes to stderr with --json
 
 
