@@ -63,7 +63,6 @@ def test_timing_statistics_and_compiled_calls():
     assert out["n"] == 3 and len(calls) == 5  # 2 warm-up calls are not counted
 
 
-
 def _proc_status_mib(key):
     """A size of this process from the kernel (``key`` ``VmHWM``: peak resident set size,
     ``VmRSS``: the current one; /proc/self/status, kB) in MiB; None where there is no /proc."""
