@@ -447,7 +447,7 @@ def main(args) -> int:
         if not args.soak > 0:
             from .errors import UsageError
 
-            raise UsageError(f"--soak {args.soak}: give the soak's length in minutes (> 0), e.g. --soak 60")
+            raise UsageError(f"--soak {args.soak}: give the soak's length in minutes of frames (> 0), e.g. --soak 60")
         from .soak import print_soak, run_soak
 
         r = run_soak(args.soak, progress=not args.json)

@@ -118,7 +118,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--no-workcell", action="store_true", help="skip the workcell case (walls, a person, real meshes)")
     b.add_argument("--live", action="store_true", help="also time the --live view's per-frame cost (loopback viewer)")
     b.add_argument("--soak", type=float, default=None, metavar="MINUTES",
-                   help="instead: run the step for MINUTES over varying simulated frames; report RSS and step-time drift")
+                   help="instead: run the step over MINUTES of varying simulated frames (45 Hz stamps; wall time is "
+                        "what it takes); report RSS and step-time drift")
     _add_common(b)
 
     _add_tuning(sub)

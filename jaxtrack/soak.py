@@ -52,8 +52,9 @@ def _soak_frame(rec: Recording, i: int, stamp: float, rng: np.random.Generator) 
 
 def run_soak(minutes: float, cases: dict | None = None, robot=None, config: Config | None = None,
              params: Params | None = None, seed: int = 0, segment: int = 300, progress: bool = True) -> dict:
-    """The compiled step for ``minutes`` of wall time over simulated frames, in the
-    real-time loop (state carried, each step blocked until ready).
+    """The compiled step over ``minutes`` of simulated frames (minutes on the frames' stamps
+    at 45 Hz: ``run_soak(60)`` steps an hour of frames, however long that takes on the
+    machine), in the real-time loop (state carried, each step blocked until ready).
 
     Content varies all the time: the frames cycle through the cases (``paper``: pendulum
     and plank; ``heavy``: a person-sized object near the cameras) in segments of
@@ -61,7 +62,8 @@ def run_soak(minutes: float, cases: dict | None = None, robot=None, config: Conf
     one frame in 50 skipped (a longer dt); stamps run on continuously, so tracks are born
     and die across segments for the whole run.
 
-    Returns a dict: ``minutes`` (per wall-clock minute: frames, step median/p99 ms, the
+    Returns a dict: ``minutes`` (per minute of frames: frames, wall seconds it took
+    ``wall_s``, step median/p99 ms, the
     median CPU time of a step ``cpu_ms`` (the process's, all threads), RSS MB at its end,
     and ``case_median_ms`` / ``case_cpu_ms``: the same medians over each case's frames
     alone), ``first``/``last`` (the first and last minutes), ``case_drift`` (per case: the
@@ -69,7 +71,7 @@ def run_soak(minutes: float, cases: dict | None = None, robot=None, config: Conf
     case drift largest in size), ``cpu_drift`` (the same from the CPU medians: a slowdown
     of the program itself moves it, time spent waiting for a core that other processes
     hold does not; their contention for caches and memory still can), ``rss_growth`` (RSS
-    at the end of the last minute / at the end of the first - 1), ``frames``,
+    at the end of the last minute / at the end of the first - 1), ``frames``, ``wall_s``,
     ``compile_s``, ``paired_drift`` (the last minute's ``paired_ratio`` over the second
     minute's, minus 1; judged from three minutes on: see below), ``targets`` (pass/fail of
     ``step_drift`` and ``paired_drift`` against ``SOAK_STEP_DRIFT_MAX`` and of
@@ -179,8 +181,10 @@ def _settle_frames(tracker, period: float) -> int:
 
 def _soak_loop(tracker, state, pool: list, minutes: float, segment: int, rng, progress: bool,
                minute_s: float = 60.0):
-    """Step the tracker in real time for ``minutes`` over ``pool`` ([(case name, recording)]):
-    (per wall-clock minute stats, frames).
+    """Step the tracker as fast as it goes for ``minutes`` of frames over ``pool`` ([(case
+    name, recording)]): (per-minute stats, frames). A "minute" is a minute of frames on the
+    stamps' clock (45 Hz, one frame in 50 skipped), not of wall time, so a run covers the
+    same frames whatever the machine's load; each row says how long it took (``wall_s``).
 
     Every frame is stepped twice: by the soak's state, carried from the start, and by a fresh
     twin's state (:func:`_fresh_twin`), re-initialised at the start of each minute, in
@@ -189,20 +193,21 @@ def _soak_loop(tracker, state, pool: list, minutes: float, segment: int, rng, pr
     frame within a millisecond or two, so whatever load the machine carries then slows both
     alike. The frames of the twin's settling time (:func:`_settle_frames`) are not paired.
     The CPU time of a soak step (``cpu_ms``) may include the other step's worker threads
-    winding down. ``minute_s``: the length of a reported "minute" (tests shorten it)."""
+    winding down. ``minute_s``: the length of a reported "minute" in seconds of frames
+    (tests shorten it)."""
     period = 1.0 / 45.0
     bar = None
     if progress:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=int(minutes * 60), desc="soak", unit="s", leave=False)
+        bar = tqdm(total=int(minutes * 60), desc="soak (seconds of frames)", unit="s", leave=False)
     twin = _fresh_twin(tracker)
     fresh = twin.init()
     settle = _settle_frames(tracker, period)
     per_minute, times, cpu, names, ratios, k, stamp, in_minute = [], [], [], [], ([], []), 0, period, 0
-    start = time.perf_counter()
-    minute_end = start + minute_s
-    end = start + minutes * 60.0
+    wall = time.perf_counter()
+    minute_end = stamp + minute_s
+    end = stamp + minutes * 60.0
     shown = 0
     while True:
         name, rec = pool[(k // segment) % len(pool)]
@@ -212,7 +217,6 @@ def _soak_loop(tracker, state, pool: list, minutes: float, segment: int, rng, pr
         state, dt, dcpu = _timed_step(tracker, state, frame)
         if not k % 2:
             fresh, dt_fresh, _ = _timed_step(twin, fresh, frame)
-        now = time.perf_counter()
         times.append(dt)
         cpu.append(dcpu)
         names.append(name)
@@ -221,15 +225,18 @@ def _soak_loop(tracker, state, pool: list, minutes: float, segment: int, rng, pr
         k += 1
         in_minute += 1
         stamp += period * (2 if rng.random() < 0.02 else 1)
-        if now >= minute_end or now >= end:
-            per_minute.append(_minute_row(len(per_minute) + 1, times, cpu, names, ratios))
-            times, cpu, names, ratios, in_minute = [], [], [], ([], []), 0
+        if stamp >= minute_end or stamp >= end:
+            now = time.perf_counter()
+            row = _minute_row(len(per_minute) + 1, times, cpu, names, ratios)
+            row["wall_s"] = now - wall
+            per_minute.append(row)
+            times, cpu, names, ratios, in_minute, wall = [], [], [], ([], []), 0, now
             fresh = twin.init()
             minute_end += minute_s
-        if bar is not None and int(now - start) > shown:
-            bar.update(int(now - start) - shown)
-            shown = int(now - start)
-        if now >= end:
+        if bar is not None and int(stamp - period) > shown:
+            bar.update(min(int(stamp - period), bar.total) - shown)
+            shown = int(stamp - period)
+        if stamp >= end:
             break
     if bar is not None:
         bar.close()
@@ -260,7 +267,8 @@ def _soak_report(per_minute: list, minutes: float, k: int, compile_s: float, cas
     paired = (last_m["paired_ratio"] / base_m["paired_ratio"] - 1.0
               if base_m is not None and "paired_ratio" in base_m and "paired_ratio" in last_m else None)
     return {
-        "backend": jax.default_backend(), "seconds": float(minutes * 60.0), "frames": k + 1, "compile_s": compile_s,
+        "backend": jax.default_backend(), "seconds": float(minutes * 60.0), "frames": k + 1,
+        "wall_s": float(sum(m.get("wall_s", 0.0) for m in per_minute)), "compile_s": compile_s,
         "cases": cases, "segment_frames": segment, "minutes": per_minute, "first": first_m, "last": last_m,
         "case_drift": case_drift, "step_drift": drift, "cpu_drift": cpu_drift, "rss_growth": growth,
         "paired_drift": paired,
@@ -281,13 +289,13 @@ def _case_drift(first: dict, last: dict) -> dict:
 
 
 def print_soak(r: dict) -> None:
-    print(f"soak: {r['seconds'] / 60:.1f} min, {r['frames']} frames ({', '.join(r['cases'])}, segments of "
+    print(f"soak: {r['seconds'] / 60:.1f} min of frames in {r.get('wall_s', 0.0) / 60:.1f} min, {r['frames']} frames ({', '.join(r['cases'])}, segments of "
           f"{r['segment_frames']}), backend {r['backend']}, compile {r['compile_s']:.1f} s")
     cases = list(r["cases"])
-    print(f"  {'minute':>6} {'frames':>7} {'median ms':>10} {'p99 ms':>8} {'CPU ms':>7} {'RSS MB':>8}"
+    print(f"  {'minute':>6} {'frames':>7} {'wall s':>7} {'median ms':>10} {'p99 ms':>8} {'CPU ms':>7} {'RSS MB':>8}"
           + "".join(f" {c + ' ms':>12}" for c in cases) + f" {'aged/fresh':>10}")
     for m in r["minutes"]:
-        print(f"  {m['minute']:>6} {m['frames']:>7} {m['median_ms']:>10.2f} {m['p99_ms']:>8.2f} {m['cpu_ms']:>7.2f} "
+        print(f"  {m['minute']:>6} {m['frames']:>7} {m.get('wall_s', float('nan')):>7.1f} {m['median_ms']:>10.2f} {m['p99_ms']:>8.2f} {m['cpu_ms']:>7.2f} "
               f"{m['rss_mb']:>8.0f}" + "".join(f" {m['case_median_ms'].get(c, float('nan')):>12.2f}" for c in cases)
               + f" {m.get('paired_ratio', float('nan')):>10.3f}")
     print("  case drift  " + ", ".join(f"{c} {100 * d:+.1f} %" for c, d in r["case_drift"].items())

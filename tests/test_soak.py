@@ -29,6 +29,9 @@ def test_soak_reports_per_minute_rows_and_drift(capsys):
                  params=Params().replace(crop_min=[-1.0, -1.0, 0.0], min_cluster_points=3), segment=25,
                  progress=False)
     assert r["frames"] > 1 and len(r["minutes"]) == 1 and r["first"] == r["last"]
+    # 0.03 minutes of frames on the stamps' clock: 1.8 s at 45 Hz, one frame in 50 skipped
+    assert np.isclose(r["seconds"], 1.8) and 1.8 * 45 / 1.1 <= r["frames"] <= 1.8 * 45 + 2
+    assert r["wall_s"] > 0 and np.isclose(r["wall_s"], r["minutes"][0]["wall_s"])
     row = r["minutes"][0]
     assert row["frames"] == r["frames"] - 1 and row["median_ms"] > 0 and row["p99_ms"] >= row["median_ms"]
     assert row["rss_mb"] > 0 and r["step_drift"] == 0.0 and r["rss_growth"] == 0.0
@@ -119,17 +122,18 @@ def test_soak_twin_shares_the_program_not_the_time_base():
 
 
 def test_soak_loop_pairs_each_minute_and_sees_a_slower_soak_state():
-    """The loop itself, with two-second "minutes" (each holds far more than the 45 frames
-    of the twin's settling, even on a loaded machine): the twin is re-initialised at every
-    minute's end, each minute's first ``settle`` frames are not paired, and a soak step
-    that gets 4 ms slower from the third minute on (the twin's unchanged) fails the paired
+    """The loop itself, with "minutes" of two seconds of frames (about 88 frames at 45 Hz
+    with one in 50 skipped, against the twin's 45 frames of settling): a minute is a span of
+    the frames' stamps, whatever the wall time; the twin is re-initialised at every minute's
+    end, each minute's first ``settle`` frames are not paired, and a soak step that gets
+    4 ms slower from the third minute of frames on (the twin's unchanged) fails the paired
     rule while the first two minutes' ratios stay near 1."""
     import time
 
     from conftest import box_recording
     from jaxtrack.pipeline import Tracker
 
-    inits, t_slow, held = [], [float("inf")], []   # held: [the soak's tracker], once built
+    inits, held = [], []   # held: [the soak's tracker], once built
 
     class Probe(Tracker):
         def init(self):
@@ -138,7 +142,7 @@ def test_soak_loop_pairs_each_minute_and_sees_a_slower_soak_state():
             return super().init()
 
         def step(self, state, frame, params=None):
-            if held and self is held[0] and time.perf_counter() > t_slow[0]:
+            if held and self is held[0] and float(frame.stamp) > 4.0 + 1 / 45:   # from minute 3 of frames
                 time.sleep(0.004)
             return super().step(state, frame, params)
 
@@ -148,10 +152,12 @@ def test_soak_loop_pairs_each_minute_and_sees_a_slower_soak_state():
     rec = box_recording(t=30)
     state, _ = soak.step(soak.init(), rec.frame(0))   # compiled here, outside the timed loop
     rng = np.random.default_rng(0)
-    t_slow[0] = time.perf_counter() + 4.0   # minutes 1 and 2 at full speed (the loop starts now)
     rows, k = _soak_loop(soak, state, [("a", rec)], 8.0 / 60.0, 25, rng, progress=False, minute_s=2.0)
     settle = _settle_frames(soak, 1 / 45)
-    assert settle == 45 and len(rows) >= 4
+    assert settle == 45 and len(rows) == 4
+    # the rows cover the stamps' 8 s whatever the wall time took: 2 s of frames each
+    assert k == sum(row["frames"] for row in rows) and 4 * 86 <= k <= 8 * 45 + 1
+    assert all(80 <= row["frames"] <= 91 and row["wall_s"] > 0 for row in rows)
     assert inits.count(True) == len(rows) + 1    # the twin: once at the start, then at every minute's end
     for row in rows:
         assert row.get("paired_frames", 0) == max(0, row["frames"] - settle)
