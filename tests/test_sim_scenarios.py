@@ -443,3 +443,23 @@ def test_mixed_pixels_make_false_tracks_that_the_flying_pixel_filter_removes():
     assert off["num_false_positives"] >= 10 and off["mota"] < 0.9
     assert on["num_false_positives"] == 0 and on["num_switches"] == 0
     assert on["mota"] >= 0.98 and on["idf1"] >= 0.98
+
+
+def test_load_scenario_at_another_image_size_keeps_the_fields_of_view():
+    """``load_scenario(name, image_size=(w, h))``: the rig's cameras at that size, each
+    camera's field of view (hence fx / width, fy / height) and pose unchanged; everything
+    else as in the file; a bad size or a parsed Scenario is a one-line ScenarioError."""
+    full = load_scenario("paper")
+    small = load_scenario("paper", image_size=(96, 72))
+    assert (small.cameras.width, small.cameras.height) == (96, 72)
+    f, s = np.asarray(full.cameras.intrinsics, np.float64), np.asarray(small.cameras.intrinsics, np.float64)
+    np.testing.assert_allclose(s[:, 0] / 96, f[:, 0] / full.cameras.width, rtol=1e-6)
+    np.testing.assert_allclose(s[:, 1] / 72, f[:, 1] / full.cameras.height, rtol=1e-6)
+    np.testing.assert_allclose(s[:, 2:], [[47.5, 35.5]] * len(s))
+    np.testing.assert_array_equal(small.cameras.extrinsics, full.cameras.extrinsics)
+    assert small.cameras.names == full.cameras.names and small.num_frames == full.num_frames
+    for bad in [(96,), (0, 72), (96.5, 72), ("a", 72), 96]:
+        with pytest.raises(ScenarioError, match="image_size"):
+            load_scenario("paper", image_size=bad)
+    with pytest.raises(ScenarioError, match="image_size"):
+        load_scenario(full, image_size=(96, 72))

@@ -562,16 +562,37 @@ def _read_yaml(path: Path, chain: tuple = ()) -> dict:
     return _merge(parent, data)
 
 
-def load_scenario(name_or_path: Union[str, os.PathLike, Scenario]) -> Scenario:
+def _image_size(size, path) -> tuple[int, int]:
+    """``(width, height)`` as two positive ints, else a ScenarioError naming ``path``."""
+    try:
+        w, h = (int(v) for v in size)
+        ok = (w, h) == tuple(float(v) for v in size) and w > 0 and h > 0
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise ScenarioError(f"{path}: image_size must be (width, height), two positive integers, got {size!r}")
+    return w, h
+
+
+def load_scenario(name_or_path: Union[str, os.PathLike, Scenario], image_size: tuple | None = None) -> Scenario:
     """Load and validate a scenario by name (see :func:`list_scenarios`) or YAML path.
 
     A file may start from another with ``base: NAME`` (a scenario name or a path relative to
     the file): its keys go on top of the base's, mappings merging key by key (lists replace).
+
+    ``image_size=(width, height)`` renders the rig's cameras at that size instead of the
+    file's, their fields of view kept (a quick look at a quarter of the pixels, say); size
+    the tracker to the recording (``Tracker.from_config(..., image_width=, image_height=)``).
     """
     if isinstance(name_or_path, Scenario):
+        if image_size is not None:
+            raise ScenarioError("load_scenario: image_size applies to a scenario name or file, not to a parsed Scenario")
         return name_or_path
     path = scenario_path(name_or_path)
     data = _read_yaml(path)
+    if image_size is not None:
+        w, h = _image_size(image_size, path)
+        data["cameras"] = dict(data.get("cameras") or {}, width=w, height=h)
     sc = parse_scenario(data, where=f"{path}: ", name=path.stem)
     sc.source = str(path)
     return sc
