@@ -1,6 +1,6 @@
 """Scale-out of jaxtrack.tune on JAX's own runtime, on CPU: the settings axis sharded over 4
 host devices equals the unsharded sweep; two processes (jax.distributed over localhost,
-gloo collectives) produce the same table as one process. Each case runs in fresh
+gloo collectives) produce the same table as one process's unsharded sweep. Each case runs in fresh
 subprocesses (device count and jax.distributed must be set before JAX starts)."""
 
 import json
@@ -94,9 +94,17 @@ def _same(a, b):
                 assert ra[k] == rb[k], k
 
 
-def test_sharded_over_four_devices_equals_unsharded(tmp_path):
-    p, out = _start(tmp_path, "four", "all,one", XLA_FLAGS="--xla_force_host_platform_device_count=4")
-    res = _finish(p, out)
+@pytest.fixture(scope="module")
+def four(tmp_path_factory):
+    """One process with 4 host devices: the sweep sharded over all of them ("all") and on
+    one device ("one", the unsharded sweep that the two-process run is compared with too)."""
+    p, out = _start(tmp_path_factory.mktemp("four"), "four", "all,one",
+                    XLA_FLAGS="--xla_force_host_platform_device_count=4")
+    return _finish(p, out)
+
+
+def test_sharded_over_four_devices_equals_unsharded(four):
+    res = four
     assert res["all"]["devices"] == 4 and res["one"]["devices"] == 1
     assert res["all"]["chunk"] % 4 == 0  # 10 settings padded to a multiple of the device count
     _same(res["all"], res["one"])
@@ -109,7 +117,10 @@ def _free_port() -> int:
 
 
 @pytest.mark.slow
-def test_two_processes_equal_one(tmp_path):
+def test_two_processes_equal_one(tmp_path, four):
+    """Two processes over localhost give the table of one process's unsharded sweep (the
+    four-device process's single-device run: test_sharded_over_four_devices_equals_unsharded
+    holds it equal to the sharded one)."""
     port = _free_port()
     coord = dict(JAXTRACK_COORDINATOR=f"127.0.0.1:{port}", JAXTRACK_NUM_PROCESSES="2")
     procs = [_start(tmp_path, f"proc{i}", "all", JAXTRACK_PROCESS_ID=str(i), **coord) for i in range(2)]
@@ -119,9 +130,9 @@ def test_two_processes_equal_one(tmp_path):
         for p, _ in procs:
             if p.poll() is None:
                 p.kill()
-    single = _finish(*_start(tmp_path, "single", "all"))
+    single = four["one"]
     for i, r in enumerate(results):
         assert r["all"]["processes"] == 2 and r["all"]["devices"] == 2 and r["all"]["process_index"] == i
         assert r["all"]["distributed"] is True
-        _same(r["all"], single["all"])
-    assert single["all"]["processes"] == 1
+        _same(r["all"], single)
+    assert single["processes"] == 1 and single["devices"] == 1 and single["distributed"] is False
