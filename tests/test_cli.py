@@ -44,7 +44,9 @@ def test_track_simulated_recording_equals_tracker_run(tmp_path, capsys):
     from jaxtrack.robot import load_robot
 
     robot = load_robot("robolink_rl_dp5")
-    rec = sim.simulate(sim.load_scenario("crossing"), robot=robot, seed=3, progress=False, frames=40)
+    # 96 x 72 images (the short scenario runs' size), so the step compiles for fewer point buckets
+    rec = sim.simulate(sim.load_scenario("crossing", image_size=(96, 72)), robot=robot, seed=3, progress=False,
+                       frames=40)
     src = tmp_path / "sim.mcap"
     jio.write_recording(src, rec)
     out, table = tmp_path / "tracks.mcap", tmp_path / "tracks.csv"
@@ -53,7 +55,8 @@ def test_track_simulated_recording_equals_tracker_run(tmp_path, capsys):
     assert summary["frames"] == len(rec)
 
     back = jio.read_recording(src, robot)
-    tracker = Tracker.from_config("default", robot=robot)
+    c, h, w = rec.depth.shape[1:]
+    tracker = Tracker.from_config("default", robot=robot, num_cameras=c, image_height=h, image_width=w)
     # the library's step loop (the program `track` compiled, so no second compilation;
     # test_pipeline::test_run_equals_step_loop holds it equal to Tracker.run)
     state, outs = tracker.init(), []
