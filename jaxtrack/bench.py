@@ -444,10 +444,10 @@ def _print_peers(name: str, pr: dict) -> None:
 
 def main(args) -> int:
     if getattr(args, "soak", None) is not None:
-        if not args.soak > 0:
+        if not (args.soak > 0 and np.isfinite(args.soak)):
             from .errors import UsageError
 
-            raise UsageError(f"--soak {args.soak}: give the soak's length in minutes of frames (> 0), e.g. --soak 60")
+            raise UsageError(f"--soak {args.soak}: give the soak's length in minutes of frames (finite, > 0), e.g. --soak 60")
         from .soak import print_soak, run_soak
 
         r = run_soak(args.soak, progress=not args.json)

@@ -56,6 +56,9 @@ def run_soak(minutes: float, cases: dict | None = None, robot=None, config: Conf
     at 45 Hz: ``run_soak(60)`` steps an hour of frames, however long that takes on the
     machine), in the real-time loop (state carried, each step blocked until ready).
 
+    A ``minutes`` that is not whole ends with a shorter row, which is still the "last minute"
+    of the rules below.
+
     Content varies all the time: the frames cycle through the cases (``paper``: pendulum
     and plank; ``heavy``: a person-sized object near the cameras) in segments of
     ``segment`` frames, each frame with fresh depth noise and a random camera dropout, and
@@ -71,7 +74,9 @@ def run_soak(minutes: float, cases: dict | None = None, robot=None, config: Conf
     case drift largest in size), ``cpu_drift`` (the same from the CPU medians: a slowdown
     of the program itself moves it, time spent waiting for a core that other processes
     hold does not; their contention for caches and memory still can), ``rss_growth`` (RSS
-    at the end of the last minute / at the end of the first - 1), ``frames``, ``wall_s``,
+    at the end of the last minute / at the end of the first - 1), ``frames`` (the compiling
+    warm-up frame included: the rows hold ``frames - 1``), ``wall_s`` (the rows' wall seconds
+    summed: the loop's, compilation excluded),
     ``compile_s``, ``paired_drift`` (the last minute's ``paired_ratio`` over the second
     minute's, minus 1; judged from three minutes on: see below), ``targets`` (pass/fail of
     ``step_drift`` and ``paired_drift`` against ``SOAK_STEP_DRIFT_MAX`` and of

@@ -148,12 +148,11 @@ def test_coasting_tracks_keep_a_finite_distance_in_the_step(robot):
     """The occlusion scenario's window around the ball's hiding, through the fused step
     (lax.scan): every alive track has a finite robot_distance and nearest link; coasting ones
     equal their box's link minimum."""
-    from conftest import small_scenario
     from jaxtrack import Tracker, sim
 
     # at the short scenario runs' image size and chunk (test_sim_scenarios: SMALL, CHUNK), so
     # the renderer's program is one the suite compiles anyway
-    rec = sim.simulate(small_scenario("occlusion", (96, 72)), robot=robot, progress=False, chunk=10,
+    rec = sim.simulate(sim.load_scenario("occlusion", image_size=(96, 72)), robot=robot, progress=False, chunk=10,
                        **OCCLUSION_WINDOW)
     tracker = Tracker.from_config("default", robot=robot, num_cameras=rec.depth.shape[1],
                                   image_height=rec.depth.shape[2], image_width=rec.depth.shape[3])

@@ -445,7 +445,7 @@ def test_mixed_pixels_make_false_tracks_that_the_flying_pixel_filter_removes():
     assert on["mota"] >= 0.98 and on["idf1"] >= 0.98
 
 
-def test_load_scenario_at_another_image_size_keeps_the_fields_of_view():
+def test_load_scenario_at_another_image_size_keeps_the_fields_of_view(tmp_path):
     """``load_scenario(name, image_size=(w, h))``: the rig's cameras at that size, each
     camera's field of view (hence fx / width, fy / height) and pose unchanged; everything
     else as in the file; a bad size or a parsed Scenario is a one-line ScenarioError."""
@@ -458,8 +458,16 @@ def test_load_scenario_at_another_image_size_keeps_the_fields_of_view():
     np.testing.assert_allclose(s[:, 2:], [[47.5, 35.5]] * len(s))
     np.testing.assert_array_equal(small.cameras.extrinsics, full.cameras.extrinsics)
     assert small.cameras.names == full.cameras.names and small.num_frames == full.num_frames
-    for bad in [(96,), (0, 72), (96.5, 72), ("a", 72), 96]:
-        with pytest.raises(ScenarioError, match="image_size"):
+    for bad in [(96,), (0, 72), (96.5, 72), ("a", 72), 96, "96", (float("inf"), 72), (True, True),
+                np.ones((2, 2))]:
+        with pytest.raises(ScenarioError, match="image_size") as e:
             load_scenario("paper", image_size=bad)
+        assert "\n" not in str(e.value) and "paper.yaml" in str(e.value), bad
     with pytest.raises(ScenarioError, match="image_size"):
         load_scenario(full, image_size=(96, 72))
+    # a file whose cameras are not a mapping: the parser's own one-line error, as without image_size
+    bad_file = tmp_path / "bad.yaml"
+    bad_file.write_text("base: paper\ncameras: 5\n")
+    with pytest.raises(ScenarioError, match="cameras: expected a mapping") as e:
+        load_scenario(bad_file, image_size=(96, 72))
+    assert "\n" not in str(e.value)

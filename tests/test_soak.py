@@ -4,6 +4,7 @@ figures themselves come from `jaxtrack bench --soak 60` on an idle machine)."""
 import os
 
 import numpy as np
+import pytest
 
 from jaxtrack.cli import main
 from jaxtrack.soak import (
@@ -50,11 +51,13 @@ def test_soak_reports_per_minute_rows_and_drift(capsys):
     print_soak(r)
     text = capsys.readouterr().out
     assert "minute" in text and "CPU ms" in text and "cpu_drift" in text
+    assert "wall s" in text and "min of frames in" in text
     assert "paired_drift" in text and "n/a (under 3 minutes)" in text
 
 
-def test_soak_needs_a_positive_length(capsys):
-    assert main(["bench", "--soak", "0"]) == 2
+@pytest.mark.parametrize("length", ["0", "-1", "inf", "nan"])
+def test_soak_needs_a_positive_finite_length(capsys, length):
+    assert main(["bench", "--soak", length]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--soak" in err[0]
 
@@ -163,6 +166,7 @@ def test_soak_loop_pairs_each_minute_and_sees_a_slower_soak_state():
         assert row.get("paired_frames", 0) == max(0, row["frames"] - settle)
     assert 0.5 < rows[0]["paired_ratio"] < 2.0 and 0.5 < rows[1]["paired_ratio"] < 2.0
     r = _soak_report(rows, 8.0 / 60.0, k, 0.0, ["a"], 25)
+    assert np.isclose(r["wall_s"], sum(row["wall_s"] for row in rows)) and r["seconds"] == 8.0
     assert r["paired_drift"] > SOAK_STEP_DRIFT_MAX and r["targets"]["paired_drift"]["pass"] is False
 
 

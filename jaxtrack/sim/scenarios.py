@@ -564,13 +564,18 @@ def _read_yaml(path: Path, chain: tuple = ()) -> dict:
 
 def _image_size(size, path) -> tuple[int, int]:
     """``(width, height)`` as two positive ints, else a ScenarioError naming ``path``."""
-    try:
-        w, h = (int(v) for v in size)
-        ok = (w, h) == tuple(float(v) for v in size) and w > 0 and h > 0
-    except (TypeError, ValueError):
-        ok = False
+    ok = False
+    if not isinstance(size, (str, bytes)):
+        try:
+            vals = tuple(size)
+            w, h = (int(v) for v in vals)
+            ok = ((w, h) == tuple(float(v) for v in vals) and w > 0 and h > 0
+                  and not any(isinstance(v, (bool, np.bool_)) for v in vals))
+        except (TypeError, ValueError, OverflowError):
+            ok = False
     if not ok:
-        raise ScenarioError(f"{path}: image_size must be (width, height), two positive integers, got {size!r}")
+        shown = " ".join(repr(size).split())[:80]
+        raise ScenarioError(f"{path}: image_size must be (width, height), two positive integers, got {shown}")
     return w, h
 
 
@@ -592,7 +597,8 @@ def load_scenario(name_or_path: Union[str, os.PathLike, Scenario], image_size: t
     data = _read_yaml(path)
     if image_size is not None:
         w, h = _image_size(image_size, path)
-        data["cameras"] = dict(data.get("cameras") or {}, width=w, height=h)
+        if isinstance(data.get("cameras"), dict):   # anything else: parse_scenario says what is wrong
+            data["cameras"] = dict(data["cameras"], width=w, height=h)
     sc = parse_scenario(data, where=f"{path}: ", name=path.stem)
     sc.source = str(path)
     return sc
