@@ -238,9 +238,10 @@ def _soak_loop(tracker, state, pool: list, minutes: float, segment: int, rng, pr
             times, cpu, names, ratios, in_minute, wall = [], [], [], ([], []), 0, now
             fresh = twin.init()
             minute_end += minute_s
-        if bar is not None and int(stamp - period) > shown:
-            bar.update(min(int(stamp - period), bar.total) - shown)
-            shown = int(stamp - period)
+        done = min(int(stamp - period), int(minutes * 60))   # whole seconds of frames stepped
+        if bar is not None and done > shown:
+            bar.update(done - shown)
+            shown = done
         if stamp >= end:
             break
     if bar is not None:

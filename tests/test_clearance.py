@@ -150,8 +150,8 @@ def test_coasting_tracks_keep_a_finite_distance_in_the_step(robot):
     equal their box's link minimum."""
     from jaxtrack import Tracker, sim
 
-    # at the short scenario runs' image size and chunk (test_sim_scenarios: SMALL, CHUNK), so
-    # the renderer's program is one the suite compiles anyway
+    # at the short scenario runs' image size and chunk (test_sim_scenarios: SMALL, CHUNK):
+    # fewer pixels to render and track
     rec = sim.simulate(sim.load_scenario("occlusion", image_size=(96, 72)), robot=robot, progress=False, chunk=10,
                        **OCCLUSION_WINDOW)
     tracker = Tracker.from_config("default", robot=robot, num_cameras=rec.depth.shape[1],

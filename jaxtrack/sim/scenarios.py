@@ -564,19 +564,16 @@ def _read_yaml(path: Path, chain: tuple = ()) -> dict:
 
 def _image_size(size, path) -> tuple[int, int]:
     """``(width, height)`` as two positive ints, else a ScenarioError naming ``path``."""
-    ok = False
-    if not isinstance(size, (str, bytes)):
-        try:
-            vals = tuple(size)
-            w, h = (int(v) for v in vals)
-            ok = ((w, h) == tuple(float(v) for v in vals) and w > 0 and h > 0
-                  and not any(isinstance(v, (bool, np.bool_)) for v in vals))
-        except (TypeError, ValueError, OverflowError):
-            ok = False
+    try:
+        vals = () if isinstance(size, (str, bytes)) else tuple(size)
+        ok = (len(vals) == 2 and not any(isinstance(v, (bool, np.bool_)) for v in vals)
+              and all(float(v) == int(v) > 0 for v in vals))
+    except (TypeError, ValueError, OverflowError):
+        ok = False
     if not ok:
         shown = " ".join(repr(size).split())[:80]
         raise ScenarioError(f"{path}: image_size must be (width, height), two positive integers, got {shown}")
-    return w, h
+    return int(vals[0]), int(vals[1])
 
 
 def load_scenario(name_or_path: Union[str, os.PathLike, Scenario], image_size: tuple | None = None) -> Scenario:
