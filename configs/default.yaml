@@ -33,7 +33,7 @@ params:
   p0_pos: 1.0e-4                # newborn position variance = R
   p0_vel: 9.0                   # newborn velocity std 3 m/s: the first gate admits ~12 m/s entries
   view_gain: 1.0                # a full camera handover re-anchors the position without touching velocity
-  face_gain: 1.0                # a view cut short on one side is measured from its intact face (see README)
+  face_gain: 1.0                # a view cut short on one side is measured beyond its cut, by the remembered spread (see README)
   cut_gain: 1.0                 # ... and uninformative along the cut: predicted there, measured across it
   range_min: 0.1
   range_max: 4.0

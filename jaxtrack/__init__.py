@@ -3,8 +3,9 @@
 The pipeline, one module per stage (see README "Architecture"):
 ``cameras`` (deprojection) -> ``robot`` (FK, signed distance, self-filter) ->
 ``cluster`` (voxel grid connected components) -> ``associate`` (gates, assignment) ->
-``kalman`` (batched constant-velocity filter) -> ``tracks`` (track table life cycle),
-composed into one jitted step by ``pipeline``.
+``kalman`` (batched constant-velocity filter) -> ``measure`` (each track's measurement,
+views cut off at an edge) -> ``tracks`` (track table life cycle), composed into one jitted
+step by ``pipeline``.
 
 The names below are imported on first use (``jaxtrack.Tracker``, ``from jaxtrack import
 Config``), so that ``import jaxtrack.cli`` does not load JAX before the command line has

@@ -317,19 +317,36 @@ def _voxel_stage(vcell, vcount, n_vox, slot_grid, min_points, config: Config, vs
 MOMENTS_BOX = float(np.sqrt(12.0) ** 3)  # a uniform box of side a has variance a^2 / 12 per axis
 
 
-def _moments_volume(rel, lab_i, mean_rel, n_f, k: int):
-    """``volume_mode="moments"``: the volume of the uniform box with the cluster's second
-    moments, ``sqrt(12)^3 * sqrt(det(cov))`` (exact for a solid box). Every point
-    contributes, so it changes smoothly from frame to frame where the occupied-voxel count
-    jumps by whole voxels (a 16 cm sphere's visible cap covers ~33 voxels of 5 cm: +-1 voxel
-    is 3 %, and the paper's f_V = 0.2 gate sees jumps of 30 %)."""
+def _covariance(rel, lab_i, mean_rel, n_f, k: int) -> Float[Array, "K 3 3"]:
+    """(K, 3, 3) the covariance of each cluster's points about its centroid (population
+    form, divided by n): two passes (the centroid first), so float32 keeps its digits
+    where a one-pass ``E[x x^T] - E[x] E[x]^T`` would cancel them."""
     d = rel - mean_rel.at[lab_i].get(mode="fill", fill_value=0.0)
     prods = jnp.stack([d[:, 0] * d[:, 0], d[:, 1] * d[:, 1], d[:, 2] * d[:, 2],
                        d[:, 0] * d[:, 1], d[:, 0] * d[:, 2], d[:, 1] * d[:, 2]], axis=-1)
     m = jnp.zeros((k, 6), jnp.float32).at[lab_i].add(prods, mode="drop") / n_f
     xx, yy, zz, xy, xz, yz = (m[:, i] for i in range(6))
+    return jnp.stack([jnp.stack([xx, xy, xz], -1), jnp.stack([xy, yy, yz], -1), jnp.stack([xz, yz, zz], -1)], -2)
+
+
+def _moments_volume(cov: Float[Array, "K 3 3"]) -> Float[Array, "K"]:
+    """``volume_mode="moments"``: the volume of the uniform box with the cluster's second
+    moments, ``sqrt(12)^3 * sqrt(det(cov))`` (exact for a solid box). Every point
+    contributes, so it changes smoothly from frame to frame where the occupied-voxel count
+    jumps by whole voxels (a 16 cm sphere's visible cap covers ~33 voxels of 5 cm: +-1 voxel
+    is 3 %, and the paper's f_V = 0.2 gate sees jumps of 30 %)."""
+    (xx, xy, xz), (_, yy, yz), (_, _, zz) = (tuple(cov[:, i, j] for j in range(3)) for i in range(3))
     det = xx * (yy * zz - yz * yz) - xy * (xy * zz - yz * xz) + xz * (xy * yz - yy * xz)
     return jnp.float32(MOMENTS_BOX) * jnp.sqrt(jnp.maximum(det, 0.0))
+
+
+def _volume(config: Config, bmin, bmax, cov, n_voxels) -> Float[Array, "K"]:
+    """Each cluster's volume V per ``config.volume_mode`` (``bbox``, ``moments``, ``voxels``)."""
+    if config.volume_mode == "bbox":
+        return jnp.prod(bmax - bmin, axis=-1)
+    if config.volume_mode == "moments":
+        return _moments_volume(cov)
+    return n_voxels.astype(jnp.float32) * jnp.float32(config.voxel_size) ** 3
 
 
 def _cluster_compact(pts, ok, rd, src, min_points, config: Config, voxel_buckets):
@@ -383,12 +400,8 @@ def _cluster_compact(pts, ok, rd, src, min_points, config: Config, voxel_buckets
         bmin = jnp.where(v3, centre - mx[:, 3:6], 0.0)
         bmax = jnp.where(v3, centre + mx[:, 0:3], 0.0)
         mean_rel = sums / n_f
-        if config.volume_mode == "bbox":
-            volume = jnp.prod(bmax - bmin, axis=-1)
-        elif config.volume_mode == "moments":
-            volume = _moments_volume(rel, lab_i, mean_rel, n_f, k)
-        else:
-            volume = n_voxels.astype(jnp.float32) * jnp.float32(config.voxel_size) ** 3
+        cov = jnp.where(v3[:, :, None], _covariance(rel, lab_i, mean_rel, n_f, k), 0.0)
+        volume = _volume(config, bmin, bmax, cov, n_voxels)
         cam = jnp.zeros((k, n_src), jnp.int32).at[lab_i, jnp.clip(src % n_src, 0, n_src - 1)].add(1, mode="drop")
         table = ClusterTable(
             centroid=jnp.where(v3, centre + mean_rel, 0.0),
@@ -403,6 +416,7 @@ def _cluster_compact(pts, ok, rd, src, min_points, config: Config, voxel_buckets
             valid=valid,
             edge_points=jnp.round(edge_n).astype(jnp.int32),
             edge_centroid=jnp.where((edge_n > 0)[:, None], centre + sums7[:, 3:6] / jnp.maximum(edge_n, 1.0)[:, None], 0.0),
+            covariance=cov,
         )
         clustered = jnp.sum(n_points)
         pad = int(config.max_voxels) - vmax

@@ -333,7 +333,7 @@ def update(x: Float[Array, "M n"], P: Float[Array, "M n n"], z: Float[Array, "M 
     known to be biased, e.g. the centroid of a partial view, is trusted less). ``r_cut``
     (M, 3), optional: a vector ``u`` whose rank-one ``u u^T`` is added to R (noise along
     one direction: the centroid of a view cut off on one side is biased along the cut;
-    :func:`jaxtrack.tracks.cut_noise`), inverted exactly by Sherman-Morrison.
+    :func:`jaxtrack.measure.cut_noise`), inverted exactly by Sherman-Morrison.
 
     Slots where ``mask`` is false keep ``x``/``P`` bit for bit (their ``z`` is ignored, even
     if NaN). Shapes never change.

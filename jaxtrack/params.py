@@ -149,11 +149,13 @@ class FilterParams(_ParamGroup):
         (:func:`jaxtrack.tracks.view_change`), and the scale of the extra measurement noise
         ``(view_gain * partial * half-size)^2`` of a partial view (``partial = 1 - n /
         n_ref``), whose visible-surface centroid is biased towards the visible side.
-      face_gain: how much a truncated view is measured from its intact face instead of its
-        centroid (0 = centroid only, the paper; see :func:`jaxtrack.tracks.face_anchored`).
+      face_gain: how much of the object a view cut off on one side lacks beyond its cut is
+        added to its centroid along the cut, estimated from the cut points and the object's
+        remembered spread (0 = centroid only, the paper; 1 = all; see
+        :func:`jaxtrack.measure.cut_anchored`).
       cut_gain: the measurement noise along the cut of a view cut off on one side, in
         units of the object's remembered half-extent along it (0 = none, the paper; see
-        :func:`jaxtrack.tracks.cut_noise`): the filter predicts the motion along the cut
+        :func:`jaxtrack.measure.cut_noise`): the filter predicts the motion along the cut
         and measures it across.
     """
 

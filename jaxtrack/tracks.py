@@ -55,6 +55,16 @@ import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
 from . import associate, kalman
+from .measure import (
+    Measurement,
+    box_offsets,
+    cut_anchored,
+    cut_direction,
+    cut_noise,
+    direct,
+    with_fragments,
+    with_split,
+)
 from .types import (
     TRACK_COASTING,
     TRACK_CONFIRMED,
@@ -96,187 +106,13 @@ def _births(free, candidates):
     return born_cluster, jnp.where(takes, free_rank, 0), n_born, n_cand - n_born
 
 
-@pytree_dataclass
-class Measurement:
-    """What each track is measured with this frame (M slots).
-
-    Attributes:
-      has (M,) bool; centroid (M,3); n_points (M,) int32; volume (M,); bbox_min,
-      bbox_max (M,3); camera_points (M,S) int32; cluster (M,) int32 the cluster slot that
-      carries it (-1 none); edge_points (M,) float, edge_centroid (M,3): its points on an
-      edge of the view and their mean (``ClusterTable.edge_points``; 0 where unknown).
-    """
-
-    has: Bool[Array, "M"]
-    centroid: Float[Array, "M 3"]
-    n_points: Int[Array, "M"]
-    volume: Float[Array, "M"]
-    bbox_min: Float[Array, "M 3"]
-    bbox_max: Float[Array, "M 3"]
-    camera_points: Int[Array, "M S"]
-    cluster: Int[Array, "M"]
-    edge_points: Float[Array, "M"]
-    edge_centroid: Float[Array, "M 3"]
-
-
-def _edges(clusters: ClusterTable, dtype):
-    """(K,), (K,3): the table's edge points and their mean (zeros when it has none)."""
-    if clusters.edge_points is None:
-        return jnp.zeros(clusters.n_points.shape, dtype), jnp.zeros(clusters.centroid.shape, dtype)
-    return clusters.edge_points.astype(dtype), clusters.edge_centroid.astype(dtype)
-
-
-def _direct(track_cluster, clusters: ClusterTable, dtype) -> Measurement:
-    c = jnp.clip(track_cluster, 0)
-    en, ec = _edges(clusters, dtype)
-    return Measurement(has=track_cluster >= 0, centroid=clusters.centroid[c].astype(dtype),
-                       n_points=clusters.n_points[c], volume=clusters.volume[c].astype(dtype),
-                       bbox_min=clusters.bbox_min[c].astype(dtype), bbox_max=clusters.bbox_max[c].astype(dtype),
-                       camera_points=clusters.camera_points[c], cluster=track_cluster,
-                       edge_points=jnp.where(track_cluster >= 0, en[c], 0.0), edge_centroid=ec[c])
-
-
-def _with_split(meas: Measurement, share, split: associate.SplitMeasurement, clusters: ClusterTable,
-                state: TrackerState) -> Measurement:
-    """Tracks that share a cluster are measured on their own voxels (no voxels: none)."""
-    sh = share >= 0
-    s3 = sh[:, None]
-    c = jnp.clip(share, 0)
-    n_c = jnp.maximum(clusters.n_points[c], 1).astype(jnp.float32)
-    cam = jnp.round(clusters.camera_points[c] * (split.n_points.astype(jnp.float32) / n_c)[:, None]).astype(jnp.int32)
-    return Measurement(
-        has=jnp.where(sh, split.n_points > 0, meas.has),
-        centroid=jnp.where(s3, split.centroid, meas.centroid),
-        n_points=jnp.where(sh, split.n_points, meas.n_points),
-        volume=jnp.where(sh, state.volume, meas.volume),
-        bbox_min=jnp.where(s3, split.bbox_min, meas.bbox_min),
-        bbox_max=jnp.where(s3, split.bbox_max, meas.bbox_max),
-        camera_points=jnp.where(s3, cam, meas.camera_points),
-        cluster=jnp.where(sh, jnp.where(split.n_points > 0, share, -1), meas.cluster),
-        # the part of a split cluster carries no edge of its own: measured by its centroid
-        edge_points=jnp.where(sh, 0.0, meas.edge_points),
-        edge_centroid=meas.edge_centroid,
-    )
-
-
-def _with_fragments(meas: Measurement, owner, clusters: ClusterTable) -> Measurement:
-    """Fold fragment clusters (``owner`` (K,) track slot or -1) into their track's measurement."""
-    m = meas.has.shape[0]
-    one = (owner[:, None] == jnp.arange(m, dtype=jnp.int32)[None, :]) & clusters.valid[:, None]   # (K,M)
-    w = one.astype(jnp.float32)
-    nk = clusters.n_points.astype(jnp.float32)
-    n_f = w.T @ nk
-    sum_f = w.T @ (nk[:, None] * clusters.centroid)
-    n_b = jnp.where(meas.has, meas.n_points, 0).astype(jnp.float32)
-    n = n_b + n_f
-    any_f = n_f > 0
-    f3 = any_f[:, None]
-    cen = (n_b[:, None] * meas.centroid + sum_f) / jnp.maximum(n, 1.0)[:, None]
-    fmin = jnp.min(jnp.where(one[:, :, None], clusters.bbox_min[:, None, :], jnp.inf), axis=0)
-    fmax = jnp.max(jnp.where(one[:, :, None], clusters.bbox_max[:, None, :], -jnp.inf), axis=0)
-    en, ec = _edges(clusters, meas.edge_points.dtype)
-    e_f = w.T @ en
-    return Measurement(
-        has=meas.has,
-        centroid=jnp.where(f3, cen, meas.centroid),
-        n_points=(meas.n_points + n_f.astype(jnp.int32)).astype(jnp.int32),
-        volume=meas.volume + w.T @ clusters.volume,
-        bbox_min=jnp.where(f3, jnp.minimum(meas.bbox_min, fmin), meas.bbox_min),
-        bbox_max=jnp.where(f3, jnp.maximum(meas.bbox_max, fmax), meas.bbox_max),
-        camera_points=meas.camera_points + (one.astype(jnp.int32).T @ clusters.camera_points),
-        cluster=meas.cluster,
-        edge_points=meas.edge_points + e_f,
-        edge_centroid=(meas.edge_points[:, None] * meas.edge_centroid + w.T @ (en[:, None] * ec))
-        / jnp.maximum(meas.edge_points + e_f, 1.0)[:, None],
-    )
-
-
-def _box_offsets(meas: Measurement):
-    """(M,3), (M,3): each measurement's box about its centroid, ``bbox_min - centroid <= 0``
-    and ``bbox_max - centroid >= 0``."""
-    return (jnp.minimum(meas.bbox_min - meas.centroid, 0.0), jnp.maximum(meas.bbox_max - meas.centroid, 0.0))
-
-
 def _remembered_box(state: TrackerState, meas: Measurement, dt, memory):
     """The track's box about its position: per side and axis the measured one or the
     remembered one decayed over the time since the last measurement, whichever is larger."""
     since = (state.since_update + dt)[:, None]
     decay = jnp.exp(-since / jnp.maximum(jnp.asarray(memory, state.x.dtype), 1e-6))
-    lo, hi = _box_offsets(meas)
+    lo, hi = box_offsets(meas)
     return jnp.minimum(lo, decay * state.box_lo), jnp.maximum(hi, decay * state.box_hi)
-
-
-def cut_direction(meas: Measurement) -> Float[Array, "M 3"]:
-    """(M, 3) the unit direction from each measurement's centroid to its cut points
-    (``edge_centroid - centroid``: where the view is cut off); 0 without cut points or with
-    them on the centroid (gradient-safe there). The one direction :func:`face_anchored` and
-    :func:`cut_noise` read."""
-    d = meas.edge_centroid - meas.centroid
-    d2 = jnp.sum(d * d, axis=-1, keepdims=True)
-    cut = (meas.edge_points[:, None] > 0) & (d2 > 1e-12)
-    return jnp.where(cut, d, 0.0) * jax.lax.rsqrt(jnp.where(cut, d2, 1.0))
-
-
-def face_anchored(meas: Measurement, box_lo: Float[Array, "M 3"], box_hi: Float[Array, "M 3"],
-                  gain, r_diag) -> tuple[Float[Array, "M 3"], Float[Array, "M 3"]]:
-    """The position measured from a view cut off on one side, per axis, and the weight
-    ``w`` (M,3) given to that measurement over the centroid.
-
-    An object leaving a camera's field of view, entering it, or partly hidden by the arm
-    shows only part of itself: its visible centroid lags behind (leaving) or runs ahead
-    (entering) of the object, and a constant-velocity filter reads that drift as velocity.
-    The perception marks the points where the view is cut off (``edge_points``: the image
-    border, or a nearer surface in front); on the side away from them the visible box
-    ends where the object does. So each axis is also measured from that intact face, with
-    the extent the track remembers from fuller views (``box_lo``/``box_hi`` about its
-    position): ``bbox_max - box_hi`` when the edge lies on the low side of the centroid,
-    ``bbox_min - box_lo`` when on the high side. Lidar trackers anchor partly seen vehicles
-    on a visible corner for the same reason.
-
-    Weights: the face estimate is taken as unbiased with the centroid's noise ``s^2 =
-    r_diag``; the centroid as biased by the unknown amount ``D = face - centroid``; the cut
-    runs across each axis by ``u``, the component of the unit vector from the centroid to
-    the edge points; the view is narrower than the remembered extent by ``2 b`` along the
-    axis. The face gets ``w = gain * u * D^2 / (D^2 + s^2) * b^2 / (b^2 + s^2)``: near 0
-    where the two estimates agree or the view is as wide as the object (a full view: its
-    faces are noisier than its mean), 0 for a view with no edge (an object that turned or
-    shrank), near 1 along the cut of a sliver.
-    """
-    dtype = meas.centroid.dtype
-    n = cut_direction(meas)
-    u = jnp.abs(n)
-    face = jnp.where(n < 0, meas.bbox_max - box_hi, meas.bbox_min - box_lo)
-    s2 = jnp.broadcast_to(jnp.asarray(r_diag, dtype), face.shape)
-    d2 = (face - meas.centroid) ** 2
-    b2 = (0.5 * jnp.maximum((box_hi - box_lo) - (meas.bbox_max - meas.bbox_min), 0.0)) ** 2
-    w = (jnp.clip(jnp.asarray(gain, dtype), 0.0, 1.0) * u * d2 / jnp.maximum(d2 + s2, 1e-12)
-         * b2 / jnp.maximum(b2 + s2, 1e-12))
-    return meas.centroid + w * (face - meas.centroid), w
-
-
-def cut_noise(meas: Measurement, half: Float[Array, "M 3"], gain, w: Float[Array, "M 3"] | None = None
-              ) -> Float[Array, "M 3"]:
-    """(M, 3) the measurement noise along the cut of a view cut off on one side, as the
-    vector ``u`` of a rank-one covariance ``u u^T`` (``kalman.update``'s ``r_cut``).
-
-    The centroid of what a camera sees of an object cut off by its image border or by a
-    nearer surface (``edge_points``) lies off the object's centre along the cut, by an
-    amount between 0 and the object's half-extent there that the view itself does not
-    tell; across the cut it stays where a full view would put it (exactly so for an
-    object symmetric about the cut's direction). So ``u = gain * h * n``: ``n`` the unit
-    direction from the centroid to its cut points (``edge_centroid - centroid``), ``h =
-    sum_i |n_i| (1 - w_i) half_i`` the remembered half-extent along ``n`` less what the
-    face measurement (:func:`face_anchored`, weights ``w``) already took from the intact
-    side. The filter then trusts the measurement little along ``n`` and as before across
-    it (exactly so when ``n`` is an eigenvector of the rest of the innovation covariance).
-    Zero for a view with no cut points, cut points on the centroid, or ``gain`` 0 (the
-    paper).
-    """
-    dtype = meas.centroid.dtype
-    n = cut_direction(meas)
-    keep = 1.0 if w is None else 1.0 - w
-    h = jnp.sum(jnp.abs(n) * keep * half, axis=-1, keepdims=True)
-    return jnp.asarray(gain, dtype) * h * n
 
 
 def robot_part(clusters: ClusterTable, pp) -> Bool[Array, "K"]:
@@ -422,20 +258,20 @@ def _measure(params: Params, state: TrackerState, a: Association, clusters: Clus
     zero = jnp.asarray(0, jnp.int32)
     pred, cost, gate, track_cluster, cluster_used = a.pred, a.cost, a.gate, a.track_cluster, a.cluster_used
     if not config.split_merges:
-        return _direct(track_cluster, clusters, dtype), cluster_used, jnp.zeros_like(state.alive), zero, zero
+        return direct(track_cluster, clusters, dtype), cluster_used, jnp.zeros_like(state.alive), zero, zero
     confirmed = state.alive & established(state.hits, params.life.min_hits)
     history = associate.TrackHistory(confirmed, state.hits, state.age, state.missed)
     track_cluster, duplicate, holds = associate.duplicate_tracks(
         cost, gate, track_cluster, pred, jnp.maximum(-state.box_lo, state.box_hi), history)
     gate = gate & ~(duplicate | holds)[:, None]
-    meas = _direct(track_cluster, clusters, dtype)
+    meas = direct(track_cluster, clusters, dtype)
     share, shared = associate.shared_clusters(cost, gate, track_cluster, confirmed & ~duplicate)
     if voxels is not None:
         def do_split(_):
             sp = associate.split_voxels(voxels, share, pred, state.box_lo, state.box_hi,
                                         grid_origin=config.grid_origin, grid_shape=config.grid_shape,
                                         voxel_size=config.voxel_size)
-            return _with_split(meas, share, sp, clusters, state)
+            return with_split(meas, share, sp, clusters, state)
 
         meas = jax.lax.cond(jnp.any(share >= 0), do_split, lambda _: meas, None)
     used = cluster_used | shared
@@ -445,16 +281,16 @@ def _measure(params: Params, state: TrackerState, a: Association, clusters: Clus
     # left beside the arm): the group touches the arm already, so its box gains no clearance
     left = ~used & (owner < 0)
     owner = jnp.where(owner >= 0, owner, bridge_owners(clusters, left, jnp.where(meas.has, meas.cluster, -1)))
-    meas = _with_fragments(meas, owner, clusters)
+    meas = with_fragments(meas, owner, clusters)
     used = used | (owner >= 0)
     return (meas, used, duplicate, jnp.sum(shared.astype(jnp.int32)), jnp.sum((owner >= 0).astype(jnp.int32)))
 
 
 def _update(params: Params, state: TrackerState, xp, Pp, meas: Measurement, measured, dt, since):
     """The Kalman update and the per-track bookkeeping of measured and coasting tracks
-    (before deaths and births): view-change re-anchoring, partial-view noise (per axis, and
-    along the cut: :func:`cut_noise`), remembered
-    extent and point count, hits, misses, age. Returns (TrackerState, the
+    (before deaths and births): view-change re-anchoring, a cut view measured beyond its
+    cut (:func:`cut_anchored`), partial-view noise (per axis, and along the cut:
+    :func:`cut_noise`), remembered extent, spread and point count, hits, misses, age. Returns (TrackerState, the
     ``kalman.InnovationStats`` of the tracks confirmed before this frame and measured in it,
     from the same measurement and noise as the update)."""
     dtype = state.x.dtype
@@ -466,15 +302,18 @@ def _update(params: Params, state: TrackerState, xp, Pp, meas: Measurement, meas
     half = jnp.maximum(-box_lo, box_hi)
     n_ref = jnp.maximum(meas.n_points.astype(dtype), jnp.exp(-(state.since_update + dt) / memory) * state.n_ref)
     partial = jnp.clip(1.0 - meas.n_points.astype(dtype) / jnp.maximum(n_ref, 1.0), 0.0, 1.0)
-    z, w = face_anchored(meas, box_lo, box_hi, fp.face_gain, fp.r_diag)
-    # what the face measurement leaves of the partial view's bias, plus its own noise
-    r_axes = ((1.0 - w) * gain * partial[:, None] * half) ** 2 + w**2 * jnp.asarray(fp.r_diag, dtype)
-    r_cut = cut_noise(meas, half, fp.cut_gain, w)
+    z, reach = cut_anchored(meas, state.spread, fp.face_gain)
+    r_axes = (gain * partial[:, None] * half) ** 2
+    # without a spread (a table without covariances) the remembered box's half-extent along the cut
+    reach = jnp.where(reach > 0, reach, jnp.sum(jnp.abs(cut_direction(meas)) * half, axis=-1))
+    r_cut = cut_noise(meas, reach, fp.cut_gain)
     xu, Pu = kalman.update(xp, Pp, z, measured, fp, anchor=anchor, r_extra=r_axes, r_cut=r_cut)
     stats = kalman.innovation_stats(xp, Pp, z, measured & established(state.hits, params.life.min_hits), fp,
                                     r_extra=r_axes, r_cut=r_cut)
     m3 = measured[:, None]
     n_m = jnp.maximum(meas.n_points, 1).astype(dtype)[:, None]
+    # a whole view (no cut points, a spread of its own) renews the remembered spread
+    uncut = measured & (meas.edge_points <= 0) & (jnp.trace(meas.covariance, axis1=-2, axis2=-1) > 0)
     return dataclasses.replace(
         state, x=xu, P=Pu,
         z_last=jnp.where(m3, z, state.z_last),
@@ -485,6 +324,7 @@ def _update(params: Params, state: TrackerState, xp, Pp, meas: Measurement, meas
         box_lo=jnp.where(m3, box_lo, state.box_lo),
         box_hi=jnp.where(m3, box_hi, state.box_hi),
         view=jnp.where(m3, meas.camera_points.astype(dtype) / n_m, state.view),
+        spread=jnp.where(uncut[:, None, None], meas.covariance, state.spread),
         has_velocity=state.has_velocity | (measured & (state.hits >= 1)),
         hits=state.hits + measured.astype(jnp.int32),
         missed=jnp.where(measured, 0, state.missed + alive.astype(jnp.int32)),
@@ -564,11 +404,11 @@ def _births_into(params: Params, state: TrackerState, u: TrackerState, clusters:
     born_cluster, birth_rank, n_born, n_dropped = _births(~alive_after, candidates & ~follower)
     born = born_cluster >= 0
     b3 = born[:, None]
-    bm = _direct(born_cluster, clusters, dtype)
+    bm = direct(born_cluster, clusters, dtype)
     if clusters.group is not None:
         slot_of = jnp.full((k,), -1, jnp.int32).at[jnp.where(born, born_cluster, k)].set(
             jnp.arange(born.shape[0], dtype=jnp.int32), mode="drop")
-        bm = _with_fragments(bm, jnp.where(follower, slot_of[jnp.clip(lead, 0)], -1), clusters)
+        bm = with_fragments(bm, jnp.where(follower, slot_of[jnp.clip(lead, 0)], -1), clusters)
     xb, Pb = kalman.init_state(bm.centroid, params.filter, kalman.motion_of(u.x))
     nb = jnp.maximum(bm.n_points, 1).astype(dtype)[:, None]
     new_state = TrackerState(
@@ -580,9 +420,12 @@ def _births_into(params: Params, state: TrackerState, u: TrackerState, clusters:
         volume=jnp.where(born, bm.volume, u.volume),
         n_points=jnp.where(born, bm.n_points, u.n_points),
         n_ref=jnp.where(born, bm.n_points.astype(dtype), u.n_ref),
-        box_lo=jnp.where(b3, _box_offsets(bm)[0], u.box_lo),
-        box_hi=jnp.where(b3, _box_offsets(bm)[1], u.box_hi),
+        box_lo=jnp.where(b3, box_offsets(bm)[0], u.box_lo),
+        box_hi=jnp.where(b3, box_offsets(bm)[1], u.box_hi),
         view=jnp.where(b3, bm.camera_points.astype(dtype) / nb, u.view),
+        # born on a whole view: its spread; born cut off (entering a view): none yet
+        spread=jnp.where(born[:, None, None], jnp.where((bm.edge_points <= 0)[:, None, None], bm.covariance, 0.0),
+                         u.spread),
         id=jnp.where(born, state.next_id + birth_rank, jnp.where(alive_after, state.id, -1)).astype(jnp.int32),
         age=jnp.where(born, 0, u.age).astype(jnp.int32),
         hits=jnp.where(born, 1, u.hits).astype(jnp.int32),

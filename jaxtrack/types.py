@@ -318,6 +318,9 @@ class ClusterTable:
       margin (K,), optional: the self-filter's margin at the cluster's range.
       group (K,) int32, optional: the lowest slot of its robot-bridge group, one object the
         arm cuts in pieces (:func:`jaxtrack.cluster.robot_bridges`; alone: its own slot).
+      covariance (K,3,3), optional: the covariance of the cluster's points about its
+        centroid (divided by n; 0 for empty slots): the spread of what is seen, which a
+        view cut off on one side narrows along the cut.
     """
 
     centroid: Float[Array, "K 3"]
@@ -334,6 +337,7 @@ class ClusterTable:
     robot_reach: Optional[Float[Array, "K"]] = None
     margin: Optional[Float[Array, "K"]] = None
     group: Optional[Int[Array, "K"]] = None
+    covariance: Optional[Float[Array, "K 3 3"]] = None
 
 
 @pytree_dataclass
@@ -372,6 +376,9 @@ class TrackerState:
       box_lo, box_hi (M,3): the track's box relative to its position (``box_lo <= 0 <=
         box_hi``): the object's remembered extent (``AssociationParams.extent_memory``).
       view (M,S): the fraction of the last measurement's points per source camera.
+      spread (M,3,3): the covariance of the points of the last view that was not cut off
+        (``ClusterTable.covariance``): the object's remembered spread, against which a cut
+        view's shortfall along the cut is measured (:func:`jaxtrack.measure.cut_anchored`).
       id (M,) int32: unique id, -1 for an empty slot; never reused within a run.
       age (M,) int32: frames since birth; hits: frames with a measurement; missed:
         consecutive frames without one.
@@ -390,6 +397,7 @@ class TrackerState:
     box_lo: Float[Array, "M 3"]
     box_hi: Float[Array, "M 3"]
     view: Float[Array, "M S"]
+    spread: Float[Array, "M 3 3"]
     id: Int[Array, "M"]
     age: Int[Array, "M"]
     hits: Int[Array, "M"]
@@ -403,27 +411,14 @@ class TrackerState:
     @staticmethod
     def init(max_tracks: int, num_sources: int = 1, state_size: int = 6) -> "TrackerState":
         m, s, n = int(max_tracks), int(num_sources), int(state_size)  # n: kalman.state_size
-        z3 = jnp.zeros((m, 3), jnp.float32)
+        z3, f, i = jnp.zeros((m, 3), jnp.float32), jnp.zeros((m,), jnp.float32), jnp.zeros((m,), jnp.int32)
         return TrackerState(
-            x=jnp.zeros((m, n), jnp.float32),
-            P=jnp.tile(jnp.eye(n, dtype=jnp.float32), (m, 1, 1)),
-            z_last=z3,
-            since_update=jnp.zeros((m,), jnp.float32),
-            hidden=jnp.zeros((m,), jnp.float32),
-            volume=jnp.zeros((m,), jnp.float32),
-            n_points=jnp.zeros((m,), jnp.int32),
-            n_ref=jnp.zeros((m,), jnp.float32),
-            box_lo=z3,
-            box_hi=z3,
-            view=jnp.zeros((m, s), jnp.float32),
-            id=jnp.full((m,), -1, jnp.int32),
-            age=jnp.zeros((m,), jnp.int32),
-            hits=jnp.zeros((m,), jnp.int32),
-            missed=jnp.zeros((m,), jnp.int32),
-            alive=jnp.zeros((m,), bool),
-            has_velocity=jnp.zeros((m,), bool),
-            next_id=jnp.asarray(0, jnp.int32),
-            frame_index=jnp.asarray(0, jnp.int32),
+            x=jnp.zeros((m, n), jnp.float32), P=jnp.tile(jnp.eye(n, dtype=jnp.float32), (m, 1, 1)),
+            z_last=z3, since_update=f, hidden=f, volume=f, n_points=i, n_ref=f, box_lo=z3, box_hi=z3,
+            view=jnp.zeros((m, s), jnp.float32), spread=jnp.zeros((m, 3, 3), jnp.float32),
+            id=jnp.full((m,), -1, jnp.int32), age=i, hits=i, missed=i,
+            alive=jnp.zeros((m,), bool), has_velocity=jnp.zeros((m,), bool),
+            next_id=jnp.asarray(0, jnp.int32), frame_index=jnp.asarray(0, jnp.int32),
             last_stamp=jnp.asarray(0.0, jnp.float32),
         )
 

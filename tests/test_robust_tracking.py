@@ -15,7 +15,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from jaxtrack import ClusterTable, Config, Params, TrackerState, associate, cluster, kalman, tracks
+from jaxtrack import ClusterTable, Config, Params, TrackerState, associate, cluster, kalman, measure, tracks
 from jaxtrack.types import TRACK_COASTING, TRACK_CONFIRMED, TRACK_TENTATIVE, VoxelTable
 
 SETTINGS = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -567,89 +567,245 @@ def test_cluster_table_counts_and_averages_edge_points():
         np.testing.assert_allclose(np.asarray(t.edge_centroid[k]), pts[blob][e].mean(0), atol=1e-5)  # float32 sums
 
 
-def _meas(c, lo, hi, edge_c, n_edge):
+def _meas(c, lo, hi, edge_c, n_edge, cov=None):
     m = c.shape[0]
-    return tracks.Measurement(has=jnp.ones(m, bool), centroid=jnp.asarray(c, jnp.float32), n_points=jnp.full(m, 50),
+    cov = np.zeros((m, 3, 3)) if cov is None else cov
+    return measure.Measurement(has=jnp.ones(m, bool), centroid=jnp.asarray(c, jnp.float32), n_points=jnp.full(m, 50),
                               volume=jnp.zeros(m), bbox_min=jnp.asarray(lo, jnp.float32),
                               bbox_max=jnp.asarray(hi, jnp.float32), camera_points=jnp.full((m, 1), 50),
                               cluster=jnp.zeros(m, jnp.int32), edge_points=jnp.asarray(n_edge, jnp.float32),
-                              edge_centroid=jnp.asarray(edge_c, jnp.float32))
+                              edge_centroid=jnp.asarray(edge_c, jnp.float32), covariance=jnp.asarray(cov, jnp.float32))
+
+
+def test_cluster_table_covariance_matches_numpy():
+    """``ClusterTable.covariance`` against numpy's population covariance of each cluster's
+    points (``np.cov(..., bias=True)``), under jit; 1e-6 m^2 (float32 two-pass sums)."""
+    rng = np.random.default_rng(11)
+    cfg = _scene_config()
+    a = _box_points([-0.4, 0.0, 0.5], [0.1, 0.2, 0.05], rng, 200)
+    b = _box_points([0.4, 0.2, 0.8], [0.15, 0.1, 0.1], rng, 150)
+    pts = np.zeros((512, 3), np.float32)
+    pts[:350] = np.concatenate([a, b])
+    valid = np.arange(512) < 350
+    t = jax.jit(lambda p, v: cluster.cluster_points(p, v, 5, cfg))(pts, valid).table
+    for blob in (slice(0, 200), slice(200, 350)):
+        k = int(np.argmin(np.linalg.norm(np.asarray(t.centroid) - pts[blob].mean(0), axis=1)))
+        np.testing.assert_allclose(np.asarray(t.covariance[k]), np.cov(pts[blob].T.astype(np.float64), bias=True),
+                                   atol=1e-6)
+    assert not np.any(np.asarray(t.covariance)[~np.asarray(t.valid)])
+
+
+def _cut_rule(c, ec, ne, spread, cov, gain):
+    """float64 transcription of ``measure.cut_anchored``: (z (3,), h) for one measurement."""
+    d = ec - c
+    if ne <= 0 or np.linalg.norm(d) <= 1e-6:
+        return c.copy(), 0.0
+    n = d / np.linalg.norm(d)
+    view = max(n @ cov @ n, 0.0)
+    h = math.sqrt(3.0 * max(n @ spread @ n, view))
+    b = max(min(h - n @ d, h - math.sqrt(3.0 * view)), 0.0)
+    return c + min(max(gain, 0.0), 1.0) * b * n, h
 
 
 @SETTINGS
-@given(seed=st.integers(0, 10_000), gain=st.floats(0.0, 1.0))
-def test_face_anchored_matches_rule(seed, gain):
-    rng = np.random.default_rng(seed)
-    m = 5
-    c = rng.uniform(-1, 1, (m, 3))
-    lo, hi = c - rng.uniform(0.0, 0.1, (m, 3)), c + rng.uniform(0.0, 0.1, (m, 3))
-    ec = c + rng.normal(0, 0.05, (m, 3))
-    ne = rng.integers(0, 3, m)
-    blo, bhi = -rng.uniform(0.01, 0.1, (m, 3)), rng.uniform(0.01, 0.1, (m, 3))
-    r = np.array([1e-4, 2e-4, 3e-4])
-    z, w = jax.jit(tracks.face_anchored)(_meas(c, lo, hi, ec, ne), jnp.asarray(blo, jnp.float32),
-                                         jnp.asarray(bhi, jnp.float32), gain, jnp.asarray(r, jnp.float32))
-    for i in range(m):
-        d = ec[i] - c[i]
-        for a in range(3):
-            u = abs(d[a]) / np.linalg.norm(d) if ne[i] > 0 else 0.0
-            face = hi[i, a] - bhi[i, a] if d[a] < 0 else lo[i, a] - blo[i, a]
-            D2 = (face - c[i, a]) ** 2
-            b2 = (0.5 * max((bhi[i, a] - blo[i, a]) - (hi[i, a] - lo[i, a]), 0.0)) ** 2
-            ww = gain * u * D2 / (D2 + r[a]) * b2 / (b2 + r[a])
-            assert abs(float(w[i, a]) - ww) < 1e-4
-            assert abs(float(z[i, a]) - (c[i, a] + ww * (face - c[i, a]))) < 1e-5   # float32 of O(1) values
-
-
-def test_a_sliver_is_measured_from_its_intact_face():
-    """A 0.16 m box leaving the view along -x: 3 cm of it visible, cut off at x = 0.
-    Oracle: the true centre; the centroid is 6.5 cm off, the face measurement within 1 cm
-    (the r_diag scale)."""
-    true_c, half = np.array([-0.065, 0.0, 1.0]), 0.08
-    lo, hi = np.array([[0.0, -half, 1.0 - half]]), np.array([[true_c[0] + half, half, 1.0 + half]])
-    cen = 0.5 * (lo + hi)
-    edge = np.array([[0.0, 0.0, 1.0]])                      # the cut points sit on the x = 0 border
-    z, _ = tracks.face_anchored(_meas(cen, lo, hi, edge, [20]), jnp.full((1, 3), -half), jnp.full((1, 3), half),
-                                1.0, jnp.full((3,), 1e-4))
-    assert abs(float(cen[0, 0]) - true_c[0]) > 0.06
-    assert abs(float(z[0, 0]) - true_c[0]) < 0.01
-    np.testing.assert_allclose(np.asarray(z[0, 1:]), cen[0, 1:], atol=1e-6)  # y, z not cut: centroid kept
-
-
-@SETTINGS
-@given(seed=st.integers(0, 10_000), gain=st.floats(0.0, 2.0))
-def test_cut_noise_matches_rule(seed, gain):
-    """``tracks.cut_noise`` against a float64 loop of its rule: ``u = gain h n`` with n the
-    unit direction to the cut points and h the half-extent along it less the face weights'
-    share; 0 without cut points. Tolerance 1e-6 m plus the float32 rounding of the
-    direction: n comes from the difference of two float32 centroids of size |c|, so its
-    relative error is up to a few eps32 * |c| / |ec - c| (8x that here)."""
+@given(seed=st.integers(0, 10_000), gain=st.floats(0.0, 1.5))
+def test_cut_anchored_matches_rule(seed, gain):
+    """``measure.cut_anchored`` against the float64 rule (:func:`_cut_rule`) under jit.
+    Tolerance 1e-5 m plus the float32 rounding of the direction (see the cut-noise test)."""
     rng = np.random.default_rng(seed)
     m = 6
     c = rng.uniform(-1, 1, (m, 3))
     ec = c + rng.normal(0, 0.05, (m, 3))
     ec[0] = c[0]                                     # cut points on the centroid: no direction
     ne = rng.integers(0, 3, m)
-    half = rng.uniform(0.01, 0.2, (m, 3))
-    w = rng.uniform(0.0, 1.0, (m, 3))
-    u = jax.jit(tracks.cut_noise)(_meas(c, c - 0.1, c + 0.1, ec, ne), jnp.asarray(half, jnp.float32), gain,
-                                  jnp.asarray(w, jnp.float32))
+    spread, cov = _spd(rng, m) * 0.1, _spd(rng, m) * 0.05
+    z, h = jax.jit(measure.cut_anchored)(_meas(c, c - 0.1, c + 0.1, ec, ne, cov), jnp.asarray(spread, jnp.float32), gain)
+    for i in range(m):
+        zw, hw = _cut_rule(c[i], ec[i], ne[i], spread[i], cov[i], gain)
+        rel = 8 * np.finfo(np.float32).eps * (np.linalg.norm(c[i]) + np.linalg.norm(ec[i])) / max(
+            np.linalg.norm(ec[i] - c[i]), 1e-6)
+        assert abs(float(h[i]) - hw) < 1e-5 + rel * hw
+        np.testing.assert_allclose(np.asarray(z[i]), zw, atol=1e-5 + rel * hw)
+
+
+def _slab_view(true_c, half, cut_x, rng, n=4000):
+    """Points of a uniform 2*half box centred at ``true_c``, seen up to the plane x = cut_x
+    (the view's border: the points within 2 mm of it, a pixel's width, are its cut points),
+    sampled symmetrically about the box's y and z axes, as a camera's pixel grid sees it:
+    the cut points' mean lies on the axis, so the direction to them is exactly +x."""
+    q = rng.uniform(-half, half, (n // 4, 3))
+    q = np.concatenate([q * s for s in ([1, 1, 1], [1, -1, 1], [1, 1, -1], [1, -1, -1])])
+    p = true_c + q
+    p = p[p[:, 0] <= cut_x]
+    edge = p[:, 0] > cut_x - 0.002
+    return p, edge
+
+
+@pytest.mark.parametrize("seen", [0.03, 0.08, 0.13])
+def test_a_cut_view_is_measured_beyond_its_cut(seen):
+    """A 0.16 m box leaving the view along +x, ``seen`` metres of it visible (a sliver, half,
+    most), cut off at x = 0; the track remembers the whole box's covariance. Oracle: the true
+    centre. The centroid is up to 6.5 cm off along the cut, the measurement within 5 mm of
+    the centre along x, and y, z are the centroid's (not cut). The tolerance: the
+    measurement is ``2 centroid - cut + h`` along x, so twice the centroid's sampling error
+    (3 sigma of the half-seen view's ``0.023 m / sqrt(n)``: 1.5 mm at n = 2,000), the cut points' 1 mm inside
+    the cut (a 2 mm band) and the remembered reach's error (4,000 points: under 1 mm)."""
+    rng = np.random.default_rng(3)
+    half = 0.08
+    true_c = np.array([half - seen, 0.2, 1.0])
+    whole = true_c + rng.uniform(-half, half, (4000, 3))
+    p, edge = _slab_view(true_c, half, 0.0, rng)
+    cen = p.mean(0)
+    meas = _meas(cen[None], p.min(0)[None], p.max(0)[None], p[edge].mean(0)[None], [int(edge.sum())],
+                 np.cov(p.T, bias=True)[None])
+    z, h = jax.jit(measure.cut_anchored)(meas, jnp.asarray(np.cov(whole.T, bias=True)[None], jnp.float32), 1.0)
+    assert abs(cen[0] - true_c[0]) > 0.5 * (half - seen / 2) - 0.005
+    assert abs(float(z[0, 0]) - true_c[0]) < 0.005
+    np.testing.assert_allclose(np.asarray(z[0, 1:]), cen[1:], atol=1e-5)   # across the cut: the centroid's
+    assert abs(float(h[0]) - half) < 0.002                                 # the box's half-extent along x
+
+
+def test_a_view_that_lacks_nothing_is_not_moved():
+    """The centroid is the measurement (1e-7 m) for a view whose cut points lie as far from
+    its centroid as the object reaches (the cut just touches it), one without cut points,
+    and one whose cut points sit in the middle of a view as wide as the remembered object
+    (one camera's border across an object another camera sees whole): its spread along the
+    cut shows nothing is missing. A narrower view with the same cut points is moved."""
+    whole = np.diag([0.08**2 / 3] * 3)
+    narrow = np.diag([0.04**2 / 3, 0.08**2 / 3, 0.08**2 / 3])
+    c = np.zeros((4, 3))
+    ec = np.array([[0.08 * 1.01, 0.0, 0.0], [0.03, 0.0, 0.0], [0.01, 0.0, 0.0], [0.01, 0.0, 0.0]])
+    cov = np.stack([whole, whole, whole, narrow])
+    z, _ = measure.cut_anchored(_meas(c, c - 0.08, c + 0.08, ec, [10, 0, 10, 10], cov),
+                               jnp.asarray(np.stack([whole] * 4), jnp.float32), 1.0)
+    np.testing.assert_allclose(np.asarray(z[:3]), c[:3], atol=1e-7)
+    assert abs(float(z[3, 0]) - 0.04) < 1e-6     # min(0.08 - 0.01, 0.08 - 0.04): its narrowing
+
+
+def _table_of(parts, k=8, edge=None):
+    """A ClusterTable of the point sets ``parts`` (numpy centroids, boxes, covariances);
+    ``edge``: per part (number of cut points, their mean) or None."""
+    c = np.zeros((k, 3), np.float32)
+    cov = np.zeros((k, 3, 3), np.float32)
+    lo, hi, ec = np.zeros((k, 3), np.float32), np.zeros((k, 3), np.float32), np.zeros((k, 3), np.float32)
+    n, en = np.zeros(k, np.int32), np.zeros(k, np.int32)
+    for i, p in enumerate(parts):
+        c[i], cov[i], lo[i], hi[i], n[i] = p.mean(0), np.cov(p.T, bias=True), p.min(0), p.max(0), len(p)
+        if edge is not None and edge[i] is not None:
+            en[i], ec[i] = edge[i]
+    return ClusterTable(centroid=jnp.asarray(c), n_points=jnp.asarray(n), n_voxels=jnp.asarray(n),
+                        volume=jnp.zeros(k), bbox_min=jnp.asarray(lo), bbox_max=jnp.asarray(hi),
+                        robot_distance=jnp.full((k,), jnp.inf), camera_points=jnp.asarray(n[:, None]),
+                        valid=jnp.asarray(n > 0), edge_points=jnp.asarray(en), edge_centroid=jnp.asarray(ec),
+                        covariance=jnp.asarray(cov))
+
+
+def test_folded_fragments_have_the_covariance_of_their_union():
+    """A track measured on one cluster with two fragments folded in: the measurement's
+    covariance is numpy's population covariance of the union of the three point sets
+    (parallel-axis sums; 1e-6 m^2), and a track without fragments keeps its own."""
+    rng = np.random.default_rng(5)
+    parts = [_box_points([0.0, 0.0, 0.5], [0.1, 0.1, 0.1], rng, 200), _box_points([0.15, 0.0, 0.5], [0.08] * 3, rng, 80),
+             _box_points([0.3, 0.05, 0.55], [0.05] * 3, rng, 40), _box_points([-0.5, 0.0, 0.5], [0.1] * 3, rng, 100)]
+    table = _table_of(parts)
+    meas = measure.direct(jnp.array([0, 3, -1], jnp.int32), table, jnp.float32)
+    owner = jnp.array([-1, 0, 0, -1, -1, -1, -1, -1], jnp.int32)
+    got = jax.jit(measure.with_fragments)(meas, owner, table)
+    union = np.concatenate(parts[:3]).astype(np.float64)
+    np.testing.assert_allclose(np.asarray(got.covariance[0]), np.cov(union.T, bias=True), atol=1e-6)
+    np.testing.assert_allclose(np.asarray(got.centroid[0]), union.mean(0), atol=1e-6)
+    np.testing.assert_allclose(np.asarray(got.covariance[1]), np.cov(parts[3].T.astype(np.float64), bias=True), atol=1e-6)
+    # a measurement whose own spread is unknown (the part of a split cluster) stays unknown
+    # with fragments folded in, and so does one from a table without covariances
+    part = dataclasses.replace(meas, covariance=meas.covariance.at[0].set(0.0))
+    assert not np.any(np.asarray(measure.with_fragments(part, owner, table).covariance[0]))
+    bare = dataclasses.replace(table, covariance=None)
+    assert not np.any(np.asarray(measure.with_fragments(measure.direct(jnp.array([0, 3, -1], jnp.int32), bare, jnp.float32),
+                                                        owner, bare).covariance))
+
+
+def test_the_remembered_spread_is_renewed_by_whole_views_only():
+    """Born on a whole view, the track remembers its covariance; a cut view (cut points)
+    leaves the memory as it was; the next whole view renews it (exactly: the table's own)."""
+    rng = np.random.default_rng(8)
+    cfg = _scene_config()
+    step = jax.jit(lambda p, s, tab, t: tracks.step(p, s, tab, t, cfg))
+    s = TrackerState.init(cfg.max_tracks, cfg.num_sources)
+    whole = _box_points([0.0, 0.0, 0.5], [0.16] * 3, rng, 400)
+    cut = whole[whole[:, 0] < 0.0]
+    again = _box_points([0.01, 0.0, 0.5], [0.2, 0.16, 0.16], rng, 400)
+    views = [_table_of([whole]), _table_of([cut], edge=[(30, cut[cut[:, 0] > -0.01].mean(0))]), _table_of([again])]
+    remembered = []
+    for i, tab in enumerate(views):
+        s, _, _ = step(ROBUST_PARAMS, s, tab, jnp.float32(i * T_S))
+        remembered.append(np.asarray(s.spread[int(np.argmax(np.asarray(s.alive)))]))
+    np.testing.assert_array_equal(remembered[0], np.asarray(views[0].covariance[0]))
+    np.testing.assert_array_equal(remembered[1], remembered[0])
+    np.testing.assert_array_equal(remembered[2], np.asarray(views[2].covariance[0]))
+    # born on a cut view (entering a camera's view): nothing remembered yet
+    s, _, _ = step(ROBUST_PARAMS, TrackerState.init(cfg.max_tracks, cfg.num_sources), views[1], jnp.float32(0.0))
+    assert bool(np.any(np.asarray(s.alive))) and not np.any(np.asarray(s.spread))
+
+
+def test_a_table_without_covariances_keeps_the_noise_along_the_cut():
+    """Hand-built perception without ``covariance``: a cut view is not moved (no spread to
+    measure it by) and its noise along the cut falls back to the remembered box's
+    half-extent there. Oracle: the innovation statistics of the same frame with and without
+    cut points differ (the cut noise enters S), and the positions equal the centroid rule's."""
+    rng = np.random.default_rng(9)
+    cfg = _scene_config()
+    step = jax.jit(lambda p, s, tab, t: tracks.step(p, s, tab, t, cfg))
+    whole = _box_points([0.0, 0.0, 0.5], [0.16] * 3, rng, 400)
+    cut = whole[whole[:, 0] < 0.0] + [0.01, 0.0, 0.0]
+    first = dataclasses.replace(_table_of([whole]), covariance=None)
+    with_cut = dataclasses.replace(_table_of([cut], edge=[(30, cut[cut[:, 0] > -0.001].mean(0))]), covariance=None)
+    no_cut = dataclasses.replace(with_cut, edge_points=jnp.zeros_like(with_cut.edge_points))
+    s0, _, _ = step(ROBUST_PARAMS, TrackerState.init(cfg.max_tracks, cfg.num_sources), first, jnp.float32(0.0))
+    a, _, _ = step(ROBUST_PARAMS, s0, with_cut, jnp.float32(T_S))
+    b, _, _ = step(ROBUST_PARAMS, s0, no_cut, jnp.float32(T_S))
+    i = int(np.argmax(np.asarray(a.alive)))
+    np.testing.assert_array_equal(np.asarray(a.z_last[i]), np.asarray(b.z_last[i]))   # the centroid, both
+    assert float(a.P[i, 0, 0]) > float(b.P[i, 0, 0]) * 1.05                          # noisier along x, the cut
+
+
+@SETTINGS
+@given(seed=st.integers(0, 10_000), gain=st.floats(0.0, 2.0))
+def test_cut_noise_matches_rule(seed, gain):
+    """``measure.cut_noise`` against a float64 loop of its rule: ``u = gain h n`` with n the
+    unit direction to the cut points and h the remembered half-extent along it; 0 without cut points.
+    Tolerance 1e-6 m plus the float32 rounding of the direction: n comes from the
+    difference of two float32 centroids of size |c|, so its relative error is up to a few
+    eps32 * |c| / |ec - c| (8x that here)."""
+    rng = np.random.default_rng(seed)
+    m = 6
+    c = rng.uniform(-1, 1, (m, 3))
+    ec = c + rng.normal(0, 0.05, (m, 3))
+    ec[0] = c[0]                                     # cut points on the centroid: no direction
+    ne = rng.integers(0, 3, m)
+    b = rng.uniform(0.0, 0.1, m)
+    u = jax.jit(measure.cut_noise)(_meas(c, c - 0.1, c + 0.1, ec, ne), jnp.asarray(b, jnp.float32), gain)
     for i in range(m):
         d = ec[i] - c[i]
         want = np.zeros(3)
         if ne[i] > 0 and np.linalg.norm(d) > 1e-6:
-            n = d / np.linalg.norm(d)
-            want = gain * np.sum(np.abs(n) * (1 - w[i]) * half[i]) * n
+            want = gain * b[i] * d / np.linalg.norm(d)
         rel = 8 * np.finfo(np.float32).eps * (np.linalg.norm(c[i]) + np.linalg.norm(ec[i])) / max(np.linalg.norm(d), 1e-6)
         np.testing.assert_allclose(np.asarray(u[i]), want, atol=1e-6 + rel * np.linalg.norm(want))
 
 
-def test_cut_noise_has_finite_gradients_at_a_degenerate_cut():
-    """Cut points on the centroid (no direction): zero noise and finite gradients."""
+def test_cut_measurement_has_finite_gradients_at_a_degenerate_cut():
+    """Cut points on the centroid (no direction) and a zero spread: no correction and no
+    noise, and finite gradients of both through the edge centroid and the spread."""
     meas = _meas(np.zeros((1, 3)), -np.full((1, 3), 0.05), np.full((1, 3), 0.05), np.zeros((1, 3)), [5])
-    g = jax.grad(lambda ec: jnp.sum(tracks.cut_noise(dataclasses.replace(meas, edge_centroid=ec),
-                                                     jnp.full((1, 3), 0.08), 1.0) ** 2))(meas.edge_centroid)
-    assert np.all(np.isfinite(np.asarray(g)))
+
+    def f(ec, spread):
+        m = dataclasses.replace(meas, edge_centroid=ec)
+        z, b = measure.cut_anchored(m, spread, 1.0)
+        return jnp.sum(z**2) + jnp.sum(measure.cut_noise(m, b, 1.0) ** 2)
+
+    for spread in (jnp.zeros((1, 3, 3)), jnp.eye(3)[None] * 1e-3):
+        g = jax.grad(f, argnums=(0, 1))(meas.edge_centroid, spread)
+        assert all(np.all(np.isfinite(np.asarray(x))) for x in g)
 
 
 def test_cut_noise_keeps_the_motion_across_the_cut():
@@ -662,7 +818,7 @@ def test_cut_noise_keeps_the_motion_across_the_cut():
     P = jnp.diag(jnp.array([1e-4, 1e-4, 1e-4, 0.1, 0.1, 0.1]))[None]
     z = jnp.array([[0.03, 0.03, 0.0]])
     meas = _meas(np.zeros((1, 3)), -np.full((1, 3), 0.05), np.full((1, 3), 0.05), np.array([[0.05, 0.0, 0.0]]), [20])
-    u = tracks.cut_noise(meas, jnp.full((1, 3), 0.08), 1.0)
+    u = measure.cut_noise(meas, jnp.full((1,), 0.08), 1.0)
     on = jnp.ones(1, bool)
     xu, _ = jax.jit(kalman.update)(x, P, z, on, fp, r_cut=u)
     xp, _ = jax.jit(kalman.update)(x, P, z, on, fp)
