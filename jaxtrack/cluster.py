@@ -335,7 +335,7 @@ def _moments_volume(cov: Float[Array, "K 3 3"]) -> Float[Array, "K"]:
     contributes, so it changes smoothly from frame to frame where the occupied-voxel count
     jumps by whole voxels (a 16 cm sphere's visible cap covers ~33 voxels of 5 cm: +-1 voxel
     is 3 %, and the paper's f_V = 0.2 gate sees jumps of 30 %)."""
-    (xx, xy, xz), (_, yy, yz), (_, _, zz) = (tuple(cov[:, i, j] for j in range(3)) for i in range(3))
+    xx, yy, zz, xy, xz, yz = (cov[:, i, j] for i, j in ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2)))
     det = xx * (yy * zz - yz * yz) - xy * (xy * zz - yz * xz) + xz * (xy * yz - yy * xz)
     return jnp.float32(MOMENTS_BOX) * jnp.sqrt(jnp.maximum(det, 0.0))
 

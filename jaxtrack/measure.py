@@ -24,8 +24,8 @@ from jaxtyping import Array, Bool, Float, Int
 from . import associate
 from .types import ClusterTable, TrackerState, pytree_dataclass
 
-__all__ = ["Measurement", "SLAB", "box_offsets", "cut_anchored", "cut_direction", "cut_noise", "direct", "with_fragments",
-           "with_split"]
+__all__ = ["Measurement", "SLAB", "box_offsets", "cut_anchored", "cut_direction", "cut_noise", "direct", "spread_known",
+           "with_fragments", "with_split"]
 
 
 @pytree_dataclass
@@ -52,6 +52,12 @@ class Measurement:
     edge_points: Float[Array, "M"]
     edge_centroid: Float[Array, "M 3"]
     covariance: Float[Array, "M 3 3"]
+
+
+def spread_known(cov: Float[Array, "M 3 3"]) -> Bool[Array, "M"]:
+    """(M,) the covariance is known (0 marks unknown: the part of a split cluster, a table
+    without covariances)."""
+    return jnp.trace(cov, axis1=-2, axis2=-1) > 0
 
 
 def _covariances(clusters: ClusterTable, dtype):
@@ -128,7 +134,7 @@ def with_fragments(meas: Measurement, owner, clusters: ClusterTable) -> Measurem
     part = nk[:, None, None] * (_covariances(clusters, cen.dtype) + d_k[:, :, None] * d_k[:, None, :])
     cov = (n_b[:, None, None] * (meas.covariance + d_b[:, :, None] * d_b[:, None, :])
            + jnp.einsum("km,kij->mij", w, part)) / jnp.maximum(n, 1.0)[:, None, None]
-    known = (~meas.has | (jnp.trace(meas.covariance, axis1=-2, axis2=-1) > 0)) & (clusters.covariance is not None)
+    known = (~meas.has | spread_known(meas.covariance)) & (clusters.covariance is not None)
     cov = jnp.where(known[:, None, None], cov, 0.0)
     return Measurement(
         has=meas.has,
@@ -178,10 +184,11 @@ def _reach(var: Float[Array, "M"]) -> Float[Array, "M"]:
     return jnp.float32(SLAB) * jnp.sqrt(jnp.maximum(var, 1e-12)) * (var > 0)
 
 
-def cut_anchored(meas: Measurement, spread: Float[Array, "M 3 3"], gain
+def cut_anchored(meas: Measurement, spread: Float[Array, "M 3 3"], gain, half: Float[Array, "M 3"] | None = None
                  ) -> tuple[Float[Array, "M 3"], Float[Array, "M"]]:
     """The position measured from a view cut off on one side, and the object's remembered
-    half-extent ``h`` (M,) along the cut (what :func:`cut_noise` scales).
+    half-extent ``h`` (M,) along the cut (what :func:`cut_noise` scales; where no spread is
+    known, the remembered box's half-extents ``half`` (M,3) along the cut, if given).
 
     An object leaving a camera's field of view, entering it, or partly hidden by the arm
     shows only part of itself: its visible centroid lags behind (leaving) or runs ahead
@@ -203,9 +210,9 @@ def cut_anchored(meas: Measurement, spread: Float[Array, "M 3 3"], gain
     own spread can: a view as wide along ``n`` as the remembered object lacks nothing, and
     for a slab the view's narrowing ``h - sqrt(3) s_view`` is the shortfall itself. So the
     shortfall is the smaller of the two slab estimates, ``b = max(h - max(a, sqrt(3)
-    s_view), 0)``. (Both are exact for a slab; for a round object the narrowing
-    underestimates a deep cut's shortfall, by up to ~2.7 times on the ``handover``
-    scenario's sphere, so slivers of round objects stay partly corrected.)
+    s_view), 0)``. (Both are exact for a slab; a sliver of a round object is narrower than a
+    slab's of the same depth, so its narrowing underestimates its shortfall and slivers of
+    round objects stay partly corrected.)
 
     The measurement is ``centroid + gain * b * n``: the centroid for a view with no cut
     points, a cut beyond the object's reach, a view no narrower than the object or ``gain``
@@ -221,6 +228,8 @@ def cut_anchored(meas: Measurement, spread: Float[Array, "M 3 3"], gain
     a = jnp.sum(n * (meas.edge_centroid - meas.centroid), axis=-1)
     b = jnp.maximum(h - jnp.maximum(a, _reach(view)), 0.0)
     g = jnp.clip(jnp.asarray(gain, dtype), 0.0, 1.0)
+    if half is not None:
+        h = jnp.where(h > 0, h, jnp.sum(jnp.abs(n) * half, axis=-1))
     return meas.centroid + (g * b)[:, None] * n, h
 
 

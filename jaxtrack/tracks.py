@@ -59,9 +59,9 @@ from .measure import (
     Measurement,
     box_offsets,
     cut_anchored,
-    cut_direction,
     cut_noise,
     direct,
+    spread_known,
     with_fragments,
     with_split,
 )
@@ -302,10 +302,8 @@ def _update(params: Params, state: TrackerState, xp, Pp, meas: Measurement, meas
     half = jnp.maximum(-box_lo, box_hi)
     n_ref = jnp.maximum(meas.n_points.astype(dtype), jnp.exp(-(state.since_update + dt) / memory) * state.n_ref)
     partial = jnp.clip(1.0 - meas.n_points.astype(dtype) / jnp.maximum(n_ref, 1.0), 0.0, 1.0)
-    z, reach = cut_anchored(meas, state.spread, fp.face_gain)
+    z, reach = cut_anchored(meas, state.spread, fp.face_gain, half)
     r_axes = (gain * partial[:, None] * half) ** 2
-    # without a spread (a table without covariances) the remembered box's half-extent along the cut
-    reach = jnp.where(reach > 0, reach, jnp.sum(jnp.abs(cut_direction(meas)) * half, axis=-1))
     r_cut = cut_noise(meas, reach, fp.cut_gain)
     xu, Pu = kalman.update(xp, Pp, z, measured, fp, anchor=anchor, r_extra=r_axes, r_cut=r_cut)
     stats = kalman.innovation_stats(xp, Pp, z, measured & established(state.hits, params.life.min_hits), fp,
@@ -313,7 +311,7 @@ def _update(params: Params, state: TrackerState, xp, Pp, meas: Measurement, meas
     m3 = measured[:, None]
     n_m = jnp.maximum(meas.n_points, 1).astype(dtype)[:, None]
     # a whole view (no cut points, a spread of its own) renews the remembered spread
-    uncut = measured & (meas.edge_points <= 0) & (jnp.trace(meas.covariance, axis1=-2, axis2=-1) > 0)
+    uncut = measured & (meas.edge_points <= 0) & spread_known(meas.covariance)
     return dataclasses.replace(
         state, x=xu, P=Pu,
         z_last=jnp.where(m3, z, state.z_last),
