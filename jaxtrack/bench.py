@@ -313,23 +313,35 @@ def _where(config: Config) -> dict:
         "config": {"cameras": config.num_cameras, "height": config.image_height, "width": config.image_width,
                    "max_clusters": config.max_clusters, "max_tracks": config.max_tracks,
                    "grid_shape": list(config.grid_shape), "voxel_size": config.voxel_size,
-                   "assignment": config.assignment},
+                   "assignment": config.assignment, "motion": config.motion, "gating": config.gating},
         "camera_period_ms": 1000.0 / 45.0,
         "cases": {},
     }
 
 
-def run_bench(n_frames: int = 200, quick: bool = False, scaling: bool = True, reference: bool = True,
-              progress: bool = True, live: bool = False, peers: bool = True, workcell: bool = True) -> dict:
+#: the parts of ``jaxtrack bench`` its ``--no-...`` options skip
+BENCH_PARTS = ("scaling", "reference", "peers", "workcell")
+
+
+def run_bench(n_frames: int = 200, quick: bool = False, skip=(), progress: bool = True, live: bool = False,
+              config_name: str | None = None) -> dict:
+    """``jaxtrack bench``: the step of ``config_name`` (a tracker YAML, a path or a name in
+    configs/; None: the shipped default) on the bench's cases (its rig replaces the YAML's
+    cameras and sizes as the cases need); ``skip``: names from :data:`BENCH_PARTS` left out."""
+    unknown = set(skip) - set(BENCH_PARTS)
+    if unknown:
+        raise ValueError(f"run_bench: skip names {sorted(unknown)}; choose from {BENCH_PARTS}")
+    scaling, reference, peers, workcell = (part not in skip for part in BENCH_PARTS)
     if quick:
         n_frames = min(n_frames, 60)
-    s = load_config("default")
+    s = load_config(config_name)
     config, params = s.config, s.params
     log = (lambda m: print(m, file=sys.stderr, flush=True)) if progress else (lambda m: None)
     log("bench: simulating frames ...")
     robot, cases = bench_cases(n_frames)
     runs = {name: (rec, config, robot) for name, rec in cases.items()}
     report = _where(config)
+    report["config"]["source"] = s.source
     if workcell:
         log("bench: simulating the workcell case ...")
         rec, wc_config, wc_robot, info = workcell_case(n_frames, config)
@@ -456,9 +468,9 @@ def main(args) -> int:
         else:
             print_soak(r)
         return 0
-    r = run_bench(n_frames=args.frames, quick=args.quick, scaling=not args.no_scaling,
-                  reference=not args.no_reference, progress=not args.json, live=getattr(args, "live", False),
-                  peers=not getattr(args, "no_peers", False), workcell=not getattr(args, "no_workcell", False))
+    skip = [part for part in BENCH_PARTS if getattr(args, f"no_{part}", False)]
+    r = run_bench(n_frames=args.frames, quick=args.quick, skip=skip, progress=not args.json,
+                  live=getattr(args, "live", False), config_name=getattr(args, "config", None))
     if args.json:
         print(json.dumps(r, indent=2))
     else:

@@ -117,6 +117,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="skip the peers (scipy / cc3d / scikit-learn / Open3D clustering, a plain numpy tracker)")
     b.add_argument("--no-workcell", action="store_true", help="skip the workcell case (walls, a person, real meshes)")
     b.add_argument("--live", action="store_true", help="also time the --live view's per-frame cost (loopback viewer)")
+    b.add_argument("--config", default=None,
+                   help="tracker YAML whose step is timed (a path or a name in configs/; default: the shipped default)")
     b.add_argument("--soak", type=float, default=None, metavar="MINUTES",
                    help="instead: run the step over MINUTES of varying simulated frames (45 Hz stamps; wall time is "
                         "what it takes); report RSS and step-time drift")

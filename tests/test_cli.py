@@ -25,6 +25,7 @@ def test_version_and_help(capsys):
     (["track", "{garbage}"], "not an mcap"),
     (["track", "{empty}"], "empty"),
     (["track", "{garbage}", "--config", "/nonexistent.yaml"], "not found"),
+    (["bench", "--quick", "--config", "/nonexistent.yaml"], "not found"),   # before any simulation
 ])
 def test_track_bad_input_is_one_line_and_exit_2(tmp_path, capsys, argv, needle):
     (tmp_path / "g.mcap").write_bytes(b"\x00garbage bytes, not an mcap file" * 10)
@@ -32,7 +33,7 @@ def test_track_bad_input_is_one_line_and_exit_2(tmp_path, capsys, argv, needle):
     argv = [a.replace("{garbage}", str(tmp_path / "g.mcap")).replace("{empty}", str(tmp_path / "e.mcap")) for a in argv]
     assert main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("jaxtrack track: error:"), err
+    assert len(err) == 1 and err[0].startswith(f"jaxtrack {argv[0]}: error:"), err
     assert needle in err[0].lower()
 
 
