@@ -11,7 +11,7 @@ config:
   image_width: 224
   assignment: greedy            # one-to-one, lowest negative log-likelihood first
   gating: mahalanobis           # chi-square gate on the innovation covariance, or predicted-box overlap
-  motion: cv                    # constant velocity; ca (constant acceleration, q_acc) follows swings and falls without lag but is noisier on steady motion (README "Motion model")
+  motion: cv                    # constant velocity; ca (constant acceleration, q_acc) follows swings and falls without lag but is noisier on steady motion; imm mixes both (README "Motion model")
   split_merges: true            # a cluster two confirmed tracks claim is split voxel by voxel; fragments fold in
   volume_mode: moments
   voxel_size: 0.05

@@ -94,7 +94,10 @@ def _alive_box_distances(robot, transforms, lo, hi, alive, scale):
 def predict_ahead(params, state: TrackerState, horizon, q_model: str = "scaled"):
     """Every slot's position and its standard deviation ``horizon`` seconds after the
     state's stamp: the Kalman prediction (``kalman.predict``, process noise included) of
-    the state's mean and full covariance. Returns ((M,3) position, (M,3) std)."""
+    the state's mean and full covariance. Returns ((M,3) position, (M,3) std). With
+    ``motion: imm`` the state is the models' combination, whose acceleration is the
+    constant-acceleration model's weighted by its probability; it is predicted with that
+    model (the mixture's mean if no switch happens within the horizon)."""
     from . import kalman
 
     x, P = kalman.predict(state.x, state.P, jnp.asarray(horizon, state.x.dtype), params.filter, q_model)

@@ -123,18 +123,20 @@ def update_one(x: Float[Array, " n"], P: Float[Array, "n n"], z: Float[Array, " 
 # --------------------------------------------------------------------------------------
 
 #: the length of one track's state per motion model: [p; v] and [p; v; a]
-_STATE_SIZES = dict(zip(MOTION_MODELS, (6, 9)))
+_STATE_SIZES = dict(zip(MOTION_MODELS, (6, 9, 9)))
 
 
 def state_size(motion: str = "cv") -> int:
-    """The length of one track's state for ``motion`` (``"cv"``: 6, ``"ca"``: 9)."""
+    """The length of one track's state for ``motion`` (``"cv"``: 6, ``"ca"`` and ``"imm"``
+    (:mod:`jaxtrack.imm`, the combination of its models): 9)."""
     if motion not in _STATE_SIZES:
         raise ValueError(f"motion must be one of {MOTION_MODELS}, got {motion!r}")
     return _STATE_SIZES[motion]
 
 
 def motion_of(x: Float[Array, "... n"]) -> str:
-    """The motion model of a state by its length (the inverse of :func:`state_size`)."""
+    """The motion model of a state by its length: ``"cv"`` (6) or ``"ca"`` (9; an ``imm``
+    state's combination is predicted and born like one)."""
     n = jnp.shape(x)[-1]
     for motion, size in _STATE_SIZES.items():
         if size == n:

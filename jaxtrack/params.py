@@ -138,11 +138,13 @@ class FilterParams(_ParamGroup):
       dt_nominal: the camera period T_s (s); Q is given per T_s and scaled by dt/T_s.
       q_diag: (6,) process noise per nominal period, [pos x3, vel x3] (paper 0.1 and 10).
       r_diag: (3,) measurement noise of the centroid (paper 1, i.e. I_3 m^2).
-      q_acc: (3,) ``Config.motion = "ca"`` only: the acceleration variance gained per
+      q_acc: (3,) ``Config.motion`` ``"ca"`` or ``"imm"`` only: the acceleration variance gained per
         nominal period ((m/s^2)^2), the spectral density of the continuous white jerk times
         ``dt_nominal``.
       p0_pos, p0_vel: initial state variances of a newborn track (m^2, (m/s)^2).
-      p0_acc: ``motion: ca`` only: the newborn's acceleration variance ((m/s^2)^2).
+      p0_acc: ``motion: ca`` or ``imm`` only: the newborn's acceleration variance ((m/s^2)^2).
+      imm_switch: ``motion: imm`` only: how often a track switches between the constant
+        velocity and the constant acceleration model, per second (:func:`jaxtrack.imm.switch_matrix`).
       view_gain: how much a change of view is allowed for (0 = never, the paper): the share
         of a measurement's jump taken as a change of view rather than motion when the cameras
         that see the object, or the number of its visible points, change sharply
@@ -166,6 +168,7 @@ class FilterParams(_ParamGroup):
     p0_pos: Array = _f(1e-4)
     p0_vel: Array = _f(9.0)
     p0_acc: Array = _f(4.0)
+    imm_switch: Array = _f(1.0)
     view_gain: Array = _f(1.0)
     face_gain: Array = _f(1.0)
     cut_gain: Array = _f(1.0)

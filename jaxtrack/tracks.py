@@ -6,7 +6,8 @@ shape fixed (M track slots, K cluster slots). Per frame, in order:
 
 1. ``dt = stamp - state.last_stamp`` (0 on the first frame; a stamp that is not finite or
    goes backwards predicts over 0 and is counted in ``dt_invalid``); the Kalman filter
-   predicts every alive slot over dt and each track's ``since_update`` grows by dt.
+   predicts every alive slot over dt (``motion: imm``: its two models, mixed first,
+   :mod:`jaxtrack.imm`) and each track's ``since_update`` grows by dt.
 2. Gates and cost (:mod:`jaxtrack.associate`): ``gating: fixed`` — the paper's gates on
    ``z_last + v * since_update`` (corrected Algorithm 1); ``gating: mahalanobis`` — the
    innovation-covariance gate or box overlap on the Kalman prediction. Then the assignment
@@ -49,12 +50,13 @@ shape fixed (M track slots, K cluster slots). Per frame, in order:
 from __future__ import annotations
 
 import dataclasses
+from typing import Optional
 
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
-from . import associate, kalman
+from . import associate, imm, kalman
 from .measure import (
     Measurement,
     box_offsets,
@@ -286,7 +288,7 @@ def _measure(params: Params, state: TrackerState, a: Association, clusters: Clus
     return (meas, used, duplicate, jnp.sum(shared.astype(jnp.int32)), jnp.sum((owner >= 0).astype(jnp.int32)))
 
 
-def _update(params: Params, state: TrackerState, xp, Pp, meas: Measurement, measured, dt, since):
+def _update(params: Params, state: TrackerState, pr: "Prediction", meas: Measurement, measured):
     """The Kalman update and the per-track bookkeeping of measured and coasting tracks
     (before deaths and births): view-change re-anchoring, a cut view measured beyond its
     cut (:func:`cut_anchored`), partial-view noise (per axis, and along the cut:
@@ -295,6 +297,7 @@ def _update(params: Params, state: TrackerState, xp, Pp, meas: Measurement, meas
     from the same measurement and noise as the update)."""
     dtype = state.x.dtype
     fp, alive = params.filter, state.alive
+    xp, Pp, dt, since = pr.x, pr.P, pr.dt, pr.since
     memory = jnp.maximum(params.association.extent_memory, 1e-6)
     gain = jnp.asarray(fp.view_gain, dtype)
     anchor = gain * view_change(state.view, state.n_points, meas.camera_points, meas.n_points)
@@ -305,7 +308,11 @@ def _update(params: Params, state: TrackerState, xp, Pp, meas: Measurement, meas
     z, reach = cut_anchored(meas, state.spread, fp.face_gain, half)
     r_axes = (gain * partial[:, None] * half) ** 2
     r_cut = cut_noise(meas, reach, fp.cut_gain)
-    xu, Pu = kalman.update(xp, Pp, z, measured, fp, anchor=anchor, r_extra=r_axes, r_cut=r_cut)
+    modes = pr.modes
+    if modes is None:
+        xu, Pu = kalman.update(xp, Pp, z, measured, fp, anchor=anchor, r_extra=r_axes, r_cut=r_cut)
+    else:
+        modes, xu, Pu = imm.update(modes, z, measured, fp, anchor=anchor, r_extra=r_axes, r_cut=r_cut)
     stats = kalman.innovation_stats(xp, Pp, z, measured & established(state.hits, params.life.min_hits), fp,
                                     r_extra=r_axes, r_cut=r_cut)
     m3 = measured[:, None]
@@ -313,7 +320,7 @@ def _update(params: Params, state: TrackerState, xp, Pp, meas: Measurement, meas
     # a whole view (no cut points, a spread of its own) renews the remembered spread
     uncut = measured & (meas.edge_points <= 0) & spread_known(meas.covariance)
     return dataclasses.replace(
-        state, x=xu, P=Pu,
+        state, x=xu, P=Pu, modes=modes,
         z_last=jnp.where(m3, z, state.z_last),
         since_update=jnp.where(measured, 0.0, since),
         volume=jnp.where(measured, meas.volume, state.volume),
@@ -335,7 +342,8 @@ class Prediction:
     """One frame's prediction: ``x``/``P`` the predicted states of every slot (dead ones
     unchanged), ``dt`` () the step (0 on the first frame or for a bad stamp), ``bad`` () the
     stamp was non-finite or went backwards, ``stamp`` () the stamp kept, ``since`` (M,)
-    seconds since each track's last measurement."""
+    seconds since each track's last measurement, ``modes`` the predicted models of
+    ``motion: imm`` (``jaxtrack.imm.Modes``, their combination is ``x``/``P``; else None)."""
 
     x: Float[Array, "M n"]
     P: Float[Array, "M n n"]
@@ -343,12 +351,14 @@ class Prediction:
     bad: Bool[Array, ""]
     stamp: Float[Array, ""]
     since: Float[Array, "M"]
+    modes: Optional[imm.Modes] = None
 
 
 def empty_state(config: Config) -> TrackerState:
     """Empty track slots for ``config``: its ``max_tracks``, sources and motion model
     (the state's length, :func:`jaxtrack.kalman.state_size`)."""
-    return TrackerState.init(config.max_tracks, config.num_sources, kalman.state_size(config.motion))
+    modes = imm.empty(config.max_tracks) if config.motion == "imm" else None
+    return TrackerState.init(config.max_tracks, config.num_sources, kalman.state_size(config.motion), modes)
 
 
 def _predict(params: Params, state: TrackerState, stamp, config: Config) -> Prediction:
@@ -361,10 +371,16 @@ def _predict(params: Params, state: TrackerState, stamp, config: Config) -> Pred
     bad = (state.frame_index > 0) & ~(jnp.isfinite(raw) & (raw >= 0))
     dt = jnp.where((state.frame_index > 0) & ~bad, raw, 0.0)
     stamp = jnp.where(jnp.isfinite(stamp), stamp, state.last_stamp)
-    xp, Pp = kalman.predict(state.x, state.P, dt, params.filter, config.q_model)
+    modes = state.modes
+    if modes is None:
+        xp, Pp = kalman.predict(state.x, state.P, dt, params.filter, config.q_model)
+    else:
+        pm, xp, Pp = imm.predict(modes, dt, params.filter, config.q_model)
+        modes = jax.tree.map(lambda new, old: jnp.where(alive.reshape((-1,) + (1,) * (new.ndim - 1)), new, old),
+                             pm, modes)
     xp = jnp.where(alive[:, None], xp, state.x)
     Pp = jnp.where(alive[:, None, None], Pp, state.P)
-    return Prediction(xp, Pp, dt, bad, stamp, state.since_update + dt)
+    return Prediction(xp, Pp, dt, bad, stamp, state.since_update + dt, modes)
 
 
 def _deaths(life, state: TrackerState, u: TrackerState, measured, duplicate, hid, dt):
@@ -433,6 +449,7 @@ def _births_into(params: Params, state: TrackerState, u: TrackerState, clusters:
         next_id=(state.next_id + n_born).astype(jnp.int32),
         frame_index=state.frame_index + 1,
         last_stamp=stamp,
+        modes=None if u.modes is None else imm.born(u.modes, born, xb, Pb),
     )
     return new_state, Births(born, born_cluster, n_born, n_dropped)
 
@@ -470,7 +487,7 @@ def step(params: Params, state: TrackerState, clusters: ClusterTable, stamp, con
         on_part = (meas.cluster >= 0) & part[jnp.clip(meas.cluster, 0)]
         measured = meas.has & state.alive & ~(on_part & ~established(state.hits, life.min_hits))
     with jax.named_scope("tracks_update"):
-        u, innov = _update(params, state, pr.x, pr.P, meas, measured, pr.dt, pr.since)
+        u, innov = _update(params, state, pr, meas, measured)
     with jax.named_scope("tracks_death"):
         hid = jnp.zeros_like(state.alive) if hidden_fn is None else jnp.asarray(hidden_fn(pr.x[:, :3]), bool)
         died, hidden_u = _deaths(life, state, u, measured, duplicate, hid, pr.dt)

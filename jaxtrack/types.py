@@ -39,7 +39,7 @@ __all__ = [
 
 ASSIGNMENT_MODES = ("greedy", "paper")
 Q_MODELS = ("scaled", "cwna")
-MOTION_MODELS = ("cv", "ca")  # Config.motion: constant velocity (the paper's), constant acceleration
+MOTION_MODELS = ("cv", "ca", "imm")  # Config.motion: constant velocity (the paper's), constant acceleration, both mixed
 VOLUME_MODES = ("voxels", "bbox", "moments")
 
 GATING_MODES = ("fixed", "mahalanobis")
@@ -89,8 +89,9 @@ class Config:
       q_model: process noise model of the Kalman filter: ``"scaled"`` (the paper's
         diag(q_diag) per nominal period, scaled by dt/dt_nominal) or ``"cwna"`` (continuous
         white-noise acceleration, exactly composable over dropped frames); see kalman.py.
-      motion: ``"cv"`` (constant velocity, the paper's; state [p; v]) or ``"ca"`` (constant
-        acceleration, state [p; v; a], ``FilterParams.q_acc``: no lag on a swing); kalman.py.
+      motion: ``"cv"`` (constant velocity, the paper's; state [p; v]), ``"ca"`` (constant
+        acceleration, state [p; v; a], ``FilterParams.q_acc``: no lag on a swing; kalman.py)
+        or ``"imm"`` (both, mixed by their probabilities each frame; imm.py).
       gating: ``"fixed"`` (the paper's gates: d_th1/d_th2 on the distance to
         ``p(r) + v(r) T``, f_V, f_n) or ``"mahalanobis"`` (the Kalman prediction gated on
         the innovation covariance, ``gate_chi2``, or on the overlap of the predicted and
@@ -364,7 +365,7 @@ class TrackerState:
     re-anchor it).
 
     Attributes:
-      x (M,n): state [p; v] (n 6) or [p; v; a] (n 9, motion ca); P (M,n,n): covariance.
+      x (M,n): state [p; v] (n 6) or [p; v; a] (n 9, motion ca or imm); P (M,n,n): covariance.
       z_last (M,3): centroid of the last measurement (the paper's p(r)).
       since_update (M,): seconds since that measurement. The fixed gates predict
         ``p(r) + v(r) * since_update`` (the corrected Algorithm 1 distance).
@@ -384,6 +385,8 @@ class TrackerState:
         consecutive frames without one.
       alive (M,) bool; has_velocity (M,) bool (true after the second observation).
       next_id () int32; frame_index () int32; last_stamp () float32 (seconds).
+      modes: ``motion: imm`` only (else None): the per-model estimates
+        (``jaxtrack.imm.Modes``), of which ``x``/``P`` are the combination.
     """
 
     x: Float[Array, "M n"]
@@ -407,9 +410,10 @@ class TrackerState:
     next_id: Int[Array, ""]
     frame_index: Int[Array, ""]
     last_stamp: Float[Array, ""]
+    modes: Optional[Any] = None
 
     @staticmethod
-    def init(max_tracks: int, num_sources: int = 1, state_size: int = 6) -> "TrackerState":
+    def init(max_tracks: int, num_sources: int = 1, state_size: int = 6, modes=None) -> "TrackerState":
         m, s, n = int(max_tracks), int(num_sources), int(state_size)  # n: kalman.state_size
         z3, f, i = jnp.zeros((m, 3), jnp.float32), jnp.zeros((m,), jnp.float32), jnp.zeros((m,), jnp.int32)
         return TrackerState(
@@ -419,7 +423,7 @@ class TrackerState:
             id=jnp.full((m,), -1, jnp.int32), age=i, hits=i, missed=i,
             alive=jnp.zeros((m,), bool), has_velocity=jnp.zeros((m,), bool),
             next_id=jnp.asarray(0, jnp.int32), frame_index=jnp.asarray(0, jnp.int32),
-            last_stamp=jnp.asarray(0.0, jnp.float32),
+            last_stamp=jnp.asarray(0.0, jnp.float32), modes=modes,
         )
 
 

@@ -35,12 +35,14 @@ def test_default_yaml_matches_code_defaults():
         ({"params": {"q_diag": [1, 2]}}, "params.q_diag"),
         ({"config": {"max_tracks": 2.5}}, "config.max_tracks"),
         ({"config": {"assignment": "hungarian"}}, "assignment"),
-        ({"config": {"motion": "imm"}}, "config.motion"),
         ({"params": {"q_acc": [1, 2]}}, "params.q_acc"),
         ({"params": {"d_th1": -1}}, "params.d_th1"),
         ({"params": {"min_hits": 1.5}}, "params.min_hits"),
         ({"params": {"flying_angle": 95.0}}, "params.flying_angle"),
         ({"params": {"flying_angle": 0.0}}, "params.flying_angle"),
+        ({"params": {"q_acc": [0.1, -0.1, 0.1]}}, "params.q_acc"),
+        ({"params": {"imm_switch": -1.0}}, "params.imm_switch"),
+        ({"config": {"motion": "singer"}}, "config.motion"),
         ({"bogus": 1}, "bogus"),
         ({"params": {"crop_min": [0, 0, 3]}}, "crop_min"),
     ],
@@ -57,6 +59,18 @@ def test_motion_ca_loads_with_its_noise_and_roundtrips(tmp_path):
     dump_config(s, tmp_path / "ca.yaml")
     back = load_config(tmp_path / "ca.yaml")
     assert back.config == s.config and float(back.params.get("p0_acc")) == 2.0
+
+
+def test_manoeuvring_config_is_the_default_with_the_imm_filter(tmp_path):
+    """configs/manoeuvring.yaml: the shipped default but ``motion: imm`` and its three
+    fields; it round-trips through dump_config."""
+    s, d = load_config("manoeuvring"), load_config("default")
+    assert s.config == d.config.replace(motion="imm")
+    assert float(s.params.get("imm_switch")) == 1.0 and float(s.params.get("p0_acc")) == 4.0
+    np.testing.assert_allclose(s.params.get("r_diag"), d.params.get("r_diag"))
+    dump_config(s, tmp_path / "imm.yaml")
+    back = load_config(tmp_path / "imm.yaml")
+    assert back.config == s.config and float(back.params.get("imm_switch")) == 1.0
 
 
 def test_roundtrip_and_params_are_a_vmappable_pytree(tmp_path):

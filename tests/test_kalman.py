@@ -342,9 +342,9 @@ def test_ca_transition_is_the_textbook_model():
     _, P11 = predict(*predict(x, P, np.float32(1 / 45), CA_PARAMS, q_model="cwna"), np.float32(1 / 45), CA_PARAMS,
                      q_model="cwna")
     np.testing.assert_allclose(np.asarray(P2), np.asarray(P11), rtol=KF_TOL, atol=KF_TOL)
-    assert kalman.state_size("cv") == 6 and kalman.state_size("ca") == 9
+    assert kalman.state_size("cv") == 6 and kalman.state_size("ca") == 9 and kalman.state_size("imm") == 9
     with pytest.raises(ValueError, match="motion"):
-        kalman.state_size("imm")
+        kalman.state_size("singer")
 
 
 def test_ca_predict_and_update_match_filterpy(jit_predict, jit_update):

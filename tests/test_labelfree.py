@@ -254,7 +254,11 @@ GRAD_ATOL = 2e-3
 FD_EPS = 1e-2
 
 
-def test_fit_objective_gradient_matches_central_differences_under_jit_and_vmap():
+@pytest.mark.parametrize("motion, spec", [("cv", "r_diag,q_diag[3:]"), ("imm", "r_diag,q_diag[3:],q_acc,imm_switch")])
+def test_fit_objective_gradient_matches_central_differences_under_jit_and_vmap(motion, spec):
+    """Also through the IMM's mixing and model probabilities (``motion: imm``), its switch
+    rate fitted with the noise (on these steady toy objects q_acc's and imm_switch's
+    gradients are below GRAD_ATOL; test_imm checks them where they are large)."""
     import importlib
 
     from jaxtrack.capacity import fit_config
@@ -264,9 +268,9 @@ def test_fit_objective_gradient_matches_central_differences_under_jit_and_vmap()
     from jaxtrack.types import Params
 
     recs = [toy_recording(24, seed=5, name="g0"), toy_recording(20, seed=6, name="g1")]   # vmapped
-    cfg = fit_config(toy_config(), recs)
+    cfg = fit_config(toy_config(motion=motion), recs)
     base = Params().replace(r_diag=np.array([2e-5, 1e-5, 5e-6], np.float32))
-    keys = fit_mod.fit_keys("r_diag,q_diag[3:]", base)
+    keys = fit_mod.fit_keys(spec, base)
     theta = fit_mod._initial_theta(base, keys)
     data = jax.tree_util.tree_map(jnp.asarray, fit_mod._inputs(recs, base, cfg, None))
     f = fit_mod.nll_objective(base, keys, cfg)
@@ -279,8 +283,9 @@ def test_fit_objective_gradient_matches_central_differences_under_jit_and_vmap()
     assert np.isfinite(float(val))
     checked = 0
     for a, (th, g) in enumerate(zip(theta, grads)):
-        for i in range(th.shape[0]):
-            e = jnp.zeros_like(th).at[i].set(FD_EPS)
+        g = jnp.ravel(g)   # a scalar field (imm_switch) has one entry
+        for i in range(g.shape[0]):
+            e = jnp.zeros(g.shape, th.dtype).at[i].set(FD_EPS).reshape(th.shape)
             hi = list(theta)
             lo = list(theta)
             hi[a], lo[a] = th + e, th - e

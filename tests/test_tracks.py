@@ -332,16 +332,18 @@ def _scan_with(config):
     return jax.jit(go)
 
 
-def test_constant_acceleration_step_without_acceleration_noise_is_the_cv_step_and_vmaps_over_q_acc():
+@pytest.mark.parametrize("motion", ["ca", "imm"])
+def test_constant_acceleration_step_without_acceleration_noise_is_the_cv_step_and_vmaps_over_q_acc(motion):
     """``motion: ca`` with ``q_acc = 0`` and ``p0_acc = 0`` (the acceleration starts and stays 0
     with no variance) gives the constant-velocity step's tables and counts over a scenario of
     births, dropouts, a dropped frame and noise clusters (oracle: the cv step, TOL); its state
-    is 9 long and its velocities are its entries 3:6. Vmapped over four q_acc it equals four
-    runs, compiles once, and q_acc changes the velocities."""
+    is 9 long and its velocities are its entries 3:6. So does ``motion: imm`` (its two models
+    are then the same filter, whatever their probabilities). Vmapped over four q_acc it
+    equals four runs, compiles once, and q_acc changes the velocities."""
     clusters, stamps = random_scenario(3)
     zero = PAPER_PARAMS.replace(q_acc=[0.0] * 3, p0_acc=0.0)
     s_cv, out_cv = _scan_with(cfg())(zero, clusters, stamps)
-    ca = _scan_with(cfg(motion="ca"))
+    ca = _scan_with(cfg(motion=motion))
     s_ca, out_ca = ca(zero, clusters, stamps)
     assert s_cv.x.shape == (M, 6) and s_ca.x.shape == (M, 9) and s_ca.P.shape == (M, 9, 9)
     assert_trees_close(out_ca, out_cv)
@@ -352,7 +354,7 @@ def test_constant_acceleration_step_without_acceleration_noise_is_the_cv_step_an
 
     plist = [PAPER_PARAMS.replace(q_acc=[q] * 3, p0_acc=4.0) for q in (0.01, 0.1, 1.0, 10.0)]
     stacked = jax.tree.map(lambda *a: jnp.stack(a), *plist)
-    go = _scan_with(cfg(motion="ca"))
+    go = _scan_with(cfg(motion=motion))
     sv, ov = jax.jit(jax.vmap(lambda p: go(p, clusters, stamps)))(stacked)
     vels = []
     for i, p in enumerate(plist):

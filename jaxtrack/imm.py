@@ -1,0 +1,169 @@
+"""Interacting multiple models (``motion: imm``): the constant-velocity and the
+constant-acceleration filters of :mod:`jaxtrack.kalman` run side by side for every track
+and are mixed by their probabilities each frame.
+
+Why: a constant-velocity filter trails an accelerating object (a swing, a fall, a hand that
+brakes) by about its acceleration times the filter's memory; a constant-acceleration filter
+follows it but is noisier on steady motion, where it reads the centroid's noise as
+acceleration. The interacting-multiple-model estimator, the tracking field's standard for
+targets that manoeuvre now and then, keeps both and weighs them by how well each predicted
+the measurements, so it is about as quiet as the first on steady motion and follows
+accelerations like the second.
+
+One cycle per frame (two models, ``j`` = 0 constant velocity, 1 constant acceleration, both
+in the 9-long state ``[p; v; a]``; the constant-velocity model's transition sets ``a`` to 0):
+
+1. **Mixing.** With the model switch probabilities ``pi_ij(dt)`` (:func:`switch_matrix`, a
+   symmetric two-state Markov chain in continuous time, ``FilterParams.imm_switch`` switches
+   per second, so the behaviour is the same at 30 and 45 fps), the predicted model
+   probabilities are ``c_j = sum_i pi_ij mu_i`` and every model starts from the mixture
+   ``x0_j = sum_i mu_i|j x_i``, ``P0_j = sum_i mu_i|j (P_i + (x_i - x0_j)(x_i - x0_j)^T)`` with
+   ``mu_i|j = pi_ij mu_i / c_j``.
+2. **Prediction** of every model over ``dt`` (:func:`jaxtrack.kalman.transition`). The
+   tracker gates and associates on their moment-matched combination under ``c``
+   (:func:`combine`), one Gaussian per track, so the association stage does not know there
+   are two models; the innovation statistics (``TrackCounts``' NIS and likelihood sums, the
+   label-free objectives, ``jaxtrack fit``) are that Gaussian's too, not the two-component
+   mixture's.
+3. **Update** of every model with the same measurement and noise (the partial-view,
+   cut and re-anchoring terms of the tracker, :func:`jaxtrack.kalman.update`), the
+   probabilities by the models' innovation likelihoods, ``mu_j ~ c_j N(y_j; 0, S_j)``
+   (in log space), and the combined estimate, which is what ``TrackerState.x``/``P`` hold and
+   every output reads. A track not measured keeps ``mu = c``.
+
+A newborn track starts both models at :func:`jaxtrack.kalman.init_state`'s ``[z; 0; 0]``
+with probability 1/2 each. Pure, jittable, vmappable and differentiable in the filter's
+parameters (``jaxtrack fit`` fits ``imm_switch`` like any noise field); tested against
+filterpy's ``IMMEstimator``.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Bool, Float
+
+from . import kalman
+from .types import FilterParams, pytree_dataclass
+
+__all__ = ["N_MODES", "Modes", "empty", "born", "switch_matrix", "transitions", "mix", "combine", "predict", "update"]
+
+#: the models, in their order along the mode axis: constant velocity, constant acceleration
+N_MODES = 2
+_N = 9  # the state [p; v; a] both models share
+
+
+@pytree_dataclass
+class Modes:
+    """Every track's per-model estimates: ``prob`` (M, 2) the model probabilities (constant
+    velocity, constant acceleration), ``x`` (M, 2, 9) and ``P`` (M, 2, 9, 9) the states and
+    covariances conditioned on each model."""
+
+    prob: Float[Array, "M 2"]
+    x: Float[Array, "M 2 9"]
+    P: Float[Array, "M 2 9 9"]
+
+
+def empty(m: int) -> Modes:
+    """M empty slots (probability 1/2 each, zero states, identity covariances)."""
+    return Modes(prob=jnp.full((m, N_MODES), 1.0 / N_MODES, jnp.float32),
+                 x=jnp.zeros((m, N_MODES, _N), jnp.float32),
+                 P=jnp.tile(jnp.eye(_N, dtype=jnp.float32), (m, N_MODES, 1, 1)))
+
+
+def born(modes: Modes, mask: Bool[Array, "M"], x: Float[Array, "M 9"], P: Float[Array, "M 9 9"]) -> Modes:
+    """``modes`` with the slots in ``mask`` started afresh: both models at ``x``/``P``,
+    probability 1/2 each."""
+    m2 = mask[:, None]
+    half = jnp.full_like(modes.prob, 1.0 / N_MODES)
+    return Modes(prob=jnp.where(m2, half, modes.prob),
+                 x=jnp.where(m2[..., None], x[:, None, :], modes.x),
+                 P=jnp.where(m2[..., None, None], P[:, None], modes.P))
+
+
+def switch_matrix(dt: Float[Array, "..."], rate) -> Float[Array, "... 2 2"]:
+    """``pi[i, j]``: the probability that a track in model ``i`` is in model ``j`` after
+    ``dt`` s, for a symmetric two-state Markov chain switching ``rate`` times per second:
+    ``P(switch) = (1 - exp(-2 rate dt)) / 2`` (0 at dt 0, 1/2 after long gaps)."""
+    dt = jnp.asarray(dt)
+    p = 0.5 * (1.0 - jnp.exp(-2.0 * jnp.maximum(jnp.asarray(rate, dt.dtype), 0.0) * jnp.maximum(dt, 0.0)))
+    stay = 1.0 - p
+    return jnp.stack([jnp.stack([stay, p], -1), jnp.stack([p, stay], -1)], -2)
+
+
+def transitions(dt: Float[Array, ""], fp: FilterParams, q_model: str = "scaled"
+                ) -> tuple[Float[Array, "2 9 9"], Float[Array, "2 9 9"]]:
+    """Transition and process noise of both models over ``dt`` in the shared 9-long state:
+    the constant-velocity model's ``Phi``/``Q`` of :func:`jaxtrack.kalman.transition` padded
+    with zeros (its acceleration is 0 after every prediction, with no variance), and the
+    constant-acceleration model's."""
+    F6, Q6 = kalman.transition(dt, fp, q_model, "cv")
+    F9, Q9 = kalman.transition(dt, fp, q_model, "ca")
+    pad = ((0, 3), (0, 3))
+    return jnp.stack([jnp.pad(F6, pad), F9]), jnp.stack([jnp.pad(Q6, pad), Q9])
+
+
+def _moments(w: Float[Array, "M J"], x: Float[Array, "M J n"], P: Float[Array, "M J n n"]):
+    """Weighted mean and covariance (spread of the means included) over axis 1."""
+    mean = jnp.einsum("mj,mjn->mn", w, x)
+    d = x - mean[:, None, :]
+    cov = jnp.einsum("mj,mjab->mab", w, P + d[..., :, None] * d[..., None, :])
+    return mean, 0.5 * (cov + jnp.swapaxes(cov, -1, -2))
+
+
+def combine(prob: Float[Array, "M 2"], x: Float[Array, "M 2 9"], P: Float[Array, "M 2 9 9"]
+            ) -> tuple[Float[Array, "M 9"], Float[Array, "M 9 9"]]:
+    """The moment-matched single Gaussian of the models under ``prob``."""
+    return _moments(prob, x, P)
+
+
+def mix(modes: Modes, pi: Float[Array, "M 2 2"]) -> tuple[Float[Array, "M 2 9"], Float[Array, "M 2 9 9"], Float[Array, "M 2"]]:
+    """Step 1 of the cycle: (x0 (M,2,9), P0 (M,2,9,9), c (M,2)) from the posterior
+    probabilities and the switch matrices ``pi`` (M, 2, 2)."""
+    joint = modes.prob[:, :, None] * pi                       # (M, i, j): mu_i pi_ij
+    c = jnp.sum(joint, axis=1)                                # (M, j)
+    w = joint / jnp.maximum(c[:, None, :], jnp.finfo(joint.dtype).tiny)  # mu_i|j
+    x0, P0 = jax.vmap(lambda wj: _moments(wj, modes.x, modes.P), in_axes=2, out_axes=1)(w)
+    return x0, P0, c
+
+
+def predict(modes: Modes, dt, fp: FilterParams, q_model: str = "scaled"
+            ) -> tuple[Modes, Float[Array, "M 9"], Float[Array, "M 9 9"]]:
+    """Steps 1 and 2: mix, predict both models over ``dt`` (scalar or (M,)), and combine.
+    Returns (the predicted ``Modes`` with ``prob = c``, combined x (M,9), combined P)."""
+    with jax.named_scope("imm_predict"):
+        m = modes.prob.shape[0]
+        dtype = modes.x.dtype
+        dt = jnp.broadcast_to(jnp.asarray(dt, dtype), (m,))
+        rate = jnp.asarray(fp.imm_switch, dtype)
+        x0, P0, c = mix(modes, switch_matrix(dt, rate))
+        F, Q = jax.vmap(lambda t: transitions(t, fp, q_model))(dt)   # (M, 2, 9, 9)
+        xp = jnp.einsum("mjab,mjb->mja", F, x0)
+        Pp = jnp.einsum("mjab,mjbc,mjdc->mjad", F, P0, F) + Q
+        Pp = 0.5 * (Pp + jnp.swapaxes(Pp, -1, -2))
+        pred = Modes(prob=c, x=xp, P=Pp)
+        return (pred, *combine(c, xp, Pp))
+
+
+def _twice(a):
+    return None if a is None else jnp.repeat(jnp.asarray(a), N_MODES, axis=0)
+
+
+def update(pred: Modes, z: Float[Array, "M 3"], mask: Bool[Array, "M"], fp: FilterParams,
+           anchor=None, r_extra=None, r_cut=None) -> tuple[Modes, Float[Array, "M 9"], Float[Array, "M 9 9"]]:
+    """Step 3: update both models where ``mask`` is true (same ``z``, noise and anchor as
+    :func:`jaxtrack.kalman.update`), reweigh them by their innovation likelihoods and
+    combine. Returns (posterior ``Modes``, combined x (M,9), combined P (M,9,9)); slots not
+    in ``mask`` keep their predicted models and probabilities."""
+    with jax.named_scope("imm_update"):
+        m = pred.prob.shape[0]
+        xs, Ps = pred.x.reshape(m * N_MODES, _N), pred.P.reshape(m * N_MODES, _N, _N)
+        z2, mask2 = _twice(z), _twice(mask)
+        xu, Pu = kalman.update(xs, Ps, z2, mask2, fp, anchor=_twice(anchor), r_extra=_twice(r_extra),
+                               r_cut=_twice(r_cut))
+        stats = kalman.innovation_stats(xs, Ps, z2, mask2, fp, r_extra=_twice(r_extra), r_cut=_twice(r_cut))
+        log_c = jnp.log(jnp.maximum(pred.prob, jnp.finfo(pred.prob.dtype).tiny))
+        log_w = log_c - stats.nll.reshape(m, N_MODES)
+        prob = jnp.where(mask[:, None], jax.nn.softmax(log_w, axis=-1), pred.prob)
+        post = Modes(prob=prob, x=xu.reshape(m, N_MODES, _N), P=Pu.reshape(m, N_MODES, _N, _N))
+        return (post, *combine(prob, post.x, post.P))
