@@ -28,11 +28,15 @@ in the 9-long state ``[p; v; a]``; the constant-velocity model's transition sets
 3. **Update** of every model with the same measurement and noise (the partial-view,
    cut and re-anchoring terms of the tracker, :func:`jaxtrack.kalman.update`), the
    probabilities by the models' innovation likelihoods, ``mu_j ~ c_j N(y_j; 0, S_j)``
-   (in log space), and the combined estimate, which is what ``TrackerState.x``/``P`` hold and
+   (in log space; ``y_j`` the residual after re-anchoring, what the update reads as
+   motion), and the combined estimate, which is what ``TrackerState.x``/``P`` hold and
    every output reads. A track not measured keeps ``mu = c``.
 
 A newborn track starts both models at :func:`jaxtrack.kalman.init_state`'s ``[z; 0; 0]``
-with probability 1/2 each. Pure, jittable, vmappable and differentiable in the filter's
+with probability 1/2 each. Both models share ``q_diag`` (the constant-acceleration model
+adds ``q_acc``'s jerk to it, :func:`jaxtrack.kalman.transition`), and the mixing pulls the
+constant-acceleration model's acceleration towards the other model's 0 by ``mu_cv|ca`` each
+frame: both limit how differently the two can behave. Pure, jittable, vmappable and differentiable in the filter's
 parameters (``jaxtrack fit`` fits ``imm_switch`` like any noise field); tested against
 filterpy's ``IMMEstimator``.
 """
@@ -122,9 +126,13 @@ def mix(modes: Modes, pi: Float[Array, "M 2 2"]) -> tuple[Float[Array, "M 2 9"],
     probabilities and the switch matrices ``pi`` (M, 2, 2)."""
     joint = modes.prob[:, :, None] * pi                       # (M, i, j): mu_i pi_ij
     c = jnp.sum(joint, axis=1)                                # (M, j)
-    w = joint / jnp.maximum(c[:, None, :], jnp.finfo(joint.dtype).tiny)  # mu_i|j
+    tiny = jnp.finfo(joint.dtype).tiny
+    w = joint / jnp.maximum(c[:, None, :], tiny)              # mu_i|j
     x0, P0 = jax.vmap(lambda wj: _moments(wj, modes.x, modes.P), in_axes=2, out_axes=1)(w)
-    return x0, P0, c
+    # a model whose probability underflowed (imm_switch 0 lets one die out) keeps its own
+    # state rather than an all-zero mixture
+    gone = c <= tiny
+    return (jnp.where(gone[..., None], modes.x, x0), jnp.where(gone[..., None, None], modes.P, P0), c)
 
 
 def predict(modes: Modes, dt, fp: FilterParams, q_model: str = "scaled"
@@ -158,10 +166,15 @@ def update(pred: Modes, z: Float[Array, "M 3"], mask: Bool[Array, "M"], fp: Filt
     with jax.named_scope("imm_update"):
         m = pred.prob.shape[0]
         xs, Ps = pred.x.reshape(m * N_MODES, _N), pred.P.reshape(m * N_MODES, _N, _N)
-        z2, mask2 = _twice(z), _twice(mask)
-        xu, Pu = kalman.update(xs, Ps, z2, mask2, fp, anchor=_twice(anchor), r_extra=_twice(r_extra),
-                               r_cut=_twice(r_cut))
-        stats = kalman.innovation_stats(xs, Ps, z2, mask2, fp, r_extra=_twice(r_extra), r_cut=_twice(r_cut))
+        z2, mask2, anchor2 = _twice(z), _twice(mask), _twice(anchor)
+        xu, Pu = kalman.update(xs, Ps, z2, mask2, fp, anchor=anchor2, r_extra=_twice(r_extra), r_cut=_twice(r_cut))
+        # the models are weighed on the residual the update reads as motion: the share of a
+        # view change that re-anchoring moves (``anchor``) is neither model's error
+        x_in = xs
+        if anchor2 is not None:
+            w = jnp.where(mask2, jnp.clip(anchor2.astype(xs.dtype), 0.0, 1.0), 0.0)[:, None]
+            x_in = xs.at[:, :3].add(w * (jnp.where(mask2[:, None], z2, xs[:, :3]) - xs[:, :3]))
+        stats = kalman.innovation_stats(x_in, Ps, z2, mask2, fp, r_extra=_twice(r_extra), r_cut=_twice(r_cut))
         log_c = jnp.log(jnp.maximum(pred.prob, jnp.finfo(pred.prob.dtype).tiny))
         log_w = log_c - stats.nll.reshape(m, N_MODES)
         prob = jnp.where(mask[:, None], jax.nn.softmax(log_w, axis=-1), pred.prob)

@@ -313,6 +313,7 @@ def _update(params: Params, state: TrackerState, pr: "Prediction", meas: Measure
         xu, Pu = kalman.update(xp, Pp, z, measured, fp, anchor=anchor, r_extra=r_axes, r_cut=r_cut)
     else:
         modes, xu, Pu = imm.update(modes, z, measured, fp, anchor=anchor, r_extra=r_axes, r_cut=r_cut)
+        xu, Pu = jnp.where(measured[:, None], xu, xp), jnp.where(measured[:, None, None], Pu, Pp)
     stats = kalman.innovation_stats(xp, Pp, z, measured & established(state.hits, params.life.min_hits), fp,
                                     r_extra=r_axes, r_cut=r_cut)
     m3 = measured[:, None]

@@ -11,9 +11,10 @@ from filterpy.kalman import KalmanFilter as FilterpyKF
 from conftest import PAPER_PARAMS
 from jaxtrack import imm, kalman
 
-# float32 against filterpy's float64 over 25 cycles of a well-conditioned filter
-# (covariance entries O(1e-4 .. 10)): float32 rounding of the mixing sums
-IMM_TOL = 2e-4
+# float32 against filterpy's float64 over 25 cycles (covariance entries O(1e-4 .. 10)):
+# float32 rounding of the mixing sums, measured on each entry's own scale: a state entry
+# against its standard deviation, a covariance entry against sqrt(P_ii P_jj)
+IMM_REL = 1e-3
 PROB_TOL = 1e-4
 # jax.grad of a float32 likelihood sum (70 frames) against central differences in the
 # log-parameters
@@ -30,10 +31,42 @@ def jitted():
     return (jax.jit(imm.predict, static_argnames="q_model"), jax.jit(imm.update))
 
 
+def _model_matrices(dt, params):
+    """Phi and Q of both models written out in numpy (float64), in the shared state
+    [p; v; a]: constant velocity (the paper's scaled diagonal Q on [p; v], nothing on a,
+    which the transition zeroes) and constant acceleration (that Q plus the Wiener-process
+    acceleration of jerk density q_acc / dt_nominal)."""
+    dt = float(dt)
+    i3, o3 = np.eye(3), np.zeros((3, 3))
+    qcv = np.zeros((9, 9))
+    qcv[:6, :6] = np.diag(np.asarray(params.q_diag, np.float64)) * dt / float(params.dt_nominal)
+    f_cv = np.block([[i3, dt * i3, o3], [o3, i3, o3], [o3, o3, o3]])
+    f_ca = np.block([[i3, dt * i3, dt * dt / 2 * i3], [o3, i3, dt * i3], [o3, o3, i3]])
+    qj = np.diag(np.asarray(params.q_acc, np.float64) / float(params.dt_nominal))
+    q_ca = qcv + np.block([[qj * dt**5 / 20, qj * dt**4 / 8, qj * dt**3 / 6],
+                           [qj * dt**4 / 8, qj * dt**3 / 3, qj * dt**2 / 2],
+                           [qj * dt**3 / 6, qj * dt**2 / 2, qj * dt]])
+    return np.stack([f_cv, f_ca]), np.stack([qcv, q_ca])
+
+
+def _close(x, P, x_ref, P_ref, what=""):
+    """x, P equal the float64 oracle's on each entry's own scale (IMM_REL)."""
+    x, P = np.asarray(x, np.float64), np.asarray(P, np.float64)
+    sd = np.sqrt(np.diag(P_ref))
+    assert np.all(np.abs(x - x_ref) <= IMM_REL * (np.abs(x_ref) + sd)), (what, x - x_ref, sd)
+    assert np.all(np.abs(P - P_ref) <= IMM_REL * np.outer(sd, sd) + 1e-12), (what, np.abs(P - P_ref).max())
+
+
+def _match(prob, x, P):
+    """The moment-matched Gaussian of per-model (x, P) under prob, in numpy."""
+    mean = sum(p * xi for p, xi in zip(prob, x))
+    return mean, sum(p * (Pi + np.outer(xi - mean, xi - mean)) for p, xi, Pi in zip(prob, x, P))
+
+
 def _filterpy_imm(x0, P0, mu, params, dt):
-    """filterpy's IMMEstimator over two 9-state KalmanFilters with imm.transitions' matrices
-    (checked against kalman.transition elsewhere) and the chain's switch matrix."""
-    F, Q = (np.asarray(a, np.float64) for a in imm.transitions(np.float32(dt), params))
+    """filterpy's IMMEstimator over two 9-state KalmanFilters with the numpy matrices above
+    and the chain's switch matrix."""
+    F, Q = _model_matrices(np.float32(dt), params)
     filters = []
     for j in range(imm.N_MODES):
         kf = FilterpyKF(dim_x=9, dim_z=3)
@@ -50,7 +83,9 @@ def test_imm_cycle_matches_filterpy_imm_estimator(jitted):
     """Two tracks through 25 cycles of mixing, prediction and update (an object that
     accelerates from the tenth frame on, 2 cm noise): the per-model predictions, the
     posterior per-model states and covariances, the model probabilities and the combined
-    estimate equal filterpy's IMMEstimator step for step (IMM_TOL, PROB_TOL), under jit.
+    estimate equal filterpy's IMMEstimator step for step, and the gates' combined
+    prediction the numpy moment match under the predicted probabilities (IMM_REL,
+    PROB_TOL), under jit.
     The models' probabilities move (the oracle is not trivially satisfied by a fixed mix)."""
     predict, update = jitted
     rng = np.random.default_rng(3)
@@ -72,21 +107,37 @@ def test_imm_cycle_matches_filterpy_imm_estimator(jitted):
         for i, f in enumerate(oracle):
             f.predict()
             for j in range(2):
-                np.testing.assert_allclose(np.asarray(pred.x[i, j]), f.filters[j].x, rtol=IMM_TOL, atol=IMM_TOL)
-                np.testing.assert_allclose(np.asarray(pred.P[i, j]), f.filters[j].P, rtol=IMM_TOL, atol=IMM_TOL)
+                _close(pred.x[i, j], pred.P[i, j], f.filters[j].x, f.filters[j].P, f"prior {k} {i} {j}")
             np.testing.assert_allclose(np.asarray(pred.prob[i]), f.cbar, atol=PROB_TOL)
+            # what the gates read: the prediction combined under the predicted probabilities
+            # (filterpy's own prior combines under the previous posterior instead)
+            _close(xp[i], Pp[i], *_match(f.cbar, [g.x for g in f.filters], [g.P for g in f.filters]), f"gate {k}")
         modes, x, P = update(pred, jnp.asarray(zs[:, k]), jnp.ones(m, bool), PARAMS)
         for i, f in enumerate(oracle):
             f.update(zs[i, k].astype(np.float64))
             np.testing.assert_allclose(np.asarray(modes.prob[i]), f.mu, atol=PROB_TOL)
             for j in range(2):
-                np.testing.assert_allclose(np.asarray(modes.x[i, j]), f.filters[j].x, rtol=IMM_TOL, atol=IMM_TOL)
-                np.testing.assert_allclose(np.asarray(modes.P[i, j]), f.filters[j].P, rtol=IMM_TOL, atol=IMM_TOL)
-            np.testing.assert_allclose(np.asarray(x[i]), f.x, rtol=IMM_TOL, atol=IMM_TOL)
-            np.testing.assert_allclose(np.asarray(P[i]), f.P, rtol=IMM_TOL, atol=IMM_TOL)
+                _close(modes.x[i, j], modes.P[i, j], f.filters[j].x, f.filters[j].P, f"posterior {k} {i} {j}")
+            _close(x[i], P[i], f.x, f.P, f"combined {k} {i}")
         probs.append(np.asarray(modes.prob))
     probs = np.array(probs)
     assert probs[..., 1].max() - probs[..., 1].min() > 0.3
+
+
+def test_transitions_are_the_two_textbook_models():
+    """imm.transitions equals the numpy matrices above (cv padded with zeros, ca) at three
+    steps, and a model whose probability underflows keeps its own state in the mixing."""
+    for dt in (0.0, T, 0.1):
+        F, Q = imm.transitions(np.float32(dt), PARAMS)
+        Fn, Qn = _model_matrices(np.float32(dt), PARAMS)
+        np.testing.assert_allclose(np.asarray(F), Fn, rtol=1e-6, atol=1e-7)
+        np.testing.assert_allclose(np.asarray(Q), Qn, rtol=1e-5, atol=1e-9)
+    x = np.stack([np.full(9, 1.0), np.full(9, 2.0)])[None].astype(np.float32)
+    P = np.tile(np.eye(9, dtype=np.float32), (1, 2, 1, 1))
+    x0, P0, c = imm.mix(imm.Modes(jnp.asarray([[1.0, 0.0]]), jnp.asarray(x), jnp.asarray(P)), jnp.eye(2)[None])
+    np.testing.assert_array_equal(np.asarray(c), [[1.0, 0.0]])
+    np.testing.assert_array_equal(np.asarray(x0), x)
+    np.testing.assert_array_equal(np.asarray(P0), P)
 
 
 def test_switch_matrix_is_a_markov_chain_in_seconds():
@@ -157,13 +208,15 @@ def test_imm_follows_accelerations_and_stays_quiet_on_steady_motion():
     steady_v = np.broadcast_to([0.5, 0.2, 0.0], steady.shape)
     late = t[1:] >= 1.0
 
-    def rmse(motion, truth, truth_v):
+    def rmse(truth, truth_v):   # the three filters on the same noisy centroids
         zs = (truth + rng.normal(scale=3e-3, size=truth.shape)).astype(np.float32)
-        e = _run(p, motion, zs) - truth_v[1:]
-        return float(np.sqrt(np.mean(np.sum(e[late] ** 2, -1))))
+        out = {}
+        for motion in ("cv", "ca", "imm"):
+            e = _run(p, motion, zs) - truth_v[1:]
+            out[motion] = float(np.sqrt(np.mean(np.sum(e[late] ** 2, -1))))
+        return out
 
-    swing_err = {m: rmse(m, swing, swing_v) for m in ("cv", "ca", "imm")}
-    steady_err = {m: rmse(m, steady, steady_v) for m in ("cv", "ca", "imm")}
+    swing_err, steady_err = rmse(swing, swing_v), rmse(steady, steady_v)
     assert swing_err["imm"] < swing_err["cv"], swing_err
     assert steady_err["imm"] < steady_err["ca"], steady_err
 

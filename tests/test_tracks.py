@@ -365,3 +365,24 @@ def test_constant_acceleration_step_without_acceleration_noise_is_the_cv_step_an
     assert not np.allclose(vels[0], vels[-1])
     with pytest.raises(ValueError, match="motion"):
         Config(motion="singer")
+
+
+def test_imm_state_is_the_combination_of_its_models_through_births_deaths_and_bad_stamps():
+    """With two models that differ (q_acc 1), after births, dropouts, a dropped frame and
+    noise clusters plus a backwards stamp, every slot's ``x``/``P`` is the moment-matched
+    combination of its models under their probabilities (TOL), the probabilities sum to 1,
+    and the models did not stay equal (the IMM is exercised)."""
+    from jaxtrack import imm
+
+    clusters, stamps = random_scenario(4)
+    stamps = np.asarray(stamps).copy()
+    stamps[7] = stamps[5]   # a stamp that goes backwards: dt 0, counted, state kept
+    p = PAPER_PARAMS.replace(q_acc=[1.0] * 3)
+    s, _ = _scan_with(cfg(motion="imm"))(p, clusters, jnp.asarray(stamps))
+    x, P = imm.combine(s.modes.prob, s.modes.x, s.modes.P)
+    alive = np.asarray(s.alive)
+    assert alive.any()
+    np.testing.assert_allclose(np.asarray(s.x)[alive], np.asarray(x)[alive], rtol=TOL, atol=TOL)
+    np.testing.assert_allclose(np.asarray(s.P)[alive], np.asarray(P)[alive], rtol=TOL, atol=TOL)
+    np.testing.assert_allclose(np.asarray(s.modes.prob).sum(-1), 1.0, atol=1e-6)
+    assert not np.allclose(np.asarray(s.modes.x)[alive, 0], np.asarray(s.modes.x)[alive, 1])
