@@ -341,15 +341,23 @@ def duplicate_tracks(cost: Float[Array, "M K"], gate: Bool[Array, "M K"], track_
     return tc.astype(jnp.int32), duplicate, holds      # disjoint: a holding track owns no cluster
 
 
-def fragment_owners(gate: Bool[Array, "M K"], cluster_used: Bool[Array, "K"], measured: Bool[Array, "M"]
-                    ) -> Int[Array, "K"]:
+def fragment_owners(gate: Bool[Array, "M K"], cluster_used: Bool[Array, "K"], measured: Bool[Array, "M"],
+                    sizes: tuple[Int[Array, "K"], Int[Array, "M"]] | None = None) -> Int[Array, "K"]:
     """(K,) int32: the track a left-over cluster is a fragment of, -1 for none.
 
     A valid cluster nobody took (``~cluster_used``) that exactly one track admits, a track
-    measured this frame, belongs to that track's object."""
+    measured this frame, belongs to that track's object -- unless it is larger than the
+    piece measuring that track (``sizes``: the clusters' point counts (K,) and the tracks'
+    measured point counts (M,)). The prediction of an object broken into pieces is its
+    whole centroid, nearest its largest piece, so the track takes that piece and the
+    smaller ones are its fragments; a left-over larger than the piece the track took is
+    another object beside it (one that entered merged with it, say), not a fragment."""
     n_adm = jnp.sum(gate.astype(jnp.int32), axis=0)
     only = jnp.argmax(gate, axis=0).astype(jnp.int32)
     ok = (~cluster_used) & (n_adm == 1) & measured[only]
+    if sizes is not None:
+        n_cluster, n_track = sizes
+        ok = ok & (n_cluster <= n_track[only])
     return jnp.where(ok, only, -1)
 
 

@@ -183,16 +183,23 @@ def test_duplicate_tracks_under_vmap():
 @SETTINGS
 @given(seed=st.integers(0, 10_000), density=st.floats(0.05, 0.6))
 def test_fragment_owners_match_rule(seed, density):
+    """A left-over cluster that exactly one measured track admits is its fragment -- with
+    sizes, only if it is no larger than the piece measuring that track (oracle: the rule
+    in plain Python, under jit)."""
     rng = np.random.default_rng(seed)
     m, k = 6, 8
     gate = rng.random((m, k)) < density
     used = rng.random(k) < 0.4
     measured = rng.random(m) < 0.7
+    n_cluster = rng.integers(1, 400, k).astype(np.int32)
+    n_track = np.where(measured, rng.integers(1, 400, m), 0).astype(np.int32)
     got = np.asarray(jax.jit(associate.fragment_owners)(gate, used, measured))
+    sized = np.asarray(jax.jit(associate.fragment_owners)(gate, used, measured, (n_cluster, n_track)))
     for c in range(k):
         adm = [r for r in range(m) if gate[r, c]]
         want = adm[0] if (not used[c] and len(adm) == 1 and measured[adm[0]]) else -1
         assert got[c] == want
+        assert sized[c] == (want if want >= 0 and n_cluster[c] <= n_track[want] else -1)
 
 
 @SETTINGS
@@ -410,6 +417,37 @@ def test_fragments_fold_into_one_track():
     assert sum(int(c.fragments) for _, c, _ in out) >= 9
     st_ = [int(tab.status[0]) for tab, _, _ in out]
     assert all(s == TRACK_CONFIRMED for s in st_[3:])
+
+
+@pytest.mark.xfail(strict=True, reason="known failure (issue 10 note): an object that enters merged with a "
+                   "tracked one and is larger pulls the track onto itself; the tracked object's own cluster is then "
+                   "the smaller left-over inside the track's grown box and is folded in as its fragment, so it is "
+                   "never tracked again")
+def test_an_object_entering_merged_with_a_tracked_one_gets_its_own_track():
+    """A 10 cm box b moves at +0.5 m/s along x, tracked; a larger box a (12 cm, twice the
+    points) appears touching it (one voxel component for three frames), then leaves at
+    -1 m/s. What should happen: once apart, both are tracked, b under its old id. What
+    happens: the merged centroid (two thirds of the way to a) moves b's track onto a, and
+    b's own cluster, smaller than a's and inside the track's box that grew over both,
+    folds into it as a fragment (the size rule of fragment_owners, which stops a larger
+    left-over from folding in, does not apply: the left-over here is the smaller one)."""
+    rng = np.random.default_rng(6)
+    frames = []
+    for i in range(36):
+        xb = -0.3 + 0.5 * i * T_S
+        parts = [_box_points([xb, 0.0, 0.5], [0.1] * 3, rng, 150)]
+        if i >= 12:
+            xa = xb - 0.11 - 1.0 * (i - 12) * T_S
+            parts.append(_box_points([xa, 0.0, 0.5], [0.12] * 3, rng, 300))
+        frames.append((i * T_S, parts))
+    out, _ = _run(_scene_config(**ROBUST), ROBUST_PARAMS, frames)
+    assert out[12][2] == 1 and out[30][2] == 2                          # merged at entry, apart later
+    for i, (tab, _, _) in enumerate(out[20:], start=20):
+        xb = -0.3 + 0.5 * i * T_S
+        xa = xb - 0.11 - 1.0 * (i - 12) * T_S
+        on = [[int(j) for j, p, st_ in zip(tab.id, tab.position, tab.status)
+               if j >= 0 and int(st_) == TRACK_CONFIRMED and abs(float(p[0]) - x) < 0.05] for x in (xb, xa)]
+        assert on[0] == [0] and len(on[1]) == 1 and on[1][0] != 0, (i, on)
 
 
 def test_coasting_status_and_life_in_seconds():
