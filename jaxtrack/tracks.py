@@ -477,6 +477,10 @@ def step(params: Params, state: TrackerState, clusters: ClusterTable, stamp, con
     Returns:
       (new state, TrackTable of the new state, TrackCounts).
     """
+    if (config.motion == "imm") != (state.modes is not None):
+        raise ValueError(f"tracks.step: config.motion is {config.motion!r} but the state "
+                         f"{'has no' if state.modes is None else 'has'} per-model estimates (TrackerState.modes); "
+                         "make the state with tracks.empty_state(config)")
     life = params.life
     with jax.named_scope("tracks_predict"):
         pr = _predict(params, state, stamp, config)

@@ -367,6 +367,18 @@ def test_constant_acceleration_step_without_acceleration_noise_is_the_cv_step_an
         Config(motion="singer")
 
 
+def test_a_state_of_another_motion_model_is_refused():
+    """``motion: imm`` needs the state's per-model estimates (tracks.empty_state makes
+    them) and the other models must not get them: a clear ValueError, not a silent
+    constant-acceleration filter."""
+    clusters, stamps = random_scenario(2, n_frames=2)
+    one = jax.tree.map(lambda a: a[0], clusters)
+    with pytest.raises(ValueError, match="empty_state"):
+        tracks.step(PAPER_PARAMS, TrackerState.init(M, 1, 9), one, stamps[0], cfg(motion="imm"))
+    with pytest.raises(ValueError, match="empty_state"):
+        tracks.step(PAPER_PARAMS, tracks.empty_state(cfg(motion="imm")), one, stamps[0], cfg(motion="ca"))
+
+
 def test_imm_state_is_the_combination_of_its_models_through_births_deaths_and_bad_stamps():
     """With two models that differ (q_acc 1), after births, dropouts, a dropped frame and
     noise clusters plus a backwards stamp, every slot's ``x``/``P`` is the moment-matched
