@@ -1,6 +1,8 @@
 """Interacting multiple models (motion: imm) against filterpy's IMMEstimator, the Markov
 chain's composition, the constant-velocity step it reduces to, and what it is for."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -181,16 +183,22 @@ def _run(params, motion, zs, dt=T):
     """Filter one track's centroids ``zs`` (N, 3) with ``motion``; its velocities (N-1, 3)."""
     x, P = kalman.init_state(jnp.asarray(zs[:1]), params, "cv" if motion == "cv" else "ca")
     modes = imm.born(imm.empty(1), jnp.ones(1, bool), x, P) if motion == "imm" else None
-    one = np.ones(1, bool)
-    vs = []
-    for k in range(1, len(zs)):
-        z = zs[k:k + 1]
+    return np.asarray(_scan(params, (x, P, modes), jnp.asarray(zs[1:]), np.float32(dt), motion))
+
+
+@functools.partial(jax.jit, static_argnames="motion")
+def _scan(params, carry, zs, dt, motion):
+    one = jnp.ones(1, bool)
+
+    def body(c, z):
+        x, P, modes = c
         if modes is None:
-            x, P = kalman.update(*kalman.predict(x, P, np.float32(dt), params), z, one, params)
+            x, P = kalman.update(*kalman.predict(x, P, dt, params), z[None], one, params)
         else:
-            modes, x, P = imm.update(imm.predict(modes, np.float32(dt), params)[0], z, one, params)
-        vs.append(np.asarray(x[0, 3:6]))
-    return np.array(vs)
+            modes, x, P = imm.update(imm.predict(modes, dt, params)[0], z[None], one, params)
+        return (x, P, modes), x[0, 3:6]
+
+    return jax.lax.scan(body, carry, zs)[1]
 
 
 def test_imm_follows_accelerations_and_stays_quiet_on_steady_motion():
