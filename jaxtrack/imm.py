@@ -166,15 +166,12 @@ def update(pred: Modes, z: Float[Array, "M 3"], mask: Bool[Array, "M"], fp: Filt
     with jax.named_scope("imm_update"):
         m = pred.prob.shape[0]
         xs, Ps = pred.x.reshape(m * N_MODES, _N), pred.P.reshape(m * N_MODES, _N, _N)
-        z2, mask2, anchor2 = _twice(z), _twice(mask), _twice(anchor)
-        xu, Pu = kalman.update(xs, Ps, z2, mask2, fp, anchor=anchor2, r_extra=_twice(r_extra), r_cut=_twice(r_cut))
+        z2, mask2, anchor2, r_extra2, r_cut2 = (_twice(a) for a in (z, mask, anchor, r_extra, r_cut))
+        xu, Pu = kalman.update(xs, Ps, z2, mask2, fp, anchor=anchor2, r_extra=r_extra2, r_cut=r_cut2)
         # the models are weighed on the residual the update reads as motion: the share of a
         # view change that re-anchoring moves (``anchor``) is neither model's error
-        x_in = xs
-        if anchor2 is not None:
-            w = jnp.where(mask2, jnp.clip(anchor2.astype(xs.dtype), 0.0, 1.0), 0.0)[:, None]
-            x_in = xs.at[:, :3].add(w * (jnp.where(mask2[:, None], z2, xs[:, :3]) - xs[:, :3]))
-        stats = kalman.innovation_stats(x_in, Ps, z2, mask2, fp, r_extra=_twice(r_extra), r_cut=_twice(r_cut))
+        stats = kalman.innovation_stats(kalman.anchored(xs, z2, mask2, anchor2), Ps, z2, mask2, fp,
+                                        r_extra=r_extra2, r_cut=r_cut2)
         log_c = jnp.log(jnp.maximum(pred.prob, jnp.finfo(pred.prob.dtype).tiny))
         log_w = log_c - stats.nll.reshape(m, N_MODES)
         prob = jnp.where(mask[:, None], jax.nn.softmax(log_w, axis=-1), pred.prob)

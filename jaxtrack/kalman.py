@@ -76,6 +76,7 @@ __all__ = [
     "measurement_noise",
     "innovation_stats",
     "InnovationStats",
+    "anchored",
     "NIS_BAND",
     "init_state",
 ]
@@ -321,6 +322,18 @@ def innovation_stats(x: Float[Array, "M n"], P: Float[Array, "M n n"], z: Float[
         in_band=mask & (nis >= NIS_BAND[0]) & (nis <= NIS_BAND[1]))
 
 
+def anchored(x: Float[Array, "M n"], z: Float[Array, "M 3"], mask: Bool[Array, "M"],
+             anchor: Float[Array, "M"] | None) -> Float[Array, "M n"]:
+    """``x`` with the share ``anchor`` (clipped to [0, 1]) of the innovation ``z - p`` moved
+    into the position of the slots in ``mask`` (re-anchoring, see :func:`update`); ``x``
+    itself where ``anchor`` is None. Unused rows' ``z`` (even NaN) never enters."""
+    if anchor is None:
+        return x
+    z_safe = jnp.where(mask[:, None], z, x[:, :3])
+    w = jnp.where(mask, jnp.clip(jnp.asarray(anchor, x.dtype), 0.0, 1.0), 0.0)[:, None]
+    return x.at[:, :3].add(w * (z_safe - x[:, :3]))
+
+
 def update(x: Float[Array, "M n"], P: Float[Array, "M n n"], z: Float[Array, "M 3"],
            mask: Bool[Array, "M"], fp: FilterParams,
            anchor: Float[Array, "M"] | None = None, r_extra: Float[Array, "M 3"] | None = None,
@@ -353,10 +366,7 @@ def update(x: Float[Array, "M n"], P: Float[Array, "M n n"], z: Float[Array, "M 
         r = measurement_noise(fp, m, x.dtype, r_extra)
         r = [r[:, i] for i in range(3)]
         z_safe = jnp.where(mask[:, None], z, x[:, :3])  # keep NaNs of unused rows out of the maths
-        x_in = x
-        if anchor is not None:
-            w = jnp.where(mask, jnp.clip(jnp.asarray(anchor, x.dtype), 0.0, 1.0), 0.0)[:, None]
-            x_in = x.at[:, :3].add(w * (z_safe - x[:, :3]))
+        x_in = anchored(x, z, mask, anchor)
         n = x.shape[-1]
         e = [[P[:, i, j] for j in range(n)] for i in range(n)]
         _, g, _ = _noise_inverse(P, r, None if r_cut is None else jnp.where(mask[:, None], r_cut, 0.0))

@@ -278,7 +278,7 @@ def _measure(params: Params, state: TrackerState, a: Association, clusters: Clus
         meas = jax.lax.cond(jnp.any(share >= 0), do_split, lambda _: meas, None)
     used = cluster_used | shared
     owner = associate.fragment_owners(gate & clusters.valid[None, :], used, meas.has,
-                                      (clusters.n_points, jnp.where(meas.has, meas.n_points, 0)))
+                                      (clusters.n_points, meas.n_points))
     # a left-over piece of an object the robot cuts apart joins the track measuring another
     # piece -- also a small one that looks like a part of the robot (a sliver of the object
     # left beside the arm): the group touches the arm already, so its box gains no clearance
