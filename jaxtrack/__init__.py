@@ -18,7 +18,8 @@ __version__ = "0.1.0"
 
 _LAZY = {
     **{name: "types" for name in ("ClusterTable", "Config", "Counts", "Frame", "Output", "Params", "Shapes",
-                                  "TrackerState", "TrackTable", "GroundTruth", "Recording")},
+                                  "TrackerState", "TrackTable")},
+    "GroundTruth": "dataset", "Recording": "dataset",
     "ConfigError": "config", "dump_config": "config", "load_config": "config",
     "JaxtrackError": "errors",
     "Tracker": "pipeline",

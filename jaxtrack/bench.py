@@ -23,8 +23,9 @@ import numpy as np
 from . import pipeline
 from . import tracks as _tracks
 from .config import load_config
+from .dataset import Recording
 from .timing import peak_rss_mb, stats_ms, time_calls
-from .types import Config, Frame, Params, Recording
+from .types import Config, Frame, Params
 
 __all__ = ["main", "time_calls", "bench_cases", "bench_read", "stage_functions"]
 

@@ -17,8 +17,9 @@ from typing import Optional, Sequence
 import jax
 import numpy as np
 
+from .dataset import Recording
 from .errors import UsageError
-from .types import Config, Frame, Recording
+from .types import Config, Frame
 
 __all__ = ["recording_name", "fit_config", "fit_config_to_shape", "pad_last", "pad_frames", "pad_points", "stacked_frames"]
 

@@ -56,7 +56,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
-from .types import TRACK_COASTING, TRACK_CONFIRMED, TRACK_TENTATIVE, GroundTruth, TrackTable
+from .dataset import GroundTruth
+from .types import TRACK_COASTING, TRACK_CONFIRMED, TRACK_TENTATIVE, TrackTable
 
 __all__ = [
     "DEFAULT_THRESHOLD",

@@ -17,8 +17,9 @@ import numpy as np
 
 from . import pipeline
 from .config import load_config
+from .dataset import Recording
 from .timing import peak_rss_mb
-from .types import Config, Frame, Params, Recording
+from .types import Config, Frame, Params
 
 __all__ = ["run_soak", "print_soak", "SOAK_RSS_GROWTH_MAX", "SOAK_STEP_DRIFT_MAX", "SOAK_TWIN_SETTLE_S"]
 

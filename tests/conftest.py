@@ -87,7 +87,7 @@ def box_recording(t=24, h=24, w=32, speed=0.6, wrap=None):
     import numpy as np
 
     from jaxtrack.cameras import look_at
-    from jaxtrack.types import Recording
+    from jaxtrack.dataset import Recording
 
     fx = 20.0
     intr = np.array([[fx, fx, (w - 1) / 2, (h - 1) / 2]], np.float32)

@@ -346,7 +346,7 @@ def _table_and_box_recording(t=45, h=48, w=64, box_from=15, seed=0):
     """One camera 2 m above the floor: a static table top (0.5 m high) all along, and a box
     (0.7 m high) that appears at frame ``box_from`` and stands still; 2 mm depth noise."""
     from jaxtrack.cameras import look_at
-    from jaxtrack.types import Recording
+    from jaxtrack.dataset import Recording
 
     rng = np.random.default_rng(seed)
     fx = 60.0  # 2.5 cm between pixels on the table

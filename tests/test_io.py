@@ -18,6 +18,7 @@ from mcap.writer import Writer
 from conftest import REPO, shared_path
 from jaxtrack import io as jio
 from jaxtrack.cameras import deproject_numpy, look_at
+from jaxtrack.dataset import GroundTruth, Recording
 from jaxtrack.io import ros2
 from jaxtrack.io.writer import McapOut
 from jaxtrack.types import (
@@ -25,10 +26,8 @@ from jaxtrack.types import (
     TRACK_TENTATIVE,
     ClusterTable,
     Counts,
-    GroundTruth,
     Output,
     PerceptionCounts,
-    Recording,
     TrackCounts,
     TrackTable,
 )

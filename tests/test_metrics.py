@@ -7,6 +7,7 @@ import motmetrics as mm
 import numpy as np
 import pytest
 
+from jaxtrack.dataset import GroundTruth
 from jaxtrack.metrics import (
     DEFAULT_THRESHOLD,
     Counting,
@@ -19,7 +20,7 @@ from jaxtrack.metrics import (
     velocity_error_sums,
     velocity_rmse,
 )
-from jaxtrack.types import TRACK_CONFIRMED, TRACK_TENTATIVE, GroundTruth, TrackTable
+from jaxtrack.types import TRACK_CONFIRMED, TRACK_TENTATIVE, TrackTable
 
 COUNT_KEYS = ("num_switches", "num_fragmentations", "num_false_positives", "num_misses", "num_matches",
               "num_objects", "num_predictions")

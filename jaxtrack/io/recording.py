@@ -8,7 +8,7 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from ..types import GroundTruth, Recording
+from ..dataset import GroundTruth, Recording
 from .assemble import ReadOptions, iter_frames
 from .errors import MessageDecodeError, TopicError
 

@@ -1,4 +1,4 @@
-"""Scenario -> :class:`~jaxtrack.types.Recording`: robot motion, objects, ray-cast depth,
+"""Scenario -> :class:`~jaxtrack.dataset.Recording`: robot motion, objects, ray-cast depth,
 sensor noise and ground truth.
 
 One jitted chunk function renders ``chunk`` frames at a time (``lax.map`` over frames, a
@@ -35,7 +35,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..cameras import deproject
-from ..types import GroundTruth, Recording, Shapes, pytree_dataclass
+from ..dataset import GroundTruth, Recording
+from ..types import Shapes, pytree_dataclass
 from .noise import NoiseParams, apply_noise
 from .render import OBJECT_ID_BASE, PLANE_ID_BASE, Scene, concat_shapes, hull_bounding_sphere, render
 from .robot_motion import _joint_matrix, _robot_api, object_clearance, resolve_objects, resolve_robot, robot_clearance  # noqa: F401

@@ -7,7 +7,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..types import Config, GroundTruth, Recording
+from ..dataset import GroundTruth, Recording
+from ..types import Config
 
 __all__ = ["toy_config", "toy_recording"]
 

@@ -41,8 +41,9 @@ import numpy as np
 from .. import tracks as _tracks
 from ..capacity import fit_config, pad_last
 from ..config import ConfigError
+from ..dataset import Recording
 from ..errors import UsageError
-from ..types import Config, Params, Recording
+from ..types import Config, Params
 from . import program as prog
 from .objectives import log_volume
 from .space import _parse_key

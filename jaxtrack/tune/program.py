@@ -46,7 +46,8 @@ from jax.sharding import PartitionSpec as P
 from .. import metrics, pipeline
 from .. import tracks as _tracks
 from ..capacity import fit_config, pad_last, stacked_frames
-from ..types import Config, Params, Recording, pytree_dataclass
+from ..dataset import Recording
+from ..types import Config, Params, pytree_dataclass
 from .objectives import labelfree_counts_jax
 
 __all__ = ["ID_CAPACITY", "PERCEPTION_CHUNK", "ScoreInputs", "Scoring", "program", "perceive_recording", "camera_view",

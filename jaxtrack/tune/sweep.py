@@ -62,8 +62,9 @@ from jax.sharding import PartitionSpec as P
 
 from .. import metrics
 from ..capacity import fit_config, pad_last, recording_name, stacked_frames
+from ..dataset import Recording
 from ..errors import UsageError
-from ..types import Config, Params, Recording
+from ..types import Config, Params
 from . import objectives as obj
 from . import program as prog
 from .space import LABEL_FREE, RANK_METRICS, SearchSpace, perception_fields, touches_perception
