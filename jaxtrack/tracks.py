@@ -11,7 +11,11 @@ shape fixed (M track slots, K cluster slots). Per frame, in order:
 2. Gates and cost (:mod:`jaxtrack.associate`): ``gating: fixed`` — the paper's gates on
    ``z_last + v * since_update`` (corrected Algorithm 1); ``gating: mahalanobis`` — the
    innovation-covariance gate or box overlap on the Kalman prediction. Then the assignment
-   (``assignment``: ``greedy`` one-to-one lowest cost first, or ``paper``).
+   (``assignment``: ``greedy`` one-to-one lowest cost first, or ``paper``). With
+   ``split_merges`` and the frame's voxels, a cluster that holds an established track's
+   object (whole in its last view) and a newcomer touching it is cut along the track's
+   predicted box, the newcomer's voxels becoming a cluster of their own, and the
+   association runs again on that table (:mod:`jaxtrack.resegment`).
 3. With ``split_merges``: a confirmed track that lost its best cluster to another confirmed
    track whose extent it lies in may be a duplicate of it: the one with fewer hits is deleted,
    unless the two were measured in the same frames (two objects: the track without the
@@ -56,7 +60,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
-from . import associate, imm, kalman
+from . import associate, imm, kalman, resegment
 from .measure import (
     Measurement,
     box_offsets,
@@ -252,6 +256,33 @@ def _associate(params: Params, state: TrackerState, xp, Pp, since, clusters: Clu
     return Association(pred, cost, gate, track_cluster, cluster_used)
 
 
+def _resegment(params: Params, state: TrackerState, pr: "Prediction", a: Association, clusters: ClusterTable,
+               voxels: VoxelTable, config: Config):
+    """Cut the clusters that hold a tracked object and a newcomer touching it
+    (:mod:`jaxtrack.resegment`) and associate again on the new table. Returns (clusters,
+    voxels, parent (K,) the original slot of each slot, Association, number of cuts)."""
+    k = clusters.valid.shape[0]
+    est = state.alive & established(state.hits, params.life.min_hits)
+    eligible = est & state.whole & state.has_velocity
+    claim = resegment.claims(a.cost, a.gate, a.track_cluster, est, eligible)
+    # cheap necessary condition: some of the claimed cluster's points lie beyond the box
+    c = jnp.clip(claim, 0)
+    beyond = jnp.any((clusters.bbox_min[c] < a.pred + state.box_lo) | (clusters.bbox_max[c] > a.pred + state.box_hi), -1)
+    claim = jnp.where(beyond, claim, -1)
+    unchanged = (clusters, voxels, jnp.arange(k, dtype=jnp.int32), a, jnp.asarray(0, jnp.int32))
+
+    def do(_):
+        cl, vx, parent, n = resegment.cut(
+            clusters, voxels, resegment.Claim(claim, a.pred, state.box_lo, state.box_hi, state.n_points, state.view),
+            params.perception.min_cluster_points, grid_origin=config.grid_origin, grid_shape=config.grid_shape,
+            voxel_size=config.voxel_size)
+        return jax.lax.cond(n > 0, lambda _: (cl, vx, parent, _associate(params, state, pr.x, pr.P, pr.since,
+                                                                          cl, config), n),
+                            lambda _: unchanged, None)
+
+    return jax.lax.cond(jnp.any(claim >= 0), do, lambda _: unchanged, None)
+
+
 def _measure(params: Params, state: TrackerState, a: Association, clusters: ClusterTable,
              voxels: VoxelTable | None, config: Config):
     """Per-track measurements after duplicates, merges and fragments. Returns
@@ -331,6 +362,7 @@ def _update(params: Params, state: TrackerState, pr: "Prediction", meas: Measure
         box_lo=jnp.where(m3, box_lo, state.box_lo),
         box_hi=jnp.where(m3, box_hi, state.box_hi),
         view=jnp.where(m3, meas.camera_points.astype(dtype) / n_m, state.view),
+        whole=jnp.where(measured, meas.edge_points <= 0, state.whole),
         spread=jnp.where(uncut[:, None, None], meas.covariance, state.spread),
         has_velocity=state.has_velocity | (measured & (state.hits >= 1)),
         hits=state.hits + measured.astype(jnp.int32),
@@ -439,6 +471,7 @@ def _births_into(params: Params, state: TrackerState, u: TrackerState, clusters:
         box_lo=jnp.where(b3, box_offsets(bm)[0], u.box_lo),
         box_hi=jnp.where(b3, box_offsets(bm)[1], u.box_hi),
         view=jnp.where(b3, bm.camera_points.astype(dtype) / nb, u.view),
+        whole=jnp.where(born, bm.edge_points <= 0, u.whole),
         # born on a whole view: its spread; born cut off (entering a view): none yet
         spread=jnp.where(born[:, None, None], jnp.where((bm.edge_points <= 0)[:, None, None], bm.covariance, 0.0),
                          u.spread),
@@ -486,6 +519,9 @@ def step(params: Params, state: TrackerState, clusters: ClusterTable, stamp, con
         pr = _predict(params, state, stamp, config)
     with jax.named_scope("tracks_associate"):
         a = _associate(params, state, pr.x, pr.P, pr.since, clusters, config)
+        parent, n_cut = jnp.arange(clusters.valid.shape[0], dtype=jnp.int32), jnp.asarray(0, jnp.int32)
+        if config.split_merges and voxels is not None:
+            clusters, voxels, parent, a, n_cut = _resegment(params, state, pr, a, clusters, voxels, config)
         meas, used, duplicate, n_shared, n_frag = _measure(params, state, a, clusters, voxels, config)
         # a part of the robot neither starts a track nor establishes one (it may measure an
         # established track: an object that reached the arm)
@@ -504,6 +540,7 @@ def step(params: Params, state: TrackerState, clusters: ClusterTable, stamp, con
     with jax.named_scope("tracks_output"):
         measured_out = b.born | (measured & alive_after)
         cluster_out = jnp.where(b.born, b.cluster, jnp.where(alive_after, meas.cluster, -1))
+        cluster_out = jnp.where(cluster_out >= 0, parent[jnp.clip(cluster_out, 0)], -1)   # a cut part: its cluster
         table = track_table(new_state, cluster_out, measured_out, clusters, params)
         confirmed_out = new_state.alive & (new_state.hits >= life.min_hits)
         counts = TrackCounts(
@@ -513,7 +550,7 @@ def step(params: Params, state: TrackerState, clusters: ClusterTable, stamp, con
             tracks_dropped=b.n_dropped.astype(jnp.int32),
             matched=jnp.sum(measured.astype(jnp.int32)),
             coasting=jnp.sum((confirmed_out & ~measured_out).astype(jnp.int32)),
-            split=n_shared.astype(jnp.int32),
+            split=(n_shared + n_cut).astype(jnp.int32),
             fragments=n_frag.astype(jnp.int32),
             dt_invalid=pr.bad.astype(jnp.int32),
             duplicates=jnp.sum(duplicate.astype(jnp.int32)),

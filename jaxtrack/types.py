@@ -377,6 +377,8 @@ class TrackerState:
       box_lo, box_hi (M,3): the track's box relative to its position (``box_lo <= 0 <=
         box_hi``): the object's remembered extent (``AssociationParams.extent_memory``).
       view (M,S): the fraction of the last measurement's points per source camera.
+      whole (M,) bool: the last measurement was a whole view (no point on an edge of the
+        view): the remembered box is the object's extent (:mod:`jaxtrack.resegment`).
       spread (M,3,3): the covariance of the points of the last view that was not cut off
         (``ClusterTable.covariance``): the object's remembered spread, against which a cut
         view's shortfall along the cut is measured (:func:`jaxtrack.measure.cut_anchored`).
@@ -400,6 +402,7 @@ class TrackerState:
     box_lo: Float[Array, "M 3"]
     box_hi: Float[Array, "M 3"]
     view: Float[Array, "M S"]
+    whole: Bool[Array, "M"]
     spread: Float[Array, "M 3 3"]
     id: Int[Array, "M"]
     age: Int[Array, "M"]
@@ -419,7 +422,7 @@ class TrackerState:
         return TrackerState(
             x=jnp.zeros((m, n), jnp.float32), P=jnp.tile(jnp.eye(n, dtype=jnp.float32), (m, 1, 1)),
             z_last=z3, since_update=f, hidden=f, volume=f, n_points=i, n_ref=f, box_lo=z3, box_hi=z3,
-            view=jnp.zeros((m, s), jnp.float32), spread=jnp.zeros((m, 3, 3), jnp.float32),
+            view=jnp.zeros((m, s), jnp.float32), whole=jnp.zeros((m,), bool), spread=jnp.zeros((m, 3, 3), jnp.float32),
             id=jnp.full((m,), -1, jnp.int32), age=i, hits=i, missed=i,
             alive=jnp.zeros((m,), bool), has_velocity=jnp.zeros((m,), bool),
             next_id=jnp.asarray(0, jnp.int32), frame_index=jnp.asarray(0, jnp.int32),

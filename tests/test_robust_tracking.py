@@ -419,18 +419,14 @@ def test_fragments_fold_into_one_track():
     assert all(s == TRACK_CONFIRMED for s in st_[3:])
 
 
-@pytest.mark.xfail(strict=True, reason="known failure (issue 10 note): an object that enters merged with a "
-                   "tracked one and is larger pulls the track onto itself; the tracked object's own cluster is then "
-                   "the smaller left-over inside the track's grown box and is folded in as its fragment, so it is "
-                   "never tracked again")
 def test_an_object_entering_merged_with_a_tracked_one_gets_its_own_track():
     """A 10 cm box b moves at +0.5 m/s along x, tracked; a larger box a (12 cm, twice the
     points) appears touching it (one voxel component for three frames), then leaves at
-    -1 m/s. What should happen: once apart, both are tracked, b under its old id. What
-    happens: the merged centroid (two thirds of the way to a) moves b's track onto a, and
-    b's own cluster, smaller than a's and inside the track's box that grew over both,
-    folds into it as a fragment (the size rule of fragment_owners, which stops a larger
-    left-over from folding in, does not apply: the left-over here is the smaller one)."""
+    -1 m/s. b's track cuts the merged cluster along its predicted box (jaxtrack.resegment):
+    a is born from the part outside in its first frame, b stays on b under its old id.
+    Without the cut the merged centroid (two thirds of the way to a) moved b's track onto
+    a, and b's own cluster, the smaller left-over inside the track's grown box, folded into
+    it as a fragment: b was never tracked again."""
     rng = np.random.default_rng(6)
     frames = []
     for i in range(36):
@@ -442,7 +438,10 @@ def test_an_object_entering_merged_with_a_tracked_one_gets_its_own_track():
         frames.append((i * T_S, parts))
     out, _ = _run(_scene_config(**ROBUST), ROBUST_PARAMS, frames)
     assert out[12][2] == 1 and out[30][2] == 2                          # merged at entry, apart later
-    for i, (tab, _, _) in enumerate(out[20:], start=20):
+    merged = [i for i, (_, _, n) in enumerate(out) if n == 1 and i >= 12]
+    assert all(int(out[i][1].split) == 1 for i in merged)              # each merged frame is cut
+    assert int(out[12][1].tracks_born) == 1                             # a is born at entry
+    for i, (tab, _, _) in enumerate(out[13:], start=13):
         xb = -0.3 + 0.5 * i * T_S
         xa = xb - 0.11 - 1.0 * (i - 12) * T_S
         on = [[int(j) for j, p, st_ in zip(tab.id, tab.position, tab.status)
