@@ -19,6 +19,9 @@ shared-cluster split of :func:`jaxtrack.associate.split_voxels`) holds
   ``KEEP`` of the points the track saw last (the object is there, whole), and
 * outside it at least ``max(min_cluster_points, NEWCOMER * inside)`` points (more than a
   stray layer: a newcomer at least a quarter of the tracked object's size), and
+* in all at least ``max(min_cluster_points, NEWCOMER * last count)`` points more than the
+  track saw last (a newcomer adds points; a manoeuvre the prediction missed moves the
+  object partly out of its predicted box but adds none), and
 * from the same cameras as the track's last view (total-variation distance of the
   per-camera fractions at most ``SAME_VIEW``: a camera that starts to see the object's far
   side adds points beyond the box of the near side without anything entering),
@@ -27,12 +30,23 @@ the cluster holds another object. Its voxels outside the box become a cluster of
 own in a free cluster slot, and the original slot keeps the voxels inside, its box clipped
 to the track's box (so the box cannot creep over the newcomer one voxel layer per frame).
 Both parts are measured by their voxel centres, like the parts of a shared cluster: no
-edge points and no spread of their own (covariance 0), the volume and per-camera counts
-in proportion to their voxels and points, the robot distance and reach and the
-self-filter margin of the whole cluster (the part's true minimum distance is no smaller:
-the bound stays conservative). The association then runs again on the new table, so a
-tentative track born from last frame's outside part takes this frame's, and an untracked
-newcomer is born from it at once.
+edge points and no spread of their own (covariance 0), the volume per
+``Config.volume_mode`` (``moments``: the whole cluster's in proportion to the part's
+voxels), per-camera counts in proportion to their points, the robot distance and reach
+and the self-filter margin of the whole cluster (the part's true minimum distance is no
+smaller: the bound stays conservative). The association then runs again on the new table,
+so a tentative track born from last frame's outside part takes this frame's, and an
+untracked newcomer is born from it at once; the outside part is never folded back into a
+track as a fragment (it is another object by construction). A part carries no edge
+information, so a track measured on one keeps its ``whole`` flag and a track born on one
+is not whole until it is seen on a cluster of its own. The point input marks no edge
+points: there every view counts as whole.
+
+The cut is at voxel resolution: the voxel layer where the two touch goes to the track
+(its voxel centres lie within the widened box), so a newcomer must be more than about one
+voxel across beyond that layer to keep a quarter of the track's points outside it (at
+5 cm voxels a 10 cm box beside a 10 cm box is cut; an 8 cm one is not, and folds into the
+track as before).
 
 A growth the object makes itself, from the same cameras, is gradual -- the box follows it
 frame by frame and a layer beyond it is far smaller than a quarter of the object -- and a
@@ -90,14 +104,24 @@ def claims(cost: Float[Array, "M K"], gate: Bool[Array, "M K"], track_cluster: I
     return jnp.where(eligible & (claim >= 0) & (n_claim[jnp.clip(claim, 0)] == 1), claim, -1).astype(jnp.int32)
 
 
-def _part_rows(clusters: ClusterTable, src, n, nv, cen, bmin, bmax, valid):
+def _part_volume(clusters: ClusterTable, src, nv, bmin, bmax, volume_mode: str, voxel_size):
+    """The volume V of a part per ``Config.volume_mode``: its box (``bbox``), its voxels
+    (``voxels``); ``moments`` needs the part's point spread, which voxel centres do not
+    give: the whole cluster's V in proportion to the part's voxels."""
+    if volume_mode == "bbox":
+        return jnp.prod(bmax - bmin, axis=-1)
+    if volume_mode == "voxels":
+        return nv.astype(jnp.float32) * jnp.float32(voxel_size) ** 3
+    return clusters.volume[src] * nv.astype(jnp.float32) / jnp.maximum(clusters.n_voxels[src], 1).astype(jnp.float32)
+
+
+def _part_rows(clusters: ClusterTable, src, n, nv, cen, box, valid, volume):
     """Cluster rows for parts of the clusters ``src`` (E,): ``n`` points in ``nv`` voxels."""
     n_src = jnp.maximum(clusters.n_points[src], 1).astype(jnp.float32)
     share = n.astype(jnp.float32) / n_src
-    vshare = nv.astype(jnp.float32) / jnp.maximum(clusters.n_voxels[src], 1).astype(jnp.float32)
     return dict(
-        centroid=cen, n_points=n, n_voxels=nv, volume=clusters.volume[src] * vshare,
-        bbox_min=bmin, bbox_max=bmax, robot_distance=clusters.robot_distance[src],
+        centroid=cen, n_points=n, n_voxels=nv, volume=volume,
+        bbox_min=box[0], bbox_max=box[1], robot_distance=clusters.robot_distance[src],
         camera_points=jnp.round(clusters.camera_points[src] * share[:, None]).astype(jnp.int32),
         valid=valid, edge_points=jnp.zeros_like(n), edge_centroid=jnp.zeros_like(cen),
         robot_reach=None if clusters.robot_reach is None else clusters.robot_reach[src],
@@ -114,8 +138,10 @@ def _write(clusters: ClusterTable, rows, vals: dict) -> ClusterTable:
 
 
 def cut(clusters: ClusterTable, voxels: VoxelTable, claim: Claim, min_points, *, grid_origin, grid_shape,
-        voxel_size) -> tuple[ClusterTable, VoxelTable, Int[Array, "K"], Int[Array, ""]]:
-    """Cut the claimed clusters that hold a newcomer (module docstring).
+        voxel_size, volume_mode: str = "voxels") -> tuple[ClusterTable, VoxelTable, Int[Array, "K"], Int[Array, ""]]:
+    """Cut the claimed clusters that hold a newcomer (module docstring). Each cluster is
+    claimed at most once (:func:`claims` makes it so); ``volume_mode`` is
+    ``Config.volume_mode``, how the parts' V is measured.
 
     Returns (clusters, voxels relabelled, parent (K,) int32 -- the original slot each slot's
     points came from, itself for every slot but the new ones -- and the number of cuts)."""
@@ -144,8 +170,11 @@ def cut(clusters: ClusterTable, voxels: VoxelTable, claim: Claim, min_points, *,
         bmax = bmax.at[0].set(jnp.clip(bmax[0], lo, hi))
         n_c = jnp.maximum(clusters.n_points[src], 1).astype(jnp.float32)
         tv = 0.5 * jnp.sum(jnp.abs(clusters.camera_points[src].astype(jnp.float32) / n_c[:, None] - claim.view[sel]), -1)
-        ok = ((cl >= 0) & (n[0] >= KEEP * claim.n_last[sel].astype(jnp.float32))
-              & (n[1] >= jnp.maximum(jnp.asarray(min_points, jnp.float32), NEWCOMER * n[0])) & (tv <= SAME_VIEW))
+        last = claim.n_last[sel].astype(jnp.float32)
+        least = jnp.asarray(min_points, jnp.float32)
+        ok = ((cl >= 0) & (n[0] >= KEEP * last) & (n[1] >= jnp.maximum(least, NEWCOMER * n[0]))
+              & (clusters.n_points[src].astype(jnp.float32) - last >= jnp.maximum(least, NEWCOMER * last))
+              & (tv <= SAME_VIEW))
         # the e-th cut takes the e-th free cluster slot (none left: no cut)
         free = ~clusters.valid
         free_slot = jnp.full((k,), k, jnp.int32).at[jnp.where(free, jnp.cumsum(free.astype(jnp.int32)) - 1, k)].set(
@@ -154,8 +183,9 @@ def cut(clusters: ClusterTable, voxels: VoxelTable, claim: Claim, min_points, *,
         new = jnp.where(ok, free_slot[jnp.clip(rank, 0, k - 1)], k)
         ok = ok & (new < k)
         old_rows, new_rows = jnp.where(ok, cl, k), jnp.where(ok, new, k)
-        inner = _part_rows(clusters, src, n[0].astype(jnp.int32), nv[0], cen[0], bmin[0], bmax[0], ok)
-        outer = _part_rows(clusters, src, n[1].astype(jnp.int32), nv[1], cen[1], bmin[1], bmax[1], ok)
+        inner, outer = (_part_rows(clusters, src, n[i].astype(jnp.int32), nv[i], cen[i], (bmin[i], bmax[i]), ok,
+                                   _part_volume(clusters, src, nv[i], bmin[i], bmax[i], volume_mode, voxel_size))
+                        for i in (0, 1))
         inner.pop("valid")
         outer["group"] = new_rows                              # a part is a group of its own
         out = _write(_write(clusters, old_rows, inner), new_rows, outer)

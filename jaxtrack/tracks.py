@@ -275,7 +275,7 @@ def _resegment(params: Params, state: TrackerState, pr: "Prediction", a: Associa
         cl, vx, parent, n = resegment.cut(
             clusters, voxels, resegment.Claim(claim, a.pred, state.box_lo, state.box_hi, state.n_points, state.view),
             params.perception.min_cluster_points, grid_origin=config.grid_origin, grid_shape=config.grid_shape,
-            voxel_size=config.voxel_size)
+            voxel_size=config.voxel_size, volume_mode=config.volume_mode)
         return jax.lax.cond(n > 0, lambda _: (cl, vx, parent, _associate(params, state, pr.x, pr.P, pr.since,
                                                                           cl, config), n),
                             lambda _: unchanged, None)
@@ -284,7 +284,7 @@ def _resegment(params: Params, state: TrackerState, pr: "Prediction", a: Associa
 
 
 def _measure(params: Params, state: TrackerState, a: Association, clusters: ClusterTable,
-             voxels: VoxelTable | None, config: Config):
+             voxels: VoxelTable | None, config: Config, parent: Int[Array, "K"]):
     """Per-track measurements after duplicates, merges and fragments. Returns
     (Measurement, used (K,), duplicate (M,), n_shared, n_fragments)."""
     dtype = state.x.dtype
@@ -313,6 +313,8 @@ def _measure(params: Params, state: TrackerState, a: Association, clusters: Clus
     # a left-over piece of an object the robot cuts apart joins the track measuring another
     # piece -- also a small one that looks like a part of the robot (a sliver of the object
     # left beside the arm): the group touches the arm already, so its box gains no clearance
+    # the newcomer's part of a cut cluster is another object by construction, never a fragment
+    owner = jnp.where(parent == jnp.arange(parent.shape[0], dtype=jnp.int32), owner, -1)
     left = ~used & (owner < 0)
     owner = jnp.where(owner >= 0, owner, bridge_owners(clusters, left, jnp.where(meas.has, meas.cluster, -1)))
     meas = with_fragments(meas, owner, clusters)
@@ -362,7 +364,8 @@ def _update(params: Params, state: TrackerState, pr: "Prediction", meas: Measure
         box_lo=jnp.where(m3, box_lo, state.box_lo),
         box_hi=jnp.where(m3, box_hi, state.box_hi),
         view=jnp.where(m3, meas.camera_points.astype(dtype) / n_m, state.view),
-        whole=jnp.where(measured, meas.edge_points <= 0, state.whole),
+        # a part of a split or cut cluster (spread unknown) carries no edge information
+        whole=jnp.where(measured & spread_known(meas.covariance), meas.edge_points <= 0, state.whole),
         spread=jnp.where(uncut[:, None, None], meas.covariance, state.spread),
         has_velocity=state.has_velocity | (measured & (state.hits >= 1)),
         hits=state.hits + measured.astype(jnp.int32),
@@ -471,7 +474,7 @@ def _births_into(params: Params, state: TrackerState, u: TrackerState, clusters:
         box_lo=jnp.where(b3, box_offsets(bm)[0], u.box_lo),
         box_hi=jnp.where(b3, box_offsets(bm)[1], u.box_hi),
         view=jnp.where(b3, bm.camera_points.astype(dtype) / nb, u.view),
-        whole=jnp.where(born, bm.edge_points <= 0, u.whole),
+        whole=jnp.where(born, (bm.edge_points <= 0) & spread_known(bm.covariance), u.whole),
         # born on a whole view: its spread; born cut off (entering a view): none yet
         spread=jnp.where(born[:, None, None], jnp.where((bm.edge_points <= 0)[:, None, None], bm.covariance, 0.0),
                          u.spread),
@@ -522,7 +525,7 @@ def step(params: Params, state: TrackerState, clusters: ClusterTable, stamp, con
         parent, n_cut = jnp.arange(clusters.valid.shape[0], dtype=jnp.int32), jnp.asarray(0, jnp.int32)
         if config.split_merges and voxels is not None:
             clusters, voxels, parent, a, n_cut = _resegment(params, state, pr, a, clusters, voxels, config)
-        meas, used, duplicate, n_shared, n_frag = _measure(params, state, a, clusters, voxels, config)
+        meas, used, duplicate, n_shared, n_frag = _measure(params, state, a, clusters, voxels, config, parent)
         # a part of the robot neither starts a track nor establishes one (it may measure an
         # established track: an object that reached the arm)
         part = robot_part(clusters, params.perception)

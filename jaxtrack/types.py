@@ -377,8 +377,9 @@ class TrackerState:
       box_lo, box_hi (M,3): the track's box relative to its position (``box_lo <= 0 <=
         box_hi``): the object's remembered extent (``AssociationParams.extent_memory``).
       view (M,S): the fraction of the last measurement's points per source camera.
-      whole (M,) bool: the last measurement was a whole view (no point on an edge of the
-        view): the remembered box is the object's extent (:mod:`jaxtrack.resegment`).
+      whole (M,) bool: the last measurement of a cluster of its own was a whole view (no
+        point on an edge of the view): the remembered box is the object's extent
+        (:mod:`jaxtrack.resegment`).
       spread (M,3,3): the covariance of the points of the last view that was not cut off
         (``ClusterTable.covariance``): the object's remembered spread, against which a cut
         view's shortfall along the cut is measured (:func:`jaxtrack.measure.cut_anchored`).

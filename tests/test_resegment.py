@@ -98,10 +98,20 @@ def _oracle(table, vox, centres, c, min_points):
         outside = [i for i in mine if i not in inside]
         n_in, n_out = sum(int(count[i]) for i in inside), sum(int(count[i]) for i in outside)
         tv = 0.5 * np.abs(cam[k] / max(n[k], 1) - view[j]).sum()
+        grown = int(n[k]) - n_last[j] >= max(min_points, resegment.NEWCOMER * n_last[j])
         if (n_in >= resegment.KEEP * n_last[j] and n_out >= max(min_points, resegment.NEWCOMER * n_in)
-                and tv <= resegment.SAME_VIEW and free):
+                and grown and tv <= resegment.SAME_VIEW and free):
             cuts.append((j, k, inside, outside, free.pop(0)))
     return cuts
+
+
+_JIT = {}
+
+
+def _jit_cut(volume_mode):
+    if volume_mode not in _JIT:
+        _JIT[volume_mode] = jax.jit(lambda *a: resegment.cut(*a, **GRID, volume_mode=volume_mode))
+    return _JIT[volume_mode]
 
 
 def _claim(claim, pred, lo, hi, n_last, view):
@@ -110,12 +120,13 @@ def _claim(claim, pred, lo, hi, n_last, view):
 
 
 @SETTINGS
-@given(seed=st.integers(0, 10_000), min_points=st.sampled_from([1, 10, 30]))
-def test_cut_matches_rule(seed, min_points):
+@given(seed=st.integers(0, 10_000), min_points=st.sampled_from([1, 10, 30]),
+       volume_mode=st.sampled_from(["voxels", "bbox", "moments"]))
+def test_cut_matches_rule(seed, min_points, volume_mode):
     rng = np.random.default_rng(seed)
     table, vox, centres, claim, pred, lo, hi, n_last, view = _scene(rng)
     c = _claim(claim, pred, lo, hi, n_last, view)
-    out, vx, parent, n_cut = jax.jit(lambda *a: resegment.cut(*a, **GRID))(table, vox, c, min_points)
+    out, vx, parent, n_cut = _jit_cut(volume_mode)(table, vox, c, min_points)
     count, clus = np.asarray(vox.count), np.asarray(vox.cluster)
     p32 = [np.asarray(a, np.float64) for a in (c.pred, c.box_lo, c.box_hi)]
     cuts = _oracle(table, vox, centres, c, min_points)
@@ -138,6 +149,10 @@ def test_cut_matches_rule(seed, min_points):
                     np.clip(hi_b, p32[0][j] + p32[1][j], p32[0][j] + p32[2][j])
             np.testing.assert_allclose(out.bbox_min[row], lo_b, atol=TOL)
             np.testing.assert_allclose(out.bbox_max[row], hi_b, atol=TOL)
+            want_v = {"voxels": len(part) * vs ** 3, "bbox": float(np.prod(hi_b - lo_b)),
+                      "moments": float(table.volume[k]) * len(part) / int(table.n_voxels[k])}[volume_mode]
+            np.testing.assert_allclose(float(out.volume[row]), want_v, rtol=1e-5, atol=1e-9)
+            assert float(out.margin[row]) == float(table.margin[k])
             assert bool(out.valid[row]) and int(out.edge_points[row]) == 0
             assert float(np.trace(np.asarray(out.covariance[row]))) == 0.0
             assert float(out.robot_distance[row]) == float(table.robot_distance[k])   # conservative bound
@@ -148,7 +163,8 @@ def test_cut_matches_rule(seed, min_points):
     np.testing.assert_array_equal(vx.cluster, want_cluster)
     np.testing.assert_array_equal(parent, want_parent)
     for r in untouched:                                    # every other row as it was
-        for name in ("n_points", "centroid", "bbox_min", "bbox_max", "valid", "edge_points", "covariance"):
+        for name in ("n_points", "n_voxels", "volume", "centroid", "bbox_min", "bbox_max", "valid", "edge_points",
+                     "edge_centroid", "camera_points", "group", "covariance"):
             np.testing.assert_array_equal(getattr(out, name)[r], getattr(table, name)[r])
 
 
@@ -159,6 +175,7 @@ def test_cut_vmaps_over_tracks_boxes():
     scales = jnp.asarray([0.3, 1.0, 3.0], jnp.float32)
     f = lambda s: resegment.cut(table, vox, _claim(claim, pred, lo * s, hi * s, n_last, view), 10, **GRID)  # noqa: E731
     batched = jax.jit(jax.vmap(f))(scales)
+    assert int(np.max(batched[3])) > 0                     # the example really cuts
     for i, s in enumerate(scales):
         one = jax.jit(f)(s)
         for a, b in zip(jax.tree_util.tree_leaves(one), jax.tree_util.tree_leaves(batched)):
@@ -181,3 +198,29 @@ def test_a_growing_view_is_not_cut():
     assert ids == {0}
     assert sum(int(c.split) for _, c, _ in out) == 0
     assert all(int(tab.status[0]) == TRACK_CONFIRMED for tab, _, _ in out[3:])
+
+
+def test_a_smaller_newcomer_is_not_folded_back_as_a_fragment():
+    """As the robust-tracking test of a larger newcomer, with one of fewer points (a 10 cm
+    box seen with 80 points against the tracked box's 150): its part, cut off the merged
+    cluster, lies inside the track's gate and is smaller than the track's part -- what
+    fragment_owners would fold in -- but is another object, never a fragment. It is born
+    at entry, both are tracked once apart, the old one under its id."""
+    from test_robust_tracking import ROBUST, ROBUST_PARAMS, T_S, _box_points, _run, _scene_config
+    rng = np.random.default_rng(7)
+    frames = []
+    for i in range(36):
+        xb = -0.3 + 0.5 * i * T_S
+        parts = [_box_points([xb, 0.0, 0.5], [0.1] * 3, rng, 150)]
+        if i >= 12:
+            parts.append(_box_points([xb - 0.1 - 1.0 * (i - 12) * T_S, 0.0, 0.5], [0.1] * 3, rng, 80))
+        frames.append((i * T_S, parts))
+    out, _ = _run(_scene_config(**ROBUST), ROBUST_PARAMS, frames)
+    assert out[12][2] == 1 and out[30][2] == 2
+    assert int(out[12][1].tracks_born) == 1 and int(out[12][1].fragments) == 0
+    for i, (tab, _, _) in enumerate(out[13:], start=13):
+        xb = -0.3 + 0.5 * i * T_S
+        xa = xb - 0.1 - 1.0 * (i - 12) * T_S
+        on = [[int(j) for j, p, st_ in zip(tab.id, tab.position, tab.status)
+               if j >= 0 and int(st_) == TRACK_CONFIRMED and abs(float(p[0]) - x) < 0.05] for x in (xb, xa)]
+        assert on[0] == [0] and len(on[1]) == 1 and on[1][0] != 0, (i, on)
