@@ -67,7 +67,7 @@ from jaxtyping import Array, Bool, Float, Int
 from .associate import MAX_SHARING, voxel_centres
 from .types import ClusterTable, VoxelTable, pytree_dataclass
 
-__all__ = ["KEEP", "NEWCOMER", "SAME_VIEW", "MAX_RESEGMENT", "Claim", "claims", "cut"]
+__all__ = ["KEEP", "NEWCOMER", "SAME_VIEW", "MAX_RESEGMENT", "Claim", "claims", "grown", "cut"]
 
 KEEP = 0.75        # the part inside the box holds at least this share of the track's last count
 NEWCOMER = 0.25    # the part outside holds at least this share of the part inside
@@ -102,6 +102,16 @@ def claims(cost: Float[Array, "M K"], gate: Bool[Array, "M K"], track_cluster: I
     claim = jnp.where(established | eligible, claim, -1)
     n_claim = jnp.zeros((k + 1,), jnp.int32).at[jnp.where(claim >= 0, claim, k)].add(1)
     return jnp.where(eligible & (claim >= 0) & (n_claim[jnp.clip(claim, 0)] == 1), claim, -1).astype(jnp.int32)
+
+
+def grown(n_cluster, n_last, min_points) -> Array:
+    """The cluster holds at least ``max(min_points, NEWCOMER * n_last)`` points more than the
+    track saw last (a newcomer adds points; a manoeuvre the prediction missed adds none).
+    Cheap, on the cluster table alone: :func:`jaxtrack.tracks.step` runs the cut only where it
+    holds."""
+    last = jnp.asarray(n_last).astype(jnp.float32)
+    return jnp.asarray(n_cluster).astype(jnp.float32) - last >= jnp.maximum(jnp.asarray(min_points, jnp.float32),
+                                                                           NEWCOMER * last)
 
 
 def _part_volume(clusters: ClusterTable, src, nv, bmin, bmax, volume_mode: str, voxel_size):
@@ -171,10 +181,9 @@ def cut(clusters: ClusterTable, voxels: VoxelTable, claim: Claim, min_points, *,
         n_c = jnp.maximum(clusters.n_points[src], 1).astype(jnp.float32)
         tv = 0.5 * jnp.sum(jnp.abs(clusters.camera_points[src].astype(jnp.float32) / n_c[:, None] - claim.view[sel]), -1)
         last = claim.n_last[sel].astype(jnp.float32)
-        least = jnp.asarray(min_points, jnp.float32)
-        ok = ((cl >= 0) & (n[0] >= KEEP * last) & (n[1] >= jnp.maximum(least, NEWCOMER * n[0]))
-              & (clusters.n_points[src].astype(jnp.float32) - last >= jnp.maximum(least, NEWCOMER * last))
-              & (tv <= SAME_VIEW))
+        ok = ((cl >= 0) & (n[0] >= KEEP * last) & (n[1] >= jnp.maximum(jnp.asarray(min_points, jnp.float32),
+                                                                         NEWCOMER * n[0]))
+              & grown(clusters.n_points[src], claim.n_last[sel], min_points) & (tv <= SAME_VIEW))
         # the e-th cut takes the e-th free cluster slot (none left: no cut)
         free = ~clusters.valid
         free_slot = jnp.full((k,), k, jnp.int32).at[jnp.where(free, jnp.cumsum(free.astype(jnp.int32)) - 1, k)].set(

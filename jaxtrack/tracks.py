@@ -265,10 +265,12 @@ def _resegment(params: Params, state: TrackerState, pr: "Prediction", a: Associa
     est = state.alive & established(state.hits, params.life.min_hits)
     eligible = est & state.whole & state.has_velocity
     claim = resegment.claims(a.cost, a.gate, a.track_cluster, est, eligible)
-    # cheap necessary condition: some of the claimed cluster's points lie beyond the box
+    # cheap necessary conditions, on the cluster table: the claimed cluster has grown, and
+    # some of its points lie beyond the box (most frames skip the voxel work)
     c = jnp.clip(claim, 0)
     beyond = jnp.any((clusters.bbox_min[c] < a.pred + state.box_lo) | (clusters.bbox_max[c] > a.pred + state.box_hi), -1)
-    claim = jnp.where(beyond, claim, -1)
+    claim = jnp.where(beyond & resegment.grown(clusters.n_points[c], state.n_points,
+                                               params.perception.min_cluster_points), claim, -1)
     unchanged = (clusters, voxels, jnp.arange(k, dtype=jnp.int32), a, jnp.asarray(0, jnp.int32))
 
     def do(_):
