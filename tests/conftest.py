@@ -7,6 +7,15 @@ from pathlib import Path
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 os.environ.setdefault("MPLBACKEND", "Agg")
+# XLA's CPU backend at LLVM optimisation level 0: the suite's time is mostly compilation (the
+# fused step for each configuration and image size), and level 0 compiles it about a fifth
+# faster (one process, no cache: tests/test_tracks.py 126 -> 98 s, tests/test_pipeline.py
+# 203 -> 168 s). The programs tested are the same HLO; only their machine code is optimised
+# less. The command line, `jaxtrack bench` and users' programs keep XLA's default;
+# JAXTRACK_TESTS_XLA_OPT=1 keeps it in the tests too. Workers and subprocesses inherit it.
+if (os.environ.get("JAXTRACK_TESTS_XLA_OPT", "") in ("", "0")
+        and "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", "")):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
 # Compiled programs: the command line keeps them in ~/.cache (jaxtrack.compile_cache); tests
 # keep them in one fresh directory per test run instead, made by the run's top process and
 # shared by it, its pytest-xdist workers (they inherit the environment) and every `jaxtrack`
