@@ -206,21 +206,8 @@ def test_a_smaller_newcomer_is_not_folded_back_as_a_fragment():
     cluster, lies inside the track's gate and is smaller than the track's part -- what
     fragment_owners would fold in -- but is another object, never a fragment. It is born
     at entry, both are tracked once apart, the old one under its id."""
-    from test_robust_tracking import ROBUST, ROBUST_PARAMS, T_S, _box_points, _run, _scene_config
-    rng = np.random.default_rng(7)
-    frames = []
-    for i in range(36):
-        xb = -0.3 + 0.5 * i * T_S
-        parts = [_box_points([xb, 0.0, 0.5], [0.1] * 3, rng, 150)]
-        if i >= 12:
-            parts.append(_box_points([xb - 0.1 - 1.0 * (i - 12) * T_S, 0.0, 0.5], [0.1] * 3, rng, 80))
-        frames.append((i * T_S, parts))
-    out, _ = _run(_scene_config(**ROBUST), ROBUST_PARAMS, frames)
+    from test_robust_tracking import assert_both_tracked, newcomer_scene
+    out = newcomer_scene(7, gap=0.1, size=0.1, n=80)
     assert out[12][2] == 1 and out[30][2] == 2
     assert int(out[12][1].tracks_born) == 1 and int(out[12][1].fragments) == 0
-    for i, (tab, _, _) in enumerate(out[13:], start=13):
-        xb = -0.3 + 0.5 * i * T_S
-        xa = xb - 0.1 - 1.0 * (i - 12) * T_S
-        on = [[int(j) for j, p, st_ in zip(tab.id, tab.position, tab.status)
-               if j >= 0 and int(st_) == TRACK_CONFIRMED and abs(float(p[0]) - x) < 0.05] for x in (xb, xa)]
-        assert on[0] == [0] and len(on[1]) == 1 and on[1][0] != 0, (i, on)
+    assert_both_tracked(out, gap=0.1)

@@ -419,6 +419,36 @@ def test_fragments_fold_into_one_track():
     assert all(s == TRACK_CONFIRMED for s in st_[3:])
 
 
+def _newcomer_x(i, gap):
+    """x of the tracked 10 cm box b (+0.5 m/s) and of the newcomer a (from frame 12, ``gap``
+    m behind b's centre, leaving at -1 m/s) in frame ``i``."""
+    xb = -0.3 + 0.5 * i * T_S
+    return xb, xb - gap - 1.0 * (i - 12) * T_S
+
+
+def newcomer_scene(seed, gap, size, n):
+    """36 frames: box b (150 points) tracked, then a newcomer a of ``size`` m and ``n`` points
+    entering touching it; the tracker's outputs (jaxtrack.resegment's scenes)."""
+    rng = np.random.default_rng(seed)
+    frames = []
+    for i in range(36):
+        xb, xa = _newcomer_x(i, gap)
+        parts = [_box_points([xb, 0.0, 0.5], [0.1] * 3, rng, 150)]
+        if i >= 12:
+            parts.append(_box_points([xa, 0.0, 0.5], [size] * 3, rng, n))
+        frames.append((i * T_S, parts))
+    return _run(_scene_config(**ROBUST), ROBUST_PARAMS, frames)[0]
+
+
+def assert_both_tracked(out, gap):
+    """From frame 13 on, b under id 0 and a under one other id, both confirmed within 5 cm."""
+    for i, (tab, _, _) in enumerate(out[13:], start=13):
+        on = [[int(j) for j, p, st_ in zip(tab.id, tab.position, tab.status)
+               if j >= 0 and int(st_) == TRACK_CONFIRMED and abs(float(p[0]) - x) < 0.05]
+              for x in _newcomer_x(i, gap)]
+        assert on[0] == [0] and len(on[1]) == 1 and on[1][0] != 0, (i, on)
+
+
 def test_an_object_entering_merged_with_a_tracked_one_gets_its_own_track():
     """A 10 cm box b moves at +0.5 m/s along x, tracked; a larger box a (12 cm, twice the
     points) appears touching it (one voxel component for three frames), then leaves at
@@ -427,26 +457,12 @@ def test_an_object_entering_merged_with_a_tracked_one_gets_its_own_track():
     Without the cut the merged centroid (two thirds of the way to a) moved b's track onto
     a, and b's own cluster, the smaller left-over inside the track's grown box, folded into
     it as a fragment: b was never tracked again."""
-    rng = np.random.default_rng(6)
-    frames = []
-    for i in range(36):
-        xb = -0.3 + 0.5 * i * T_S
-        parts = [_box_points([xb, 0.0, 0.5], [0.1] * 3, rng, 150)]
-        if i >= 12:
-            xa = xb - 0.11 - 1.0 * (i - 12) * T_S
-            parts.append(_box_points([xa, 0.0, 0.5], [0.12] * 3, rng, 300))
-        frames.append((i * T_S, parts))
-    out, _ = _run(_scene_config(**ROBUST), ROBUST_PARAMS, frames)
+    out = newcomer_scene(6, gap=0.11, size=0.12, n=300)
     assert out[12][2] == 1 and out[30][2] == 2                          # merged at entry, apart later
     merged = [i for i, (_, _, n) in enumerate(out) if n == 1 and i >= 12]
     assert all(int(out[i][1].split) == 1 for i in merged)              # each merged frame is cut
     assert int(out[12][1].tracks_born) == 1                             # a is born at entry
-    for i, (tab, _, _) in enumerate(out[13:], start=13):
-        xb = -0.3 + 0.5 * i * T_S
-        xa = xb - 0.11 - 1.0 * (i - 12) * T_S
-        on = [[int(j) for j, p, st_ in zip(tab.id, tab.position, tab.status)
-               if j >= 0 and int(st_) == TRACK_CONFIRMED and abs(float(p[0]) - x) < 0.05] for x in (xb, xa)]
-        assert on[0] == [0] and len(on[1]) == 1 and on[1][0] != 0, (i, on)
+    assert_both_tracked(out, gap=0.11)
 
 
 def test_coasting_status_and_life_in_seconds():
