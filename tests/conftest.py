@@ -7,15 +7,25 @@ from pathlib import Path
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 os.environ.setdefault("MPLBACKEND", "Agg")
-# XLA's CPU backend at LLVM optimisation level 0: the suite's time is mostly compilation (the
-# fused step for each configuration and image size), and level 0 compiles it about a fifth
-# faster (one process, no cache: tests/test_tracks.py 126 -> 98 s, tests/test_pipeline.py
-# 203 -> 168 s). The programs tested are the same HLO; only their machine code is optimised
-# less. The command line, `jaxtrack bench` and users' programs keep XLA's default;
-# JAXTRACK_TESTS_XLA_OPT=1 keeps it in the tests too. Workers and subprocesses inherit it.
-if (os.environ.get("JAXTRACK_TESTS_XLA_OPT", "") in ("", "0")
-        and "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", "")):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
+# XLA's CPU backend compiles the tests' programs with less optimisation: the suite's time is
+# mostly compilation (the fused step for each configuration and image size; measured with
+# jax.monitoring's compile events, about 80 % of the tests' wall time), and these flags cut it
+# without changing the HLO under test, only how it is turned into machine code:
+#   --xla_backend_optimization_level=0   LLVM at -O0 (one process, no cache: tests/test_tracks.py
+#                                        126 -> 98 s, tests/test_pipeline.py 203 -> 168 s);
+#   --xla_cpu_use_fusion_emitters=false  fusions through XLA's elemental IR emitter rather than its
+#                                        MLIR fusion emitters (on top of level 0: test_tracks.py
+#                                        96 -> 58 s, test_pipeline.py 179 -> 91 s; the default
+#                                        step at 96x72x4 compiles in 14-17 s instead of 24 s;
+#                                        whole suite back to back 1,310 -> 1,006 s).
+# The command line, `jaxtrack bench` and users' programs keep XLA's defaults; a flag already in
+# XLA_FLAGS is left as it is, and JAXTRACK_TESTS_XLA_OPT=1 keeps the defaults in the tests too.
+# Workers and subprocesses inherit them.
+TEST_XLA_FLAGS = {"xla_backend_optimization_level": "0", "xla_cpu_use_fusion_emitters": "false"}
+if os.environ.get("JAXTRACK_TESTS_XLA_OPT", "") in ("", "0"):
+    _flags = os.environ.get("XLA_FLAGS", "")
+    os.environ["XLA_FLAGS"] = " ".join([_flags] + [f"--{k}={v}" for k, v in TEST_XLA_FLAGS.items()
+                                                   if k not in _flags]).strip()
 # Compiled programs: the command line keeps them in ~/.cache (jaxtrack.compile_cache); tests
 # keep them in one fresh directory per test run instead, made by the run's top process and
 # shared by it, its pytest-xdist workers (they inherit the environment) and every `jaxtrack`

@@ -322,7 +322,10 @@ def test_full_grid_fits_when_sized():
 
 def test_buckets_agree(jitted):
     """Library default buckets (several point and voxel sizes), the test buckets and the
-    full-size branch alone give identical results, on inputs that land in each bucket."""
+    full-size branch alone give the same results, on inputs that land in each bucket: every
+    label, count and flag identical; sums over points equal to float32 rounding (rtol 1e-6,
+    a few ulps: the branches reduce over different padded sizes, and XLA fixes no order for
+    a float reduction, so the last bit may differ with how it fuses them)."""
     from jaxtrack.cluster import POINT_BUCKETS, VOXEL_BUCKETS
     small = ((64, 512), (64, 256))
     for n_valid in (30, 300, 1500):
@@ -330,7 +333,15 @@ def test_buckets_agree(jitted):
         ref = jitted(CFG)(pts, valid, np.int32(4), rd)
         for b in (small, ((), ()), (POINT_BUCKETS, VOXEL_BUCKETS)):
             got = jitted(CFG, b)(pts, valid, np.int32(4), rd)
-            jax.tree_util.tree_map(np.testing.assert_array_equal, ref, got)
+            jax.tree_util.tree_map(_same_up_to_rounding, ref, got)
+
+
+def _same_up_to_rounding(a, b):
+    a, b = np.asarray(a), np.asarray(b)
+    if np.issubdtype(a.dtype, np.floating):
+        np.testing.assert_allclose(b, a, rtol=1e-6, atol=1e-9)
+    else:
+        np.testing.assert_array_equal(b, a)
 
 
 def test_jit_equals_eager(jitted):

@@ -180,7 +180,10 @@ def test_culled_render_equals_every_ray_every_solid(render_fn):
     ref = jax.jit(jax.vmap(R.render_camera, in_axes=(None, 0, 0, None, None)), static_argnums=(3, 4))
     d_ref, i_ref = ref(sc, K4, E4, H, W)
     np.testing.assert_array_equal(np.asarray(i_fast), np.asarray(i_ref))
-    np.testing.assert_allclose(np.asarray(d_fast), np.asarray(d_ref), atol=1e-6)
+    # float32 ray-solid roots lose digits to cancellation near grazing incidence, and XLA fixes
+    # no order for the arithmetic of two differently fused programs: 2e-5 of the depth (20 um
+    # at 1 m, 1/500 of the 1 % depth noise the scenarios simulate)
+    np.testing.assert_allclose(np.asarray(d_fast), np.asarray(d_ref), rtol=2e-5, atol=1e-6)
     seen = set(np.unique(np.asarray(i_ref)).tolist())
     assert {1, 2, R.PLANE_ID_BASE}.issubset(seen), seen
 
