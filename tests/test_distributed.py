@@ -49,8 +49,13 @@ with open(sys.argv[1], "w") as fh:
 
 
 def _env(**extra):
+    """The workers' environment: this run's XLA flags (tests/conftest.py's faster compile) less
+    any host device count, which each case sets itself (``extra``'s XLA_FLAGS is appended)."""
     env = dict(os.environ)
-    env.pop("XLA_FLAGS", None)
+    flags = [f for f in env.pop("XLA_FLAGS", "").split() if "xla_force_host_platform_device_count" not in f]
+    flags += extra.pop("XLA_FLAGS", "").split()
+    if flags:
+        env["XLA_FLAGS"] = " ".join(flags)
     for k in ("JAXTRACK_COORDINATOR", "JAXTRACK_NUM_PROCESSES", "JAXTRACK_PROCESS_ID", "JAXTRACK_DISTRIBUTED"):
         env.pop(k, None)
     env["JAX_PLATFORMS"] = "cpu"
