@@ -17,7 +17,7 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 #                                        MLIR fusion emitters (on top of level 0: test_tracks.py
 #                                        96 -> 58 s, test_pipeline.py 179 -> 91 s; the default
 #                                        step at 96x72x4 compiles in 14-17 s instead of 24 s;
-#                                        whole suite back to back 1,310 -> 1,006 s).
+#                                        whole suite back to back 1,310 -> 923 s).
 # The command line, `jaxtrack bench` and users' programs keep XLA's defaults; a flag already in
 # XLA_FLAGS is left as it is, and JAXTRACK_TESTS_XLA_OPT=1 keeps the defaults in the tests too.
 # Workers and subprocesses inherit them.
