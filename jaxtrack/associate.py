@@ -78,7 +78,7 @@ from .types import ASSIGNMENT_MODES, AssociationParams, ClusterTable, VoxelTable
 
 __all__ = ["gating_position", "gate_matrices", "mahalanobis_gates", "assign", "shared_clusters", "duplicate_tracks",
            "TrackHistory",
-           "fragment_owners", "split_voxels", "SplitMeasurement"]
+           "fragment_owners", "split_voxels", "SplitMeasurement", "lowest_slots", "voxel_centres", "voxel_parts"]
 
 
 def gating_position(z_last: Float[Array, "M 3"], velocity: Float[Array, "M 3"],
@@ -386,6 +386,29 @@ def voxel_centres(cells: Int[Array, "V"], grid_origin, grid_shape, voxel_size) -
 MAX_SHARING = 4  # tracks that can split clusters in one frame (static work size; further ones coast, uncounted)
 
 
+def lowest_slots(claim: Int[Array, "M"], ns: int) -> tuple[Int[Array, " S"], Int[Array, " S"]]:
+    """The ``ns`` lowest slots with ``claim >= 0`` (static work size) and their claims (-1
+    where fewer slots claim): what :func:`split_voxels` and :func:`jaxtrack.resegment.cut`
+    work on."""
+    m = claim.shape[0]
+    key = jnp.where(claim >= 0, -jnp.arange(m, dtype=jnp.float32), -jnp.inf)
+    _, sel = jax.lax.top_k(key, ns)
+    return sel, jnp.where(jnp.isfinite(key[sel]), claim[sel], -1)
+
+
+def voxel_parts(mine: Bool[Array, "... V"], voxels: VoxelTable, centres: Float[Array, "V 3"], voxel_size):
+    """Point count (float), count-weighted centroid and box of each voxel part ``mine``
+    (..., V): the box reaches half a voxel beyond the voxel centres ``centres``; an empty
+    part has centroid 0 and an empty (inverted, infinite) box."""
+    w = jnp.where(mine, voxels.count, 0).astype(jnp.float32)
+    n = jnp.sum(w, axis=-1)
+    cen = jnp.einsum("...v,vi->...i", w, centres) / jnp.maximum(n, 1.0)[..., None]
+    half = 0.5 * jnp.float32(voxel_size)
+    bmin = jnp.min(jnp.where(mine[..., None], centres, jnp.inf), axis=-2) - half
+    bmax = jnp.max(jnp.where(mine[..., None], centres, -jnp.inf), axis=-2) + half
+    return n, cen, bmin, bmax
+
+
 def split_voxels(voxels: VoxelTable, share: Int[Array, "M"], pred_pos: Float[Array, "M 3"],
                  box_lo: Float[Array, "M 3"], box_hi: Float[Array, "M 3"], *, grid_origin, grid_shape,
                  voxel_size) -> SplitMeasurement:
@@ -401,9 +424,7 @@ def split_voxels(voxels: VoxelTable, share: Int[Array, "M"], pred_pos: Float[Arr
     with jax.named_scope("associate_split"):
         m = share.shape[0]
         ns = min(MAX_SHARING, m)
-        key = jnp.where(share >= 0, -jnp.arange(m, dtype=jnp.float32), -jnp.inf)
-        _, sel = jax.lax.top_k(key, ns)                                                # (ns,) lowest slots first
-        sel_share = jnp.where(jnp.isfinite(key[sel]), share[sel], -1)
+        sel, sel_share = lowest_slots(share, ns)                                       # (ns,) lowest slots first
         p, lo, hi = pred_pos[sel], pred_pos[sel] + box_lo[sel], pred_pos[sel] + box_hi[sel]
         c = voxel_centres(voxels.cell, grid_origin, grid_shape, voxel_size)          # (V,3)
         out = [jnp.maximum(jnp.maximum(lo[:, None, i] - c[None, :, i], c[None, :, i] - hi[:, None, i]), 0.0)
@@ -414,12 +435,7 @@ def split_voxels(voxels: VoxelTable, share: Int[Array, "M"], pred_pos: Float[Arr
         score = jnp.where(cand, score, jnp.inf)
         owner = jnp.argmin(score, axis=0)                                              # (V,)
         mine = cand & (jnp.arange(ns)[:, None] == owner[None, :])                      # (ns,V)
-        w = jnp.where(mine, voxels.count[None, :], 0).astype(jnp.float32)
-        n = jnp.sum(w, axis=1)
-        cen = jnp.stack([jnp.sum(w * c[None, :, i], axis=1) for i in range(3)], -1) / jnp.maximum(n, 1.0)[:, None]
-        half = 0.5 * jnp.float32(voxel_size)
-        bmin = jnp.stack([jnp.min(jnp.where(mine, c[None, :, i], jnp.inf), axis=1) for i in range(3)], -1) - half
-        bmax = jnp.stack([jnp.max(jnp.where(mine, c[None, :, i], -jnp.inf), axis=1) for i in range(3)], -1) + half
+        n, cen, bmin, bmax = voxel_parts(mine, voxels, c, voxel_size)
         has = (n > 0)[:, None]
         rows = jnp.where(sel_share >= 0, sel, m)
 

@@ -64,7 +64,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
-from .associate import MAX_SHARING, voxel_centres
+from .associate import MAX_SHARING, lowest_slots, voxel_centres, voxel_parts
 from .types import ClusterTable, VoxelTable, pytree_dataclass
 
 __all__ = ["KEEP", "NEWCOMER", "SAME_VIEW", "MAX_RESEGMENT", "Claim", "claims", "grown", "cut"]
@@ -158,21 +158,15 @@ def cut(clusters: ClusterTable, voxels: VoxelTable, claim: Claim, min_points, *,
     with jax.named_scope("resegment_cut"):
         m, k = claim.cluster.shape[0], clusters.valid.shape[0]
         ns = min(MAX_RESEGMENT, m)
-        key = jnp.where(claim.cluster >= 0, -jnp.arange(m, dtype=jnp.float32), -jnp.inf)
-        _, sel = jax.lax.top_k(key, ns)
-        cl = jnp.where(jnp.isfinite(key[sel]), claim.cluster[sel], -1)                 # (ns,)
+        sel, cl = lowest_slots(claim.cluster, ns)                                      # (ns,)
         c = voxel_centres(voxels.cell, grid_origin, grid_shape, voxel_size)            # (V,3)
         half = 0.5 * jnp.float32(voxel_size)
         lo, hi = claim.pred[sel] + claim.box_lo[sel], claim.pred[sel] + claim.box_hi[sel]  # (ns,3)
         inside_box = jnp.all((c[None] >= lo[:, None] - half) & (c[None] <= hi[:, None] + half), axis=-1)
         member = (cl[:, None] >= 0) & (voxels.cluster[None, :] == cl[:, None]) & (voxels.count[None, :] > 0)
         parts = jnp.stack([member & inside_box, member & ~inside_box])                 # (2,ns,V)
-        w = jnp.where(parts, voxels.count[None, None, :], 0).astype(jnp.float32)
-        n = jnp.sum(w, axis=-1)                                                        # (2,ns)
+        n, cen, bmin, bmax = voxel_parts(parts, voxels, c, voxel_size)                 # (2,ns), (2,ns,3) ...
         nv = jnp.sum(parts.astype(jnp.int32), axis=-1)
-        cen = jnp.einsum("psv,vi->psi", w, c) / jnp.maximum(n, 1.0)[..., None]
-        bmin = jnp.min(jnp.where(parts[..., None], c[None, None], jnp.inf), axis=2) - half
-        bmax = jnp.max(jnp.where(parts[..., None], c[None, None], -jnp.inf), axis=2) + half
         src = jnp.clip(cl, 0)
         bmin = jnp.maximum(bmin, clusters.bbox_min[src][None])
         bmax = jnp.minimum(bmax, clusters.bbox_max[src][None])
