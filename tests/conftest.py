@@ -8,8 +8,8 @@ from pathlib import Path
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 os.environ.setdefault("MPLBACKEND", "Agg")
 # XLA's CPU backend compiles the tests' programs with less optimisation: the suite's time is
-# mostly compilation (the fused step for each configuration and image size; measured with
-# jax.monitoring's compile events, about 80 % of the tests' wall time), and these flags cut it
+# mostly compilation (the fused step for each configuration and image size; JAX_LOG_COMPILES=1
+# shows each compilation and its time), and these flags cut it
 # without changing the HLO under test, only how it is turned into machine code:
 #   --xla_backend_optimization_level=0   LLVM at -O0 (one process, no cache: tests/test_tracks.py
 #                                        126 -> 98 s, tests/test_pipeline.py 203 -> 168 s);
