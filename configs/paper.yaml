@@ -28,6 +28,7 @@ params:
   view_gain: 0.0                # paper: every centroid change is motion
   face_gain: 0.0                # paper: the visible-surface centroid is the measurement
   cut_gain: 0.0                 # paper: no extra noise along a cut
+  round_fit: 0.0                # paper: round objects are measured by their centroid too
   range_min: 0.1                # paper: camera range 0.1-4 m
   range_max: 4.0
   crop_min: [-2.0, -2.0, 0.02]  # not in the paper; jaxtrack: floor cut 2 cm above the base plane

@@ -60,8 +60,9 @@ def stage_functions(config: Config, robot):
         return pipeline._filter_candidates(params.perception, frame, config, robot, t, (points, cand, margin, code),
                                            full=points.shape[0] >= config.total_points)
 
-    def cluster(params, points, keep, sdf, code):
-        return _cluster.cluster_candidates(points, keep, sdf, code, params.perception.min_cluster_points, config)
+    def cluster(params, frame, points, keep, sdf, code):
+        return _cluster.cluster_candidates(points, keep, sdf, code, params.perception.min_cluster_points, config,
+                                           ray_noise=pipeline.ray_noise(params.perception, frame, points, code, config))
 
     def track(params, state, table, stamp, voxels):
         return _tracks.step(params, state, table, stamp, config, voxels=voxels)
@@ -131,7 +132,7 @@ def _stages(config: Config, params: Params, robot, tracker, sub: list) -> tuple[
         sf_out = [st["self_filter"](*a) for a in sf_args]
     else:
         sf_out = [(k, jnp.full(k.shape, jnp.inf)) for _, k, _, _ in bucket]
-    cl_args = [(params, p, k, sdf, code) for (p, _, _, code), (k, sdf) in zip(bucket, sf_out)]
+    cl_args = [(params, fr, p, k, sdf, code) for fr, (p, _, _, code), (k, sdf) in zip(sub, bucket, sf_out)]
     stages["cluster"] = _time_stage(st["cluster"], cl_args)
     stages["background"] = _time_stage(_background_stage(config, params, robot, sub),
                                        [(params, p, k) for (p, _, _, _), (k, _) in zip(bucket, sf_out)])

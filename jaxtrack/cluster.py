@@ -79,10 +79,12 @@ from jaxtyping import Array, Bool, Float, Int
 
 from . import compact
 from .compact import POINT_BUCKETS
+from .pytree import pytree_dataclass
 from .types import ClusterTable, Config, VoxelTable
 
 __all__ = [
     "ClusterResult",
+    "PointViews",
     "cluster_points",
     "robot_bridges",
     "label_voxels",
@@ -317,14 +319,42 @@ def _voxel_stage(vcell, vcount, n_vox, slot_grid, min_points, config: Config, vs
 MOMENTS_BOX = float(np.sqrt(12.0) ** 3)  # a uniform box of side a has variance a^2 / 12 per axis
 
 
-def _covariance(rel, lab_i, mean_rel, n_f, k: int) -> Float[Array, "K 3 3"]:
-    """(K, 3, 3) the covariance of each cluster's points about its centroid (population
-    form, divided by n): two passes (the centroid first), so float32 keeps its digits
-    where a one-pass ``E[x x^T] - E[x] E[x]^T`` would cancel them."""
+def _covariance(rel, lab_i, mean_rel, n_f, k: int, ray_noise=None):
+    """Each cluster's central moments of its points (population form, divided by n), ``d``
+    a point less its cluster's centroid: the covariance ``E[d d^T]`` (K, 3, 3), and the
+    moments a sphere fit reads (:mod:`jaxtrack.sphere`) with the depth noise's expected share
+    removed: ``(C, E[d |d|^2], E[|d|^4])`` (K,3,3), (K,3), (K,).
+
+    Two passes (the centroid first), so float32 keeps its digits where a one-pass ``E[x
+    x^T] - E[x] E[x]^T`` would cancel them. ``ray_noise`` (P, 3) is each point's depth noise as a
+    vector ``w`` (one sigma along its ray; 0 where unknown): a point seen as ``d + e w``, ``e
+    ~ N(0, 1)``, has on average ``w w^T`` more in ``E[d d^T]``, ``d |w|^2 + 2 w (w . d)``
+    more in ``E[d |d|^2]`` and ``4 (w . d)^2 + 2 |d|^2 |w|^2 - 3 |w|^4`` more in
+    ``E[|d|^4]`` (Gaussian ``e``, the terms written in the seen ``d``), which the second
+    result subtracts: the errors-in-variables correction that makes a sphere fitted to the
+    moments unbiased. Uncorrected, a round object seen through 1 % depth noise at 1.2 m
+    fits a sphere 8 % too small, its centre displaced towards the camera and towards the
+    visible side of a cut view."""
     d = rel - mean_rel.at[lab_i].get(mode="fill", fill_value=0.0)
-    prods = jnp.stack([d[:, 0] * d[:, 0], d[:, 1] * d[:, 1], d[:, 2] * d[:, 2],
-                       d[:, 0] * d[:, 1], d[:, 0] * d[:, 2], d[:, 1] * d[:, 2]], axis=-1)
-    m = jnp.zeros((k, 6), jnp.float32).at[lab_i].add(prods, mode="drop") / n_f
+    r2 = jnp.sum(d * d, axis=-1)
+    cols = [d[:, 0] * d[:, 0], d[:, 1] * d[:, 1], d[:, 2] * d[:, 2], d[:, 0] * d[:, 1], d[:, 0] * d[:, 2], d[:, 1] * d[:, 2],
+            d[:, 0] * r2, d[:, 1] * r2, d[:, 2] * r2, r2 * r2]
+    if ray_noise is not None:
+        w = jnp.asarray(ray_noise, jnp.float32)
+        s = jnp.sum(w * w, axis=-1)
+        q = jnp.sum(w * d, axis=-1)
+        cols += [w[:, 0] * w[:, 0], w[:, 1] * w[:, 1], w[:, 2] * w[:, 2], w[:, 0] * w[:, 1], w[:, 0] * w[:, 2],
+                 w[:, 1] * w[:, 2]]
+        cols += [d[:, i] * s + 2.0 * w[:, i] * q for i in range(3)] + [4.0 * q * q + 2.0 * r2 * s - 3.0 * s * s]
+    m = jnp.zeros((k, len(cols)), jnp.float32).at[lab_i].add(jnp.stack(cols, axis=-1), mode="drop") / n_f
+    cov = _sym(m[:, 0:6])
+    if ray_noise is None:
+        return cov, (cov, m[:, 6:9], m[:, 9])
+    return cov, (cov - _sym(m[:, 10:16]), m[:, 6:9] - m[:, 16:19], m[:, 9] - m[:, 19])
+
+
+def _sym(m):
+    """(K, 3, 3) symmetric matrices from their entries ``xx, yy, zz, xy, xz, yz`` (K, 6)."""
     xx, yy, zz, xy, xz, yz = (m[:, i] for i in range(6))
     return jnp.stack([jnp.stack([xx, xy, xz], -1), jnp.stack([xy, yy, yz], -1), jnp.stack([xz, yz, zz], -1)], -2)
 
@@ -349,9 +379,10 @@ def _volume(config: Config, bmin, bmax, cov, n_voxels) -> Float[Array, "K"]:
     return n_voxels.astype(jnp.float32) * jnp.float32(config.voxel_size) ** 3
 
 
-def _cluster_compact(pts, ok, rd, src, min_points, config: Config, voxel_buckets):
+def _cluster_compact(pts, ok, rd, src, min_points, config: Config, voxel_buckets, ray_noise=None):
     """Clustering of P points (``ok`` marks the valid in-grid ones, ``src`` each point's
-    source camera). Returns ``(table, voxels, labels (P,), clustered, noise,
+    source camera, ``ray_noise`` (P, 3) or None its depth noise along its ray, see
+    :func:`_covariance`). Returns ``(table, voxels, labels (P,), clustered, noise,
     voxels_dropped, clusters)``."""
     p = pts.shape[0]
     k = int(config.max_clusters)
@@ -400,7 +431,8 @@ def _cluster_compact(pts, ok, rd, src, min_points, config: Config, voxel_buckets
         bmin = jnp.where(v3, centre - mx[:, 3:6], 0.0)
         bmax = jnp.where(v3, centre + mx[:, 0:3], 0.0)
         mean_rel = sums / n_f
-        cov = jnp.where(v3[:, :, None], _covariance(rel, lab_i, mean_rel, n_f, k), 0.0)
+        # sums over no points: every moment of an empty slot is 0
+        cov, (shape_cov, m3, m4) = _covariance(rel, lab_i, mean_rel, n_f, k, ray_noise)
         volume = _volume(config, bmin, bmax, cov, n_voxels)
         cam = jnp.zeros((k, n_src), jnp.int32).at[lab_i, jnp.clip(src % n_src, 0, n_src - 1)].add(1, mode="drop")
         table = ClusterTable(
@@ -416,7 +448,7 @@ def _cluster_compact(pts, ok, rd, src, min_points, config: Config, voxel_buckets
             valid=valid,
             edge_points=jnp.round(edge_n).astype(jnp.int32),
             edge_centroid=jnp.where((edge_n > 0)[:, None], centre + sums7[:, 3:6] / jnp.maximum(edge_n, 1.0)[:, None], 0.0),
-            covariance=cov,
+            covariance=cov, shape_cov=shape_cov, shape_m3=m3, shape_m4=m4,
         )
         clustered = jnp.sum(n_points)
         pad = int(config.max_voxels) - vmax
@@ -428,7 +460,8 @@ def _cluster_compact(pts, ok, rd, src, min_points, config: Config, voxel_buckets
     return table, voxels, lab, clustered, noise, voxels_dropped, clusters
 
 
-def cluster_candidates(pts, valid, rd, code, min_points, config: Config, voxel_buckets=VOXEL_BUCKETS) -> "ClusterResult":
+def cluster_candidates(pts, valid, rd, code, min_points, config: Config, voxel_buckets=VOXEL_BUCKETS,
+                       ray_noise=None) -> "ClusterResult":
     """Clustering of P compacted points (:mod:`jaxtrack.compact`): the grid test, then
     :func:`_cluster_compact` on the valid in-grid ones. ``code`` is each point's source plus
     ``num_sources`` times its edge flag. Returns a ``ClusterResult`` whose ``labels`` are
@@ -437,7 +470,7 @@ def cluster_candidates(pts, valid, rd, code, min_points, config: Config, voxel_b
     okc = valid & inside
     outside = jnp.sum((valid & ~inside).astype(jnp.int32))
     table, voxels, lab, clustered, noise, dropped, clusters = _cluster_compact(
-        pts, okc, rd, code, min_points, config, voxel_buckets)
+        pts, okc, rd, code, min_points, config, voxel_buckets, ray_noise)
     return ClusterResult(
         table=table,
         voxels=voxels,
@@ -459,9 +492,26 @@ def source_codes(source, edge, config: Config):
     return source + int(config.num_sources) * jnp.asarray(edge, bool).astype(jnp.int32)
 
 
+@pytree_dataclass
+class PointViews:
+    """What each point's camera tells about it (:func:`cluster_points`; every field optional).
+
+    Attributes:
+      edge: (N,) bool, points on an edge of their view (:func:`jaxtrack.pipeline.view_edges`);
+        the table counts them per cluster and averages them (``edge_points``,
+        ``edge_centroid``; zero when None).
+      ray_noise: (N,3) float32 each point's depth noise as a vector along its ray
+        (:func:`jaxtrack.pipeline.ray_noise`), removed from the shape moments (``shape_cov``,
+        ``shape_m3``, ``shape_m4``; None: none removed).
+    """
+
+    edge: Optional[Bool[Array, "N"]] = None
+    ray_noise: Optional[Float[Array, "N 3"]] = None
+
+
 def cluster_points(points: Float[Array, "N 3"], valid: Bool[Array, "N"], min_points,
                    config: Config, robot_distance: Optional[Float[Array, "N"]] = None,
-                   source: Optional[Int[Array, "N"]] = None, *, edge: Optional[Bool[Array, "N"]] = None,
+                   source: Optional[Int[Array, "N"]] = None, *, views: Optional["PointViews"] = None,
                    buckets: WorkBuckets = WorkBuckets()) -> ClusterResult:
     """Cluster a padded point cloud into K cluster slots (jittable; ``config`` static).
 
@@ -475,9 +525,8 @@ def cluster_points(points: Float[Array, "N 3"], valid: Bool[Array, "N"], min_poi
       source: optional (N,) int32 source (camera) index of each point, ``0 ..
         config.num_sources - 1``; the table counts each cluster's points per source
         (``camera_points``; all in source 0 when None).
-      edge: optional (N,) bool, points on an edge of their view
-        (:func:`jaxtrack.pipeline.view_edges`); the table counts them per cluster and
-        averages them (``edge_points``, ``edge_centroid``; zero when None).
+      views: optional :class:`PointViews`, what each point's camera tells about it: the
+        points on an edge of their view and each point's depth noise along its ray.
       buckets: static work sizes (:class:`WorkBuckets`: point and voxel buckets; see the
         module docstring).
     Returns:
@@ -491,18 +540,21 @@ def cluster_points(points: Float[Array, "N 3"], valid: Bool[Array, "N"], min_poi
     has_rd = robot_distance is not None
     rd = jnp.asarray(robot_distance, jnp.float32) if has_rd else jnp.zeros((n,), jnp.float32)
     source = jnp.zeros((n,), jnp.int32) if source is None else jnp.asarray(source, jnp.int32)
-    code = source_codes(source, edge, config)  # carried through compaction in one integer
+    views = PointViews() if views is None else views
+    code = source_codes(source, views.edge, config)  # carried through compaction in one integer
+    ray = views.ray_noise
+    xs = (points, valid, rd, code) + (() if ray is None else (jnp.asarray(ray, jnp.float32),))
 
     def body(xs, full):
-        pts, vc, rdc, cc = xs
-        res = cluster_candidates(pts, vc, rdc, cc, min_points, config, buckets.voxels)
+        pts, vc, rdc, cc = xs[:4]
+        res = cluster_candidates(pts, vc, rdc, cc, min_points, config, buckets.voxels,
+                                 ray_noise=xs[4] if len(xs) > 4 else None)
         return dataclasses.replace(res, labels=None), (res.labels,)
 
     with jax.named_scope("cluster"):
         # the grid test happens after compaction (valid points outside the grid are rare: the
         # step crops to a box inside the grid), so the N-sized work is one pass over the mask
-        res, (labels,) = compact.bucketed(valid, (points, valid, rd, code), body, points=buckets.points,
-                                          fills=(-1,))
+        res, (labels,) = compact.bucketed(valid, xs, body, points=buckets.points, fills=(-1,))
         table = res.table
         if not has_rd:
             table = dataclasses.replace(table, robot_distance=jnp.full_like(table.robot_distance, jnp.inf),

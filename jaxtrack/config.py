@@ -182,8 +182,8 @@ def _coerce_param(name: str, value: Any, default: jnp.ndarray, where: str):
 
 
 _NONNEG = ("d_th1", "d_th2", "f_V", "f_n", "gate_chi2", "box_pad", "extent_memory", "q_diag", "p0_pos", "p0_vel",
-           "q_acc", "p0_acc", "imm_switch",
-           "view_gain", "face_gain", "cut_gain", "robot_shell", "depth_noise", "robot_sigmas", "range_min", "min_cluster_points", "max_coast", "max_coast_tentative", "max_hidden", "min_hits",
+           "q_acc", "p0_acc", "imm_switch", "imm_quiet",
+           "view_gain", "face_gain", "cut_gain", "round_fit", "robot_shell", "depth_noise", "robot_sigmas", "range_min", "min_cluster_points", "max_coast", "max_coast_tentative", "max_hidden", "min_hits",
            "background_fraction", "plane_distance")
 _POS = ("dt_nominal", "r_diag", "range_max", "robot_scale")
 

@@ -33,8 +33,12 @@ in the 9-long state ``[p; v; a]``; the constant-velocity model's transition sets
    every output reads. A track not measured keeps ``mu = c``.
 
 A newborn track starts both models at :func:`jaxtrack.kalman.init_state`'s ``[z; 0; 0]``
-with probability 1/2 each. Both models share ``q_diag`` (the constant-acceleration model
-adds ``q_acc``'s jerk to it, :func:`jaxtrack.kalman.transition`), and the mixing pulls the
+with probability 1/2 each. Both models take their position noise from ``q_diag``; the
+constant-acceleration model's velocity noise is ``imm_quiet`` times ``q_diag``'s (1: the
+same) and it adds ``q_acc``'s jerk (:func:`jaxtrack.kalman.transition`). With ``imm_quiet``
+well below 1 the constant-acceleration model is the quiet one, which follows smooth
+accelerations, and the constant-velocity model the manoeuvring one, which takes over at a
+jump of the velocity (the classic quiet / manoeuvring pair of the field). The mixing pulls the
 constant-acceleration model's acceleration towards the other model's 0 by ``mu_cv|ca`` each
 frame: both limit how differently the two can behave. Pure, jittable, vmappable and differentiable in the filter's
 parameters (``jaxtrack fit`` fits ``imm_switch`` like any noise field); tested against
@@ -42,6 +46,8 @@ filterpy's ``IMMEstimator``.
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import jax
 import jax.numpy as jnp
@@ -100,9 +106,13 @@ def transitions(dt: Float[Array, ""], fp: FilterParams, q_model: str = "scaled"
     """Transition and process noise of both models over ``dt`` in the shared 9-long state:
     the constant-velocity model's ``Phi``/``Q`` of :func:`jaxtrack.kalman.transition` padded
     with zeros (its acceleration is 0 after every prediction, with no variance), and the
-    constant-acceleration model's."""
+    constant-acceleration model's, whose velocity noise is ``imm_quiet`` times ``q_diag``'s
+    (``FilterParams.imm_quiet``; its position noise is ``q_diag``'s, except with ``q_model:
+    cwna``, where the position noise comes from the velocity noise and is scaled with it)."""
     F6, Q6 = kalman.transition(dt, fp, q_model, "cv")
-    F9, Q9 = kalman.transition(dt, fp, q_model, "ca")
+    q = jnp.asarray(fp.q_diag)
+    quiet = jnp.concatenate([jnp.ones((3,), q.dtype), jnp.broadcast_to(jnp.asarray(fp.imm_quiet, q.dtype), (3,))])
+    F9, Q9 = kalman.transition(dt, dataclasses.replace(fp, q_diag=q * quiet), q_model, "ca")
     pad = ((0, 3), (0, 3))
     return jnp.stack([jnp.pad(F6, pad), F9]), jnp.stack([jnp.pad(Q6, pad), Q9])
 
@@ -158,7 +168,7 @@ def _twice(a):
 
 
 def update(pred: Modes, z: Float[Array, "M 3"], mask: Bool[Array, "M"], fp: FilterParams,
-           anchor=None, r_extra=None, r_cut=None) -> tuple[Modes, Float[Array, "M 9"], Float[Array, "M 9 9"]]:
+           anchor=None, noise: kalman.Noise | None = None) -> tuple[Modes, Float[Array, "M 9"], Float[Array, "M 9 9"]]:
     """Step 3: update both models where ``mask`` is true (same ``z``, noise and anchor as
     :func:`jaxtrack.kalman.update`), reweigh them by their innovation likelihoods and
     combine. Returns (posterior ``Modes``, combined x (M,9), combined P (M,9,9)); slots not
@@ -166,12 +176,13 @@ def update(pred: Modes, z: Float[Array, "M 3"], mask: Bool[Array, "M"], fp: Filt
     with jax.named_scope("imm_update"):
         m = pred.prob.shape[0]
         xs, Ps = pred.x.reshape(m * N_MODES, _N), pred.P.reshape(m * N_MODES, _N, _N)
-        z2, mask2, anchor2, r_extra2, r_cut2 = (_twice(a) for a in (z, mask, anchor, r_extra, r_cut))
-        xu, Pu = kalman.update(xs, Ps, z2, mask2, fp, anchor=anchor2, r_extra=r_extra2, r_cut=r_cut2)
+        z2, mask2, anchor2 = (_twice(a) for a in (z, mask, anchor))
+        noise2 = None if noise is None else jax.tree_util.tree_map(_twice, noise)
+        xu, Pu = kalman.update(xs, Ps, z2, mask2, fp, anchor=anchor2, noise=noise2)
         # the models are weighed on the residual the update reads as motion: the share of a
         # view change that re-anchoring moves (``anchor``) is neither model's error
         stats = kalman.innovation_stats(kalman.anchored(xs, z2, mask2, anchor2), Ps, z2, mask2, fp,
-                                        r_extra=r_extra2, r_cut=r_cut2)
+                                        noise=noise2)
         log_c = jnp.log(jnp.maximum(pred.prob, jnp.finfo(pred.prob.dtype).tiny))
         log_w = log_c - stats.nll.reshape(m, N_MODES)
         prob = jnp.where(mask[:, None], jax.nn.softmax(log_w, axis=-1), pred.prob)

@@ -74,6 +74,7 @@ __all__ = [
     "update",
     "innovation_inverse",
     "measurement_noise",
+    "Noise",
     "innovation_stats",
     "InnovationStats",
     "anchored",
@@ -219,10 +220,11 @@ def _inv3(s):
     return [[co[i][j] * inv_det for j in range(3)] for i in range(3)], det
 
 
-def _innovation_entries(P, r):
-    """``S = P_pos + diag(r)`` as nested lists of (M,) arrays (symmetrised)."""
+def _innovation_entries(P, r, r_full=None):
+    """``S = P_pos + diag(r) (+ r_full)`` as nested lists of (M,) arrays (symmetrised)."""
     e = [[P[:, i, j] for j in range(3)] for i in range(3)]
-    return [[0.5 * (e[i][j] + e[j][i]) + (r[i] if i == j else 0.0) for j in range(3)] for i in range(3)]
+    full = (lambda i, j: 0.0) if r_full is None else (lambda i, j: 0.5 * (r_full[:, i, j] + r_full[:, j, i]))
+    return [[0.5 * (e[i][j] + e[j][i]) + (r[i] if i == j else 0.0) + full(i, j) for j in range(3)] for i in range(3)]
 
 
 def _with_rank_one(S, g, det, u):
@@ -239,9 +241,9 @@ def _with_rank_one(S, g, det, u):
     return S1, g1, det * c
 
 
-def _noise_inverse(P, r, r_cut):
-    """(S entries, S^-1 entries, det S) of ``S = P_pos + diag(r) + r_cut r_cut^T``."""
-    S = _innovation_entries(P, r)
+def _noise_inverse(P, r, r_cut, r_full=None):
+    """(S entries, S^-1 entries, det S) of ``S = P_pos + diag(r) + r_cut r_cut^T (+ r_full)``."""
+    S = _innovation_entries(P, r, r_full)
     g, det = _inv3(S)
     if r_cut is None:
         return S, g, det
@@ -269,13 +271,49 @@ def measurement_noise(fp: FilterParams, m: int, dtype=jnp.float32,
 
 
 @pytree_dataclass
+class Noise:
+    """What a frame adds to ``R = diag(r_diag)`` per slot (every field optional, None: none).
+
+    Attributes:
+      extra: (M, 3) variance added to ``r_diag`` per axis, clipped at 0 (a measurement known
+        to be biased, e.g. the centroid of a partial view, is trusted less).
+      cut: (M, 3) a vector ``u`` whose rank-one ``u u^T`` is added (noise along one
+        direction: the centroid of a view cut off on one side is biased along the cut;
+        :func:`jaxtrack.measure.cut_noise`), inverted exactly by Sherman-Morrison.
+      own, own_cov: (M,) bool and (M, 3, 3): measurements that bring their own covariance
+        (a fitted sphere's centre, :func:`jaxtrack.sphere.noise`); where ``own``, ``R =
+        own_cov`` replaces all of the above.
+    """
+
+    extra: Float[Array, "M 3"] | None = None
+    cut: Float[Array, "M 3"] | None = None
+    own: Bool[Array, "M"] | None = None
+    own_cov: Float[Array, "M 3 3"] | None = None
+
+
+def _noise_terms(fp: FilterParams, mask, dtype, noise: Noise | None):
+    """``(r as a list of 3 (M,) arrays, cut or None, full or None)`` of every slot: the
+    diagonal, rank-one and full parts of R (``noise.own``'s rows: the full part alone)."""
+    noise = Noise() if noise is None else noise
+    m = mask.shape[0]
+    r = measurement_noise(fp, m, dtype, noise.extra)
+    cut = None if noise.cut is None else jnp.where(mask[:, None], jnp.asarray(noise.cut, dtype), 0.0)
+    if noise.own is None:
+        return [r[:, i] for i in range(3)], cut, None
+    own = jnp.asarray(noise.own, bool) & mask
+    r = jnp.where(own[:, None], 0.0, r)
+    cut = None if cut is None else jnp.where(own[:, None], 0.0, cut)
+    return [r[:, i] for i in range(3)], cut, jnp.where(own[:, None, None], jnp.asarray(noise.own_cov, dtype), 0.0)
+
+
+@pytree_dataclass
 class InnovationStats:
     """Innovation statistics of the measured slots (zero where not measured).
 
     Attributes:
       mask: (M,) the slots the statistics are for.
       y: (M, 3) innovation ``z - H x_pred`` (m).
-      S: (M, 3, 3) its covariance ``H P_pred H^T + R`` (+ ``r_extra`` and ``r_cut r_cut^T``).
+      S: (M, 3, 3) its covariance ``H P_pred H^T + R`` (R with the frame's :class:`Noise`).
       nis: (M,) normalised innovation squared ``y^T S^-1 y`` (chi-square(3) for a
         consistent filter).
       nll: (M,) Gaussian negative log-likelihood ``0.5 (nis + ln det S + 3 ln 2 pi)``.
@@ -294,20 +332,17 @@ class InnovationStats:
 
 def innovation_stats(x: Float[Array, "M n"], P: Float[Array, "M n n"], z: Float[Array, "M 3"],
                      mask: Bool[Array, "M"], fp: FilterParams,
-                     r_extra: Float[Array, "M 3"] | None = None,
-                     r_cut: Float[Array, "M 3"] | None = None) -> InnovationStats:
+                     noise: Noise | None = None) -> InnovationStats:
     """Innovation statistics of the predicted slots ``x``/``P`` against measurements ``z``
     where ``mask`` is true (see :class:`InnovationStats`); pure, jittable, vmappable and
     differentiable in ``fp`` (unmeasured slots, even with NaN ``z``, give zeros and zero
-    gradients). ``r_extra`` and ``r_cut`` as in :func:`update` (the innovation is taken
+    gradients). ``noise`` as in :func:`update` (the innovation is taken
     before any re-anchoring: ``z - H x_pred``)."""
-    m = jnp.shape(x)[0]
     dtype = x.dtype
-    r = measurement_noise(fp, m, dtype, r_extra)
     eye = jnp.eye(x.shape[-1], dtype=dtype)
     P_safe = jnp.where(mask[:, None, None], P, eye)  # keep unmeasured slots' maths finite
-    cut = None if r_cut is None else jnp.where(mask[:, None], r_cut, 0.0)
-    Sl, g, det = _noise_inverse(P_safe, [r[:, i] for i in range(3)], cut)
+    r, cut, full = _noise_terms(fp, mask, dtype, noise)
+    Sl, g, det = _noise_inverse(P_safe, r, cut, full)
     y = jnp.where(mask[:, None], z - x[:, :3], 0.0)
     yl = [y[:, i] for i in range(3)]
     nis = sum(yl[i] * g[i][j] * yl[j] for i in range(3) for j in range(3))
@@ -336,19 +371,15 @@ def anchored(x: Float[Array, "M n"], z: Float[Array, "M 3"], mask: Bool[Array, "
 
 def update(x: Float[Array, "M n"], P: Float[Array, "M n n"], z: Float[Array, "M 3"],
            mask: Bool[Array, "M"], fp: FilterParams,
-           anchor: Float[Array, "M"] | None = None, r_extra: Float[Array, "M 3"] | None = None,
-           r_cut: Float[Array, "M 3"] | None = None) -> tuple[Float[Array, "M n"], Float[Array, "M n n"]]:
+           anchor: Float[Array, "M"] | None = None, noise: Noise | None = None
+           ) -> tuple[Float[Array, "M n"], Float[Array, "M n n"]]:
     """Update the slots where ``mask`` is true with their centroid measurement ``z`` (M, 3).
 
     ``anchor`` (M,) in [0, 1], optional: that fraction of the innovation ``z - p`` moves the
     position before the update without entering the gain (re-anchoring: a jump of the
     visible-surface centroid that comes from a change of view, not from motion, must not
-    reach the velocity). ``anchor = 0`` is the plain Kalman update. ``r_extra`` (M, 3),
-    optional: measurement variance added to ``r_diag`` per slot and axis (a measurement
-    known to be biased, e.g. the centroid of a partial view, is trusted less). ``r_cut``
-    (M, 3), optional: a vector ``u`` whose rank-one ``u u^T`` is added to R (noise along
-    one direction: the centroid of a view cut off on one side is biased along the cut;
-    :func:`jaxtrack.measure.cut_noise`), inverted exactly by Sherman-Morrison.
+    reach the velocity). ``anchor = 0`` is the plain Kalman update. ``noise``
+    (:class:`Noise`), optional: what this frame adds to ``diag(r_diag)`` per slot.
 
     Slots where ``mask`` is false keep ``x``/``P`` bit for bit (their ``z`` is ignored, even
     if NaN). Shapes never change.
@@ -363,13 +394,12 @@ def update(x: Float[Array, "M n"], P: Float[Array, "M n n"], z: Float[Array, "M 
         # Joseph form for the optimal gain. Every entry is an (M,) array, so XLA:CPU runs
         # plain vector loops instead of tiny (6,6) contractions: 5.9 -> 1.1 ms for 256 vmapped
         # settings x 32 tracks on the 2-core CPU (the same maths as batched 6x6 products).
-        r = measurement_noise(fp, m, x.dtype, r_extra)
-        r = [r[:, i] for i in range(3)]
+        r, cut, full = _noise_terms(fp, mask, x.dtype, noise)
         z_safe = jnp.where(mask[:, None], z, x[:, :3])  # keep NaNs of unused rows out of the maths
         x_in = anchored(x, z, mask, anchor)
         n = x.shape[-1]
         e = [[P[:, i, j] for j in range(n)] for i in range(n)]
-        _, g, _ = _noise_inverse(P, r, None if r_cut is None else jnp.where(mask[:, None], r_cut, 0.0))
+        _, g, _ = _noise_inverse(P, r, cut, full)
         k = [[e[i][0] * g[0][j] + e[i][1] * g[1][j] + e[i][2] * g[2][j] for j in range(3)] for i in range(n)]
         y = [z_safe[:, j] - x_in[:, j] for j in range(3)]
         xu = jnp.stack([x_in[:, i] + k[i][0] * y[0] + k[i][1] * y[1] + k[i][2] * y[2] for i in range(n)], axis=-1)

@@ -10,7 +10,8 @@ A view cut off at an edge -- the image border, or a nearer surface in front -- s
 its object, and its centroid lies short of the object's along the cut:
 :func:`cut_direction` finds the cut, :func:`cut_anchored` measures beyond it from the
 object's remembered spread, and :func:`cut_noise` says how little the measurement is to be
-trusted along it (README "Robust tracking", "Views cut off at an edge").
+trusted along it (README "Robust tracking", "Views cut off at an edge"). A round object is
+measured by its centre instead (:func:`sphere_view`, :mod:`jaxtrack.sphere`).
 """
 
 from __future__ import annotations
@@ -21,10 +22,10 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
-from . import associate
+from . import associate, sphere
 from .types import ClusterTable, TrackerState, pytree_dataclass
 
-__all__ = ["Measurement", "SLAB", "box_offsets", "cut_anchored", "cut_direction", "cut_noise", "direct", "spread_known",
+__all__ = ["Measurement", "SLAB", "SphereView", "box_offsets", "cut_anchored", "cut_direction", "cut_noise", "direct", "sphere_view", "spread_known",
            "with_fragments", "with_split"]
 
 
@@ -39,6 +40,9 @@ class Measurement:
       edge of the view and their mean (``ClusterTable.edge_points``; 0 where unknown);
       covariance (M,3,3): the spread of its points (``ClusterTable.covariance``; 0 where
       unknown: the part of a split cluster, or a table without it).
+      shape_cov (M,3,3), shape_m3 (M,3), shape_m4 (M,): its shape moments
+      (``ClusterTable.shape_cov`` etc., what :mod:`jaxtrack.sphere` fits; 0 where unknown:
+      the part of a split cluster, fragments folded in, a table without them).
     """
 
     has: Bool[Array, "M"]
@@ -52,6 +56,9 @@ class Measurement:
     edge_points: Float[Array, "M"]
     edge_centroid: Float[Array, "M 3"]
     covariance: Float[Array, "M 3 3"]
+    shape_cov: Float[Array, "M 3 3"]
+    shape_m3: Float[Array, "M 3"]
+    shape_m4: Float[Array, "M"]
 
 
 def spread_known(cov: Float[Array, "M 3 3"]) -> Bool[Array, "M"]:
@@ -74,15 +81,27 @@ def _edges(clusters: ClusterTable, dtype):
     return clusters.edge_points.astype(dtype), clusters.edge_centroid.astype(dtype)
 
 
+def _shape(clusters: ClusterTable, dtype):
+    """(K,3,3), (K,3), (K,): the table's shape moments (zeros when it has none)."""
+    if clusters.shape_cov is None or clusters.shape_m3 is None or clusters.shape_m4 is None:
+        k = clusters.n_points.shape[0]
+        return jnp.zeros((k, 3, 3), dtype), jnp.zeros((k, 3), dtype), jnp.zeros((k,), dtype)
+    return clusters.shape_cov.astype(dtype), clusters.shape_m3.astype(dtype), clusters.shape_m4.astype(dtype)
+
+
 def direct(track_cluster, clusters: ClusterTable, dtype) -> Measurement:
     c = jnp.clip(track_cluster, 0)
     en, ec = _edges(clusters, dtype)
+    has = track_cluster >= 0
+    sc, s3, s4 = _shape(clusters, dtype)
     return Measurement(has=track_cluster >= 0, centroid=clusters.centroid[c].astype(dtype),
                        n_points=clusters.n_points[c], volume=clusters.volume[c].astype(dtype),
                        bbox_min=clusters.bbox_min[c].astype(dtype), bbox_max=clusters.bbox_max[c].astype(dtype),
                        camera_points=clusters.camera_points[c], cluster=track_cluster,
                        edge_points=jnp.where(track_cluster >= 0, en[c], 0.0), edge_centroid=ec[c],
-                       covariance=jnp.where((track_cluster >= 0)[:, None, None], _covariances(clusters, dtype)[c], 0.0))
+                       covariance=jnp.where(has[:, None, None], _covariances(clusters, dtype)[c], 0.0),
+                       shape_cov=jnp.where(has[:, None, None], sc[c], 0.0), shape_m3=jnp.where(has[:, None], s3[c], 0.0),
+                       shape_m4=jnp.where(has, s4[c], 0.0))
 
 
 def with_split(meas: Measurement, share, split: associate.SplitMeasurement, clusters: ClusterTable,
@@ -107,6 +126,9 @@ def with_split(meas: Measurement, share, split: associate.SplitMeasurement, clus
         edge_points=jnp.where(sh, 0.0, meas.edge_points),
         edge_centroid=meas.edge_centroid,
         covariance=jnp.where(sh[:, None, None], 0.0, meas.covariance),
+        shape_cov=jnp.where(sh[:, None, None], 0.0, meas.shape_cov),
+        shape_m3=jnp.where(s3, 0.0, meas.shape_m3),
+        shape_m4=jnp.where(sh, 0.0, meas.shape_m4),
     )
 
 
@@ -149,6 +171,10 @@ def with_fragments(meas: Measurement, owner, clusters: ClusterTable) -> Measurem
         edge_centroid=(meas.edge_points[:, None] * meas.edge_centroid + w.T @ (en[:, None] * ec))
         / jnp.maximum(meas.edge_points + e_f, 1.0)[:, None],
         covariance=jnp.where(f3[:, :, None], cov, meas.covariance),
+        # a fragment is another piece of the object: no sphere is fitted to the union
+        shape_cov=jnp.where(f3[:, :, None], 0.0, meas.shape_cov),
+        shape_m3=jnp.where(f3, 0.0, meas.shape_m3),
+        shape_m4=jnp.where(any_f, 0.0, meas.shape_m4),
     )
 
 
@@ -249,3 +275,87 @@ def cut_noise(meas: Measurement, half: Float[Array, "M"], gain) -> Float[Array, 
     """
     n = cut_direction(meas)
     return (jnp.asarray(gain, meas.centroid.dtype) * half)[:, None] * n
+
+
+@pytree_dataclass
+class SphereView:
+    """Each track's sphere measurement this frame (:func:`sphere_view`).
+
+    Attributes:
+      centre (M,) bool: the track's position is its object's centre (a round object): this
+        frame's fit, or the other measurement moved by ``offset``; use (M,) bool: measured
+        by its fitted centre ``z`` (M,3) with covariance ``cov`` (M,3,3); round_views (M,)
+        int32, radius (M,), offset (M,3): the track's new ``TrackerState`` fields; extra
+        (M,3): the noise added to the other measurement of a round object (``offset^2``).
+    """
+
+    centre: Bool[Array, "M"]
+    use: Bool[Array, "M"]
+    z: Float[Array, "M 3"]
+    cov: Float[Array, "M 3 3"]
+    round_views: Int[Array, "M"]
+    radius: Float[Array, "M"]
+    offset: Float[Array, "M 3"]
+    extra: Float[Array, "M 3"]
+
+
+def sphere_view(meas: Measurement, state: TrackerState, predicted, z_view: Float[Array, "M 3"], measured,
+                round_fit, n_ref) -> SphereView:
+    """Whether and where each measured track is measured as a sphere (:mod:`jaxtrack.sphere`).
+
+    ``predicted`` (M,3) the predicted positions; ``z_view`` the measurement otherwise used
+    (the centroid, or measured beyond a cut); ``round_fit`` the roundness threshold; ``n_ref``
+    (M,) the object's remembered largest visible point count.
+
+    A whole view (no cut points) with shape moments votes: round (:func:`sphere.is_round`
+    with ``round_fit`` and :func:`sphere.round_silhouette`) counts ``round_views`` up and
+    enters the running mean of ``radius`` over the last :data:`sphere.RADIUS_VIEWS` round
+    views; not round resets both. Cut views and views without moments leave them. A track
+    whose last :data:`sphere.ROUND_VIEWS` whole views were round is kept at its object's
+    centre (``centre``): it is entered on a round whole view, from its free fit, and left
+    at the first whole view that is not round. Every view of such a track with moments is
+    fitted by the sphere of its radius (:func:`sphere.fit_known`, from the prediction) and
+    measured by that centre when the view holds at least :data:`sphere.SLIVER` of ``n_ref``
+    and the fit is finite and stays within one radius of its start: the view's own free fit
+    for a whole view (so a jump of the velocity is followed, not refused as far from the
+    prediction), the prediction for a cut view. Otherwise -- a sliver too small to fit
+    (tested: under a tenth of a 16 cm ball's view through 1 % noise, its fitted centre errs by
+    2-4 cm, far beyond what the linearised covariance says), the part of a split cluster,
+    fragments folded in
+    -- it is measured by ``z_view`` plus the offset from it to the centre remembered from
+    its last fitted view (``offset``), whose error is unknown but as large as the offset
+    itself when the view has changed since: ``extra`` (M,3), ``offset^2`` per axis, is
+    added to that measurement's noise, and it is never re-anchored to.
+    """
+    xp = predicted
+    dtype = meas.centroid.dtype
+    known = measured & spread_known(meas.shape_cov) & spread_known(meas.covariance)
+    cov, m3, m4 = (jax.lax.stop_gradient(a) for a in (meas.shape_cov, meas.shape_m3, meas.shape_m4))
+    c_free, r_free, mis = sphere.fit(cov, m3, m4)
+    whole = known & (meas.edge_points <= 0)
+    vote = sphere.is_round(cov, c_free, r_free, mis, jnp.asarray(round_fit, dtype)) & sphere.round_silhouette(cov)
+    views = jnp.where(whole, jnp.where(vote, state.round_views + 1, 0), state.round_views).astype(jnp.int32)
+    w = 1.0 / jnp.minimum(jnp.maximum(views, 1), sphere.RADIUS_VIEWS).astype(dtype)
+    radius = jnp.where(whole & vote, state.radius + w * (r_free - state.radius), jnp.where(whole, 0.0, state.radius))
+    rounded = (views >= sphere.ROUND_VIEWS) & (radius > 0)
+    enter = ~state.sphered & whole & vote
+    centre = jnp.where(measured, rounded & (state.sphered | enter), state.sphered)
+    # a whole view starts from its own free fit (it follows the object through a jump of
+    # its velocity), a cut one from the prediction (its free fit is poorly conditioned)
+    start = jnp.where(whole[:, None], c_free, xp - meas.centroid)
+    r_use = jnp.where(centre, radius, 1.0)
+    seen = jax.lax.stop_gradient(meas.covariance)
+    # the fitted centre does not depend on where the iterations start: no gradient through them
+    start = jax.lax.stop_gradient(start)
+    c = sphere.fit_known(seen, cov, m3, r_use, jnp.where(centre[:, None], start, 0.0))
+    finite = jnp.all(jnp.isfinite(c), axis=-1)
+    c = jnp.where(finite[:, None], c, start)
+    r_cov = sphere.noise(seen, cov, m3, m4, c, r_use, meas.n_points)
+    big = meas.n_points.astype(dtype) >= jnp.float32(sphere.SLIVER) * n_ref
+    use = centre & known & big & finite & (jnp.linalg.norm(c - start, axis=-1) <= radius)
+    z = jnp.where(use[:, None], meas.centroid + c, z_view + state.offset)
+    offset = jnp.where(use[:, None], z - z_view, jnp.where(centre[:, None], state.offset, 0.0))
+    eye = jnp.eye(3, dtype=dtype)
+    extra = jnp.where((centre & ~use)[:, None], state.offset * state.offset, 0.0)
+    return SphereView(centre=centre, use=use, z=z, cov=jnp.where(use[:, None, None], r_cov, eye),
+                      round_views=views, radius=radius, offset=offset, extra=extra)

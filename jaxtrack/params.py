@@ -145,6 +145,11 @@ class FilterParams(_ParamGroup):
       p0_acc: ``motion: ca`` or ``imm`` only: the newborn's acceleration variance ((m/s^2)^2).
       imm_switch: ``motion: imm`` only: how often a track switches between the constant
         velocity and the constant acceleration model, per second (:func:`jaxtrack.imm.switch_matrix`).
+      imm_quiet: ``motion: imm`` only: the constant-acceleration model's velocity noise as a
+        share of ``q_diag``'s (1: both models share ``q_diag``). Below 1 the pair splits the
+        work: the constant-acceleration model follows smooth accelerations (a swing, a fall)
+        with little noise, the constant-velocity one keeps ``q_diag`` and takes over when the
+        velocity jumps (a bounce, a hand that reverses) (:func:`jaxtrack.imm.transitions`).
       view_gain: how much a change of view is allowed for (0 = never, the paper): the share
         of a measurement's jump taken as a change of view rather than motion when the cameras
         that see the object, or the number of its visible points, change sharply
@@ -159,6 +164,10 @@ class FilterParams(_ParamGroup):
         units of the object's remembered half-extent along it (0 = none, the paper; see
         :func:`jaxtrack.measure.cut_noise`): the filter predicts the motion along the cut
         and measures it across.
+      round_fit: the largest misfit (rms radial deviation over the radius) at which a whole
+        view is taken for a sphere; a track whose views are round is measured by its
+        sphere's centre, which does not move when the view is cut off or changes camera
+        (:mod:`jaxtrack.sphere`). 0 = never (the paper: centroids only).
     """
 
     dt_nominal: Array = _f(1.0 / 45.0)
@@ -169,9 +178,11 @@ class FilterParams(_ParamGroup):
     p0_vel: Array = _f(9.0)
     p0_acc: Array = _f(4.0)
     imm_switch: Array = _f(1.0)
+    imm_quiet: Array = _f(1.0)
     view_gain: Array = _f(1.0)
     face_gain: Array = _f(1.0)
     cut_gain: Array = _f(1.0)
+    round_fit: Array = _f(0.1)
 
 
 @pytree_dataclass

@@ -146,6 +146,21 @@ def robot_margins(pp: PerceptionParams, z) -> jax.Array:
     return pp.robot_margin + pp.robot_sigmas * pp.depth_noise * zz
 
 
+def ray_noise(pp: PerceptionParams, frame: Frame, pts, code, config: Config):
+    """(P, 3) each point's depth noise as a vector along its ray, ``depth_noise * (p - o)``
+    (``o`` its camera's position: a pinhole pixel at depth ``z`` moves by ``dz / z`` of ``p -
+    o``, and ``dz`` has the standard deviation ``depth_noise * z``); 0 for point-cloud sources,
+    whose noise is unknown. None without depth cameras. What the cluster table's shape
+    moments remove (:func:`jaxtrack.cluster._covariance`)."""
+    c = config.num_cameras
+    if not c or frame.extrinsics is None:
+        return None
+    pos = jnp.asarray(frame.extrinsics, jnp.float32)[:, :3, 3]
+    src = jnp.asarray(code) % int(config.num_sources)
+    w = pp.depth_noise * (pts - pos[jnp.clip(src, 0, c - 1)])
+    return jnp.where((src < c)[:, None], w, 0.0)
+
+
 def cluster_margins(pp: PerceptionParams, clusters: ClusterTable, frame: Frame, config: Config) -> jax.Array:
     """(K,) the self-filter's margin where each cluster is: :func:`robot_margins` at the
     cluster centroid's distance from the farthest camera that sees it (the range of its
@@ -397,7 +412,8 @@ def perceive(params: Params, frame: Frame, *, config: Config, robot=None) -> Per
             with jax.named_scope("background"):
                 keep, on_background, on_plane = _background.remove(config.background, pp, pts, keep)
         with jax.named_scope("cluster"):
-            res = _cluster.cluster_candidates(pts, keep, sdf, code, pp.min_cluster_points, config)
+            res = _cluster.cluster_candidates(pts, keep, sdf, code, pp.min_cluster_points, config,
+                                              ray_noise=ray_noise(pp, frame, pts, code, config))
         per = (res.labels, keep) if config.point_labels else ()
         return (dataclasses.replace(res, labels=None), _count(flying), on_robot, on_background, on_plane), per
 

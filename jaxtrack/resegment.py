@@ -136,7 +136,8 @@ def _part_rows(clusters: ClusterTable, src, n, nv, cen, box, valid, volume):
         valid=valid, edge_points=jnp.zeros_like(n), edge_centroid=jnp.zeros_like(cen),
         robot_reach=None if clusters.robot_reach is None else clusters.robot_reach[src],
         margin=None if clusters.margin is None else clusters.margin[src],
-        covariance=jnp.zeros(cen.shape + (3,), cen.dtype))
+        covariance=jnp.zeros(cen.shape + (3,), cen.dtype), shape_cov=jnp.zeros(cen.shape + (3,), cen.dtype),
+        shape_m3=jnp.zeros_like(cen), shape_m4=jnp.zeros(n.shape, cen.dtype))
 
 
 def _write(clusters: ClusterTable, rows, vals: dict) -> ClusterTable:

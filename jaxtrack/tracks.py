@@ -67,6 +67,7 @@ from .measure import (
     cut_anchored,
     cut_noise,
     direct,
+    sphere_view,
     spread_known,
     with_fragments,
     with_split,
@@ -247,8 +248,12 @@ def _associate(params: Params, state: TrackerState, xp, Pp, since, clusters: Clu
     else:
         pred = xp[:, :3]
         S_inv, logdet = kalman.innovation_inverse(Pp, params.filter)
-        cost, gate = associate.mahalanobis_gates(pred, S_inv, logdet, state.box_lo, state.box_hi,
-                                                 state.alive, clusters, ap)
+        # a round object's position is its centre, a cluster's its visible centroid: the gate
+        # compares the centroid it predicts (the centre less the remembered offset); the box
+        # about the centre stays where it is
+        shift = jnp.where(state.sphered[:, None], state.offset, 0.0)
+        cost, gate = associate.mahalanobis_gates(pred - shift, S_inv, logdet, state.box_lo + shift,
+                                                 state.box_hi + shift, state.alive, clusters, ap)
     # the assignment is piecewise constant in the params: no gradient through it (a fit of
     # the filter's noise holds the association fixed per iteration, jaxtrack.tune.fit)
     cost = jax.lax.stop_gradient(cost)
@@ -328,7 +333,8 @@ def _update(params: Params, state: TrackerState, pr: "Prediction", meas: Measure
     """The Kalman update and the per-track bookkeeping of measured and coasting tracks
     (before deaths and births): view-change re-anchoring, a cut view measured beyond its
     cut (:func:`cut_anchored`), partial-view noise (per axis, and along the cut:
-    :func:`cut_noise`), remembered extent, spread and point count, hits, misses, age. Returns (TrackerState, the
+    :func:`cut_noise`), a round object measured by its centre (:func:`sphere_view`),
+    remembered extent, spread and point count, hits, misses, age. Returns (TrackerState, the
     ``kalman.InnovationStats`` of the tracks confirmed before this frame and measured in it,
     from the same measurement and noise as the update)."""
     dtype = state.x.dtype
@@ -342,16 +348,26 @@ def _update(params: Params, state: TrackerState, pr: "Prediction", meas: Measure
     n_ref = jnp.maximum(meas.n_points.astype(dtype), jnp.exp(-(state.since_update + dt) / memory) * state.n_ref)
     partial = jnp.clip(1.0 - meas.n_points.astype(dtype) / jnp.maximum(n_ref, 1.0), 0.0, 1.0)
     z, reach = cut_anchored(meas, state.spread, fp.face_gain, half)
-    r_axes = (gain * partial[:, None] * half) ** 2
+    sv = sphere_view(meas, state, xp[:, :3], z, measured, fp.round_fit, n_ref)
+    z = jnp.where(sv.centre[:, None], sv.z, z)
+    # a round object's box is about its centre; the switch between centre and centroid
+    # moves the position, not the object: re-anchored in full, never read as velocity
+    box_lo, box_hi = _remembered_box(state, dataclasses.replace(meas, centroid=jnp.where(sv.centre[:, None], z, meas.centroid)),
+                                     dt, params.association.extent_memory)
+    anchor = jnp.where(sv.centre != state.sphered, 1.0, jnp.where(sv.centre, 0.0, anchor))
+    r_axes = (gain * partial[:, None] * half) ** 2 + sv.extra
     r_cut = cut_noise(meas, reach, fp.cut_gain)
+    # a sphere's centre brings its fit's covariance
+    noise = kalman.Noise(extra=r_axes, cut=r_cut, own=sv.use, own_cov=sv.cov)
     modes = pr.modes
     if modes is None:
-        xu, Pu = kalman.update(xp, Pp, z, measured, fp, anchor=anchor, r_extra=r_axes, r_cut=r_cut)
+        xu, Pu = kalman.update(xp, Pp, z, measured, fp, anchor=anchor, noise=noise)
     else:
-        modes, xu, Pu = imm.update(modes, z, measured, fp, anchor=anchor, r_extra=r_axes, r_cut=r_cut)
+        modes, xu, Pu = imm.update(modes, z, measured, fp, anchor=anchor, noise=noise)
         xu, Pu = jnp.where(measured[:, None], xu, xp), jnp.where(measured[:, None, None], Pu, Pp)
-    stats = kalman.innovation_stats(xp, Pp, z, measured & established(state.hits, params.life.min_hits), fp,
-                                    r_extra=r_axes, r_cut=r_cut)
+    # a switch between centroid and centre is a change of representation, not an innovation
+    stats = kalman.innovation_stats(xp, Pp, z, measured & established(state.hits, params.life.min_hits)
+                                    & (sv.centre == state.sphered), fp, noise=noise)
     m3 = measured[:, None]
     n_m = jnp.maximum(meas.n_points, 1).astype(dtype)[:, None]
     # a whole view (no cut points, a spread of its own) renews the remembered spread
@@ -369,6 +385,7 @@ def _update(params: Params, state: TrackerState, pr: "Prediction", meas: Measure
         # a part of a split or cut cluster (spread unknown) carries no edge information
         whole=jnp.where(measured & spread_known(meas.covariance), meas.edge_points <= 0, state.whole),
         spread=jnp.where(uncut[:, None, None], meas.covariance, state.spread),
+        round_views=sv.round_views, radius=sv.radius, sphered=sv.centre, offset=sv.offset,
         has_velocity=state.has_velocity | (measured & (state.hits >= 1)),
         hits=state.hits + measured.astype(jnp.int32),
         missed=jnp.where(measured, 0, state.missed + alive.astype(jnp.int32)),
@@ -480,6 +497,10 @@ def _births_into(params: Params, state: TrackerState, u: TrackerState, clusters:
         # born on a whole view: its spread; born cut off (entering a view): none yet
         spread=jnp.where(born[:, None, None], jnp.where((bm.edge_points <= 0)[:, None, None], bm.covariance, 0.0),
                          u.spread),
+        round_views=jnp.where(born, 0, u.round_views).astype(jnp.int32),
+        radius=jnp.where(born, 0.0, u.radius),
+        sphered=jnp.where(born, False, u.sphered),
+        offset=jnp.where(b3, 0.0, u.offset),
         id=jnp.where(born, state.next_id + birth_rank, jnp.where(alive_after, state.id, -1)).astype(jnp.int32),
         age=jnp.where(born, 0, u.age).astype(jnp.int32),
         hits=jnp.where(born, 1, u.hits).astype(jnp.int32),

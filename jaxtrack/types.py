@@ -322,6 +322,11 @@ class ClusterTable:
       covariance (K,3,3), optional: the covariance of the cluster's points about its
         centroid (divided by n; 0 for empty slots): the spread of what is seen, which a
         view cut off on one side narrows along the cut.
+      shape_cov (K,3,3), shape_m3 (K,3), shape_m4 (K,), optional: the central moments
+        ``E[d d^T]``, ``E[d |d|^2]``, ``E[|d|^4]`` of its points ``d`` about the centroid
+        with the depth noise's expected share removed (:func:`jaxtrack.cluster._covariance`):
+        the moments of the surface itself, which a sphere is fitted to
+        (:mod:`jaxtrack.sphere`). 0 for empty slots and for the parts of a split cluster.
     """
 
     centroid: Float[Array, "K 3"]
@@ -339,6 +344,9 @@ class ClusterTable:
     margin: Optional[Float[Array, "K"]] = None
     group: Optional[Int[Array, "K"]] = None
     covariance: Optional[Float[Array, "K 3 3"]] = None
+    shape_cov: Optional[Float[Array, "K 3 3"]] = None
+    shape_m3: Optional[Float[Array, "K 3"]] = None
+    shape_m4: Optional[Float[Array, "K"]] = None
 
 
 @pytree_dataclass
@@ -383,6 +391,11 @@ class TrackerState:
       spread (M,3,3): the covariance of the points of the last view that was not cut off
         (``ClusterTable.covariance``): the object's remembered spread, against which a cut
         view's shortfall along the cut is measured (:func:`jaxtrack.measure.cut_anchored`).
+      round_views (M,) int32: whole views in a row in which the object fitted a sphere
+        (:func:`jaxtrack.sphere.is_round`); radius (M,): the running mean of their radii (0
+        unknown); sphered (M,) bool: the track's position is its object's centre, not its
+        visible centroid (a round object, :mod:`jaxtrack.sphere`); offset (M,3): from the
+        last such view's other measurement to its fitted centre.
       id (M,) int32: unique id, -1 for an empty slot; never reused within a run.
       age (M,) int32: frames since birth; hits: frames with a measurement; missed:
         consecutive frames without one.
@@ -405,6 +418,10 @@ class TrackerState:
     view: Float[Array, "M S"]
     whole: Bool[Array, "M"]
     spread: Float[Array, "M 3 3"]
+    round_views: Int[Array, "M"]
+    radius: Float[Array, "M"]
+    sphered: Bool[Array, "M"]
+    offset: Float[Array, "M 3"]
     id: Int[Array, "M"]
     age: Int[Array, "M"]
     hits: Int[Array, "M"]
@@ -424,6 +441,7 @@ class TrackerState:
             x=jnp.zeros((m, n), jnp.float32), P=jnp.tile(jnp.eye(n, dtype=jnp.float32), (m, 1, 1)),
             z_last=z3, since_update=f, hidden=f, volume=f, n_points=i, n_ref=f, box_lo=z3, box_hi=z3,
             view=jnp.zeros((m, s), jnp.float32), whole=jnp.zeros((m,), bool), spread=jnp.zeros((m, 3, 3), jnp.float32),
+            round_views=i, radius=f, sphered=jnp.zeros((m,), bool), offset=z3,
             id=jnp.full((m,), -1, jnp.int32), age=i, hits=i, missed=i,
             alive=jnp.zeros((m,), bool), has_velocity=jnp.zeros((m,), bool),
             next_id=jnp.asarray(0, jnp.int32), frame_index=jnp.asarray(0, jnp.int32),

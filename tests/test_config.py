@@ -19,11 +19,20 @@ def test_paper_yaml_holds_the_papers_values():
     assert s.robot == "robolink_rl_dp5"
 
 
+#: where configs/default.yaml departs from the code's defaults (``Config()``, ``Params()``):
+#: its motion model, whose code default stays the paper's constant-velocity filter (a
+#: ``Config()`` pairs with ``TrackerState.init``'s 6-long state), and the IMM's quiet share,
+#: whose code default 1 is the IMM of the literature (both models alike, what the filterpy
+#: oracle of test_imm checks)
+DEFAULT_DEPARTS = {"motion": "imm", "imm_quiet": 1e-3}
+
+
 def test_default_yaml_matches_code_defaults():
     s = load_config("default")
-    assert s.config == Config()
+    assert s.config == Config().replace(motion=DEFAULT_DEPARTS["motion"])
     for name in Params.field_names():
-        np.testing.assert_allclose(np.asarray(s.params.get(name)), np.asarray(Params().get(name)), err_msg=name)
+        want = DEFAULT_DEPARTS.get(name, Params().get(name))
+        np.testing.assert_allclose(np.asarray(s.params.get(name)), np.asarray(want), rtol=1e-6, err_msg=name)
 
 
 @pytest.mark.parametrize(
@@ -54,23 +63,24 @@ def test_bad_config_names_the_key(doc, needle):
 
 def test_motion_ca_loads_with_its_noise_and_roundtrips(tmp_path):
     s = parse_config({"base": "default", "config": {"motion": "ca"}, "params": {"q_acc": [0.2, 0.3, 0.4], "p0_acc": 2.0}})
-    assert s.config.motion == "ca" and load_config("default").config.motion == "cv"
+    assert s.config.motion == "ca" and load_config("default").config.motion == "imm"
     np.testing.assert_allclose(s.params.get("q_acc"), [0.2, 0.3, 0.4])
     dump_config(s, tmp_path / "ca.yaml")
     back = load_config(tmp_path / "ca.yaml")
     assert back.config == s.config and float(back.params.get("p0_acc")) == 2.0
 
 
-def test_manoeuvring_config_is_the_default_with_the_imm_filter(tmp_path):
-    """configs/manoeuvring.yaml: the shipped default but ``motion: imm`` and its three
-    fields; it round-trips through dump_config."""
+def test_manoeuvring_config_is_the_default_with_both_imm_models_alike(tmp_path):
+    """configs/manoeuvring.yaml: the shipped default (``motion: imm``) with ``imm_quiet`` 1
+    (both models share q_diag); it round-trips through dump_config."""
     s, d = load_config("manoeuvring"), load_config("default")
-    assert s.config == d.config.replace(motion="imm")
+    assert s.config == d.config and d.config.motion == "imm"
+    assert float(s.params.get("imm_quiet")) == 1.0 and float(d.params.get("imm_quiet")) == pytest.approx(1e-3)
     assert float(s.params.get("imm_switch")) == 1.0 and float(s.params.get("p0_acc")) == 4.0
     np.testing.assert_allclose(s.params.get("r_diag"), d.params.get("r_diag"))
     dump_config(s, tmp_path / "imm.yaml")
     back = load_config(tmp_path / "imm.yaml")
-    assert back.config == s.config and float(back.params.get("imm_switch")) == 1.0
+    assert back.config == s.config and float(back.params.get("imm_quiet")) == 1.0
 
 
 def test_roundtrip_and_params_are_a_vmappable_pytree(tmp_path):

@@ -243,7 +243,7 @@ def test_update_with_a_rank_one_noise_matches_filterpy(jit_update):
     rng = np.random.default_rng(4)
     u = (rng.normal(size=(M, 3)) * rng.uniform(0.0, 2.0, size=(M, 1))).astype(np.float32)
     mask = np.ones(M, bool)
-    xu, Pu = jit_update(x, P, z, mask, PARAMS, r_cut=u)
+    xu, Pu = jit_update(x, P, z, mask, PARAMS, noise=kalman.Noise(cut=u))
     for i in range(M):
         kf = _filterpy(x[i], P[i])
         kf.R = kf.R + np.outer(u[i], u[i]).astype(np.float64)
@@ -268,8 +268,8 @@ def test_rank_one_noise_is_exact_where_a_closed_form_inverse_is_not():
     z = np.array([[1e-3, -5e-4, 2e-3]], np.float32)
     u = (0.5 * np.ones((1, 3)) / np.sqrt(3.0)).astype(np.float32)
     on = np.ones(1, bool)
-    xu, _ = jax.jit(kalman.update)(x, P, z, on, fp, r_cut=u)
-    st = jax.jit(kalman.innovation_stats)(x, P, z, on, fp, None, u)
+    xu, _ = jax.jit(kalman.update)(x, P, z, on, fp, noise=kalman.Noise(cut=u))
+    st = jax.jit(kalman.innovation_stats)(x, P, z, on, fp, kalman.Noise(cut=u))
     P64 = P[0].astype(np.float64)
     S = P64[:3, :3] + 1e-6 * np.eye(3) + np.outer(u[0], u[0]).astype(np.float64)
     K = P64[:, :3] @ np.linalg.inv(S)
@@ -290,9 +290,9 @@ def test_rank_one_noise_under_vmap(jit_update):
     mask = np.ones(M, bool)
     settings = (PARAMS, PARAMS.replace(r_diag=jnp.full(3, 0.3)))
     fps = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *settings)
-    xs, Ps = jax.jit(jax.vmap(lambda fp: kalman.update(x, P, z, mask, fp, r_cut=u)))(fps)
+    xs, Ps = jax.jit(jax.vmap(lambda fp: kalman.update(x, P, z, mask, fp, noise=kalman.Noise(cut=u))))(fps)
     for k, fp in enumerate(settings):
-        xk, Pk = jit_update(x, P, z, mask, fp, r_cut=u)
+        xk, Pk = jit_update(x, P, z, mask, fp, noise=kalman.Noise(cut=u))
         np.testing.assert_allclose(np.asarray(xs[k]), np.asarray(xk), rtol=KF_TOL, atol=KF_TOL)
         np.testing.assert_allclose(np.asarray(Ps[k]), np.asarray(Pk), rtol=KF_TOL, atol=KF_TOL)
 

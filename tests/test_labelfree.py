@@ -54,7 +54,7 @@ def test_nis_band_is_the_chi2_quantiles():
 @pytest.mark.parametrize("seed", [0, 1])
 def test_innovation_stats_match_numpy_oracle_under_jit(seed):
     x, P, z, mask, r_extra = _batch(seed)
-    st = jax.jit(kalman.innovation_stats)(x, P, z, mask, FP, r_extra)
+    st = jax.jit(kalman.innovation_stats)(x, P, z, mask, FP, kalman.Noise(extra=r_extra))
     ref = _oracle(x, P, z, FP.r_diag, r_extra)
     for i in range(M):
         if not mask[i]:
@@ -75,15 +75,15 @@ def test_innovation_stats_match_numpy_oracle_under_jit(seed):
 def test_innovation_stats_vmap_over_params_and_shared_noise_with_update():
     x, P, z, mask, r_extra = _batch(2)
     fps = jax.tree_util.tree_map(lambda a: jnp.stack([a, a * 2.0]), FP)
-    st = jax.jit(jax.vmap(lambda fp: kalman.innovation_stats(x, P, z, mask, fp, r_extra)))(fps)
+    st = jax.jit(jax.vmap(lambda fp: kalman.innovation_stats(x, P, z, mask, fp, kalman.Noise(extra=r_extra))))(fps)
     for k in range(2):
         fp_k = jax.tree_util.tree_map(lambda a, k=k: a[k], fps)
         ref = _oracle(x, P, z, fp_k.r_diag, r_extra)
         got = np.asarray(st.nll[k])[mask]
         np.testing.assert_allclose(got, [ref[i][3] for i in np.flatnonzero(mask)], rtol=STATS_RTOL, atol=STATS_ATOL)
     # the update and the statistics read the same noise: S of the stats gives update's gain
-    xu, _ = kalman.update(x, P, z, mask, FP, r_extra=r_extra)
-    st1 = kalman.innovation_stats(x, P, z, mask, FP, r_extra)
+    xu, _ = kalman.update(x, P, z, mask, FP, noise=kalman.Noise(extra=r_extra))
+    st1 = kalman.innovation_stats(x, P, z, mask, FP, kalman.Noise(extra=r_extra))
     for i in np.flatnonzero(mask):
         K = P[i, :, :3] @ np.linalg.inv(np.asarray(st1.S[i], np.float64))
         np.testing.assert_allclose(np.asarray(xu[i]), x[i] + K @ np.asarray(st1.y[i]), rtol=1e-4, atol=1e-4)

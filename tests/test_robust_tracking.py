@@ -611,7 +611,8 @@ def test_cluster_table_counts_and_averages_edge_points():
     pts[:350] = np.concatenate([a, b])
     valid = np.arange(512) < 350
     edge = valid & (pts[:, 0] > np.where(np.arange(512) < 200, -0.42, 0.43))
-    res = jax.jit(lambda p, v, e: cluster.cluster_points(p, v, 5, cfg, edge=e))(pts, valid, edge)
+    res = jax.jit(lambda p, v, e: cluster.cluster_points(p, v, 5, cfg, views=cluster.PointViews(edge=e)))(
+        pts, valid, edge)
     t = res.table
     for blob in (slice(0, 200), slice(200, 350)):
         k = int(np.argmin(np.linalg.norm(np.asarray(t.centroid) - pts[blob].mean(0), axis=1)))
@@ -627,7 +628,8 @@ def _meas(c, lo, hi, edge_c, n_edge, cov=None):
                               volume=jnp.zeros(m), bbox_min=jnp.asarray(lo, jnp.float32),
                               bbox_max=jnp.asarray(hi, jnp.float32), camera_points=jnp.full((m, 1), 50),
                               cluster=jnp.zeros(m, jnp.int32), edge_points=jnp.asarray(n_edge, jnp.float32),
-                              edge_centroid=jnp.asarray(edge_c, jnp.float32), covariance=jnp.asarray(cov, jnp.float32))
+                              edge_centroid=jnp.asarray(edge_c, jnp.float32), covariance=jnp.asarray(cov, jnp.float32),
+                              shape_cov=jnp.zeros((m, 3, 3)), shape_m3=jnp.zeros((m, 3)), shape_m4=jnp.zeros(m))
 
 
 def test_cluster_table_covariance_matches_numpy():
@@ -873,7 +875,7 @@ def test_cut_noise_keeps_the_motion_across_the_cut():
     meas = _meas(np.zeros((1, 3)), -np.full((1, 3), 0.05), np.full((1, 3), 0.05), np.array([[0.05, 0.0, 0.0]]), [20])
     u = measure.cut_noise(meas, jnp.full((1,), 0.08), 1.0)
     on = jnp.ones(1, bool)
-    xu, _ = jax.jit(kalman.update)(x, P, z, on, fp, r_cut=u)
+    xu, _ = jax.jit(kalman.update)(x, P, z, on, fp, noise=kalman.Noise(cut=u))
     xp, _ = jax.jit(kalman.update)(x, P, z, on, fp)
     assert abs(float(xu[0, 0])) < 1e-3 < abs(float(xp[0, 0]))
     np.testing.assert_allclose(float(xu[0, 1]), float(xp[0, 1]), atol=1e-6)

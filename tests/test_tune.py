@@ -185,6 +185,10 @@ def test_pooling_two_recordings(recs, space, result):
                                atol=SCORE_ATOL)
 
 
+#: float32 rounding of the velocity sums between the full and the perception-reuse programs
+VEL_SUM_RTOL = 1e-4
+
+
 def test_full_step_equals_perception_reuse(recs, space, result, full_space, full):
     """A space that sweeps a perception field runs the full step per setting; its settings
     that keep perception at the base values reproduce the perception-reuse sweep exactly."""
@@ -195,7 +199,9 @@ def test_full_step_equals_perception_reuse(recs, space, result, full_space, full
     n = len(space)
     for f in ("num_objects", "num_predictions", "num_matches", "num_switches", "num_false_positives", "cooc"):
         np.testing.assert_array_equal(getattr(full.counts, f)[:n], getattr(result.counts, f), err_msg=f)
-    np.testing.assert_allclose(full.counts.vel_sq_sum[:n], result.counts.vel_sq_sum, rtol=1e-5)
+    # two differently fused programs: the toy's balls are measured by their fitted centres,
+    # whose 3x3 solves (condition up to ~1e3) amplify float32 rounding to ~1e-5 (2e-5 seen)
+    np.testing.assert_allclose(full.counts.vel_sq_sum[:n], result.counts.vel_sq_sum, rtol=VEL_SUM_RTOL)
     # min_cluster_points 400 > the 120 points of every toy object: nothing is tracked
     assert np.all(full.per_recording["num_predictions"][n] == 0) and np.all(full.per_recording["num_predictions"][0] > 0)
 
