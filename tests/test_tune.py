@@ -136,6 +136,10 @@ def test_shipped_spaces_load():
         s = tune.load_space(name, base)
         assert len(s) > 1 and not tune.touches_perception(s.keys), name
     assert tune.touches_perception(tune.load_space("perception", base).keys)
+    default = load_config("default").params
+    for name, n in (("imm", 60), ("quiet", 24)):   # the default's motion pair: tracking fields only
+        s = tune.load_space(name, default)
+        assert len(s) == n and not tune.touches_perception(s.keys), name
 
 
 # ---------------------------------------------------------------------------- the sweep
