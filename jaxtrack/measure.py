@@ -94,11 +94,11 @@ def direct(track_cluster, clusters: ClusterTable, dtype) -> Measurement:
     en, ec = _edges(clusters, dtype)
     has = track_cluster >= 0
     sc, s3, s4 = _shape(clusters, dtype)
-    return Measurement(has=track_cluster >= 0, centroid=clusters.centroid[c].astype(dtype),
+    return Measurement(has=has, centroid=clusters.centroid[c].astype(dtype),
                        n_points=clusters.n_points[c], volume=clusters.volume[c].astype(dtype),
                        bbox_min=clusters.bbox_min[c].astype(dtype), bbox_max=clusters.bbox_max[c].astype(dtype),
                        camera_points=clusters.camera_points[c], cluster=track_cluster,
-                       edge_points=jnp.where(track_cluster >= 0, en[c], 0.0), edge_centroid=ec[c],
+                       edge_points=jnp.where(has, en[c], 0.0), edge_centroid=ec[c],
                        covariance=jnp.where(has[:, None, None], _covariances(clusters, dtype)[c], 0.0),
                        shape_cov=jnp.where(has[:, None, None], sc[c], 0.0), shape_m3=jnp.where(has[:, None], s3[c], 0.0),
                        shape_m4=jnp.where(has, s4[c], 0.0))
@@ -282,9 +282,10 @@ class SphereView:
     """Each track's sphere measurement this frame (:func:`sphere_view`).
 
     Attributes:
-      centre (M,) bool: the track's position is its object's centre (a round object): this
-        frame's fit, or the other measurement moved by ``offset``; use (M,) bool: measured
-        by its fitted centre ``z`` (M,3) with covariance ``cov`` (M,3,3); round_views (M,)
+      centre (M,) bool: the track's position is its object's centre (a round object); use
+        (M,) bool: measured by its fitted centre, with covariance ``cov`` (M,3,3); z (M,3):
+        each track's measurement (the fitted centre, ``z_view`` moved by ``offset`` for
+        the other views of a round object, else ``z_view``); round_views (M,)
         int32, radius (M,), offset (M,3): the track's new ``TrackerState`` fields; extra
         (M,3): the noise added to the other measurement of a round object (``offset^2``).
     """
@@ -312,17 +313,16 @@ def sphere_view(meas: Measurement, state: TrackerState, predicted, z_view: Float
     enters the running mean of ``radius`` over the last :data:`sphere.RADIUS_VIEWS` round
     views; not round resets both. Cut views and views without moments leave them. A track
     whose last :data:`sphere.ROUND_VIEWS` whole views were round is kept at its object's
-    centre (``centre``): it is entered on a round whole view, from its free fit, and left
-    at the first whole view that is not round. Every view of such a track with moments is
-    fitted by the sphere of its radius (:func:`sphere.fit_known`, from the prediction) and
-    measured by that centre when the view holds at least :data:`sphere.SLIVER` of ``n_ref``
-    and the fit is finite and stays within one radius of its start: the view's own free fit
-    for a whole view (so a jump of the velocity is followed, not refused as far from the
-    prediction), the prediction for a cut view. Otherwise -- a sliver too small to fit
-    (tested: under a tenth of a 16 cm ball's view through 1 % noise, its fitted centre errs by
-    2-4 cm, far beyond what the linearised covariance says), the part of a split cluster,
-    fragments folded in
-    -- it is measured by ``z_view`` plus the offset from it to the centre remembered from
+    centre (``centre``): it is entered on a round whole view and left at the first whole
+    view that is not round. Every view of such a track with moments is fitted by the sphere
+    of its radius (:func:`sphere.fit_known`), started from the view's own free fit for a
+    whole view (so a jump of the velocity is followed, not refused as far from the
+    prediction) and from the prediction for a cut view, and measured by that centre when
+    the view holds at least :data:`sphere.SLIVER` of ``n_ref`` and the fit is finite and
+    stays within one radius of its start. Otherwise -- a sliver too small to fit (under a
+    tenth of a 16 cm ball's view through 1 % noise its fitted centre erred by 2-4 cm, far
+    beyond what the linearised covariance says), the part of a split cluster, fragments
+    folded in -- it is measured by ``z_view`` plus the offset from it to the centre remembered from
     its last fitted view (``offset``), whose error is unknown but as large as the offset
     itself when the view has changed since: ``extra`` (M,3), ``offset^2`` per axis, is
     added to that measurement's noise, and it is never re-anchored to.
@@ -353,7 +353,7 @@ def sphere_view(meas: Measurement, state: TrackerState, predicted, z_view: Float
     r_cov = sphere.noise(seen, cov, m3, m4, c, r_use, meas.n_points)
     big = meas.n_points.astype(dtype) >= jnp.float32(sphere.SLIVER) * n_ref
     use = centre & known & big & finite & (jnp.linalg.norm(c - start, axis=-1) <= radius)
-    z = jnp.where(use[:, None], meas.centroid + c, z_view + state.offset)
+    z = jnp.where(use[:, None], meas.centroid + c, jnp.where(centre[:, None], z_view + state.offset, z_view))
     offset = jnp.where(use[:, None], z - z_view, jnp.where(centre[:, None], state.offset, 0.0))
     eye = jnp.eye(3, dtype=dtype)
     extra = jnp.where((centre & ~use)[:, None], state.offset * state.offset, 0.0)

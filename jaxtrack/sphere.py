@@ -61,6 +61,8 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
 
+from .kalman import _inv3
+
 __all__ = ["ROUND_VIEWS", "RADIUS_VIEWS", "SLIVER", "eigenvalues", "fit", "fit_known", "is_round", "misfit", "noise", "residual",
            "round_silhouette"]
 
@@ -94,15 +96,12 @@ def _mv(A: Float[Array, "K 3 3"], v: Float[Array, "K 3"]) -> Float[Array, "K 3"]
 
 
 def _inv(A: Float[Array, "K 3 3"]) -> Float[Array, "K 3 3"]:
-    """Closed-form inverses of K symmetric positive definite 3x3 matrices (adjugate over
-    determinant): elementwise arithmetic, where ``jnp.linalg`` runs K small LAPACK calls one
-    after the other on a CPU (they had doubled the track stage)."""
-    a = [[A[:, i, j] for j in range(3)] for i in range(3)]
-    co = [[a[(i + 1) % 3][(j + 1) % 3] * a[(i + 2) % 3][(j + 2) % 3] - a[(i + 1) % 3][(j + 2) % 3] * a[(i + 2) % 3][(j + 1) % 3]
-           for j in range(3)] for i in range(3)]
-    det = a[0][0] * co[0][0] + a[0][1] * co[0][1] + a[0][2] * co[0][2]
-    inv_det = 1.0 / jnp.where(det != 0, det, 1.0)
-    return jnp.stack([jnp.stack([co[j][i] * inv_det for j in range(3)], -1) for i in range(3)], -2)
+    """Closed-form inverses of K 3x3 matrices (:func:`jaxtrack.kalman._inv3`, adjugate over
+    determinant): elementwise arithmetic instead of ``jnp.linalg``'s K small LAPACK calls
+    one after the other on a CPU. Every matrix inverted here carries a positive ridge
+    (``EPS`` or a share of its trace), so the determinant is never 0."""
+    inv, _ = _inv3([[A[:, i, j] for j in range(3)] for i in range(3)])
+    return jnp.stack([jnp.stack(row, -1) for row in inv], -2)
 
 
 def eigenvalues(A: Float[Array, "K 3 3"]) -> Float[Array, "K 3"]:

@@ -349,7 +349,7 @@ def _update(params: Params, state: TrackerState, pr: "Prediction", meas: Measure
     partial = jnp.clip(1.0 - meas.n_points.astype(dtype) / jnp.maximum(n_ref, 1.0), 0.0, 1.0)
     z, reach = cut_anchored(meas, state.spread, fp.face_gain, half)
     sv = sphere_view(meas, state, xp[:, :3], z, measured, fp.round_fit, n_ref)
-    z = jnp.where(sv.centre[:, None], sv.z, z)
+    z = sv.z
     # a round object's box is about its centre; the switch between centre and centroid
     # moves the position, not the object: re-anchored in full, never read as velocity
     box_lo, box_hi = _remembered_box(state, dataclasses.replace(meas, centroid=jnp.where(sv.centre[:, None], z, meas.centroid)),
