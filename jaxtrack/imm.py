@@ -119,9 +119,9 @@ def transitions(dt: Float[Array, ""], fp: FilterParams, q_model: str = "scaled"
 
 def _moments(w: Float[Array, "M J"], x: Float[Array, "M J n"], P: Float[Array, "M J n n"]):
     """Weighted mean and covariance (spread of the means included) over axis 1."""
-    mean = jnp.einsum("mj,mjn->mn", w, x)
+    mean = sum(w[:, j, None] * x[:, j] for j in range(x.shape[1]))
     d = x - mean[:, None, :]
-    cov = jnp.einsum("mj,mjab->mab", w, P + d[..., :, None] * d[..., None, :])
+    cov = sum(w[:, j, None, None] * (P[:, j] + d[:, j, :, None] * d[:, j, None, :]) for j in range(x.shape[1]))
     return mean, 0.5 * (cov + jnp.swapaxes(cov, -1, -2))
 
 
@@ -156,8 +156,8 @@ def predict(modes: Modes, dt, fp: FilterParams, q_model: str = "scaled"
         rate = jnp.asarray(fp.imm_switch, dtype)
         x0, P0, c = mix(modes, switch_matrix(dt, rate))
         F, Q = jax.vmap(lambda t: transitions(t, fp, q_model))(dt)   # (M, 2, 9, 9)
-        xp = jnp.einsum("mjab,mjb->mja", F, x0)
-        Pp = jnp.einsum("mjab,mjbc,mjdc->mjad", F, P0, F) + Q
+        xp, Pp = kalman.propagate(F, x0, P0)
+        Pp = Pp + Q
         Pp = 0.5 * (Pp + jnp.swapaxes(Pp, -1, -2))
         pred = Modes(prob=c, x=xp, P=Pp)
         return (pred, *combine(c, xp, Pp))

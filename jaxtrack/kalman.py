@@ -70,6 +70,7 @@ __all__ = [
     "predict_one",
     "update_one",
     "transition",
+    "propagate",
     "predict",
     "update",
     "innovation_inverse",
@@ -95,6 +96,37 @@ _LOG_2PI = 1.8378770664093453
 
 def _symmetrize(P):
     return 0.5 * (P + P.T)
+
+
+def _mm(a: Float[Array, "... i k"], b: Float[Array, "... k j"]) -> Float[Array, "... i j"]:
+    """Batched ``a @ b`` for small matrices as a sum of broadcast products over ``k``: XLA:CPU
+    fuses it with its neighbours into vector loops, where a batched dot of tiny blocks runs
+    as a separate library call (several times slower at the tracker's sizes)."""
+    return sum(a[..., :, k, None] * b[..., None, k, :] for k in range(a.shape[-1]))
+
+
+def _mv(a: Float[Array, "... i k"], v: Float[Array, "... k"]) -> Float[Array, "... i"]:
+    """Batched ``a @ v`` (as :func:`_mm`)."""
+    return sum(a[..., :, k] * v[..., None, k] for k in range(a.shape[-1]))
+
+
+def propagate(F: Float[Array, "... n n"], x: Float[Array, "... n"], P: Float[Array, "... n n"]
+              ) -> tuple[Float[Array, "... n"], Float[Array, "... n n"]]:
+    """``(F x, F P F^T)`` for a transition that moves the three axes alike, ``F = kron(f, I3)``
+    (every :func:`transition` here: position, velocity and acceleration blocks of ``3 x 3``
+    identities times ``f``'s entries), batched over the leading axes. Written on the 3x3
+    blocks with ``f = F[::3, ::3]``: ``b`` = 2 or 3 terms per entry instead of ``n``, which
+    XLA:CPU fuses into two short vector loops (a batched ``einsum`` of (9, 9) blocks runs as a
+    library call per product)."""
+    n = F.shape[-1]
+    b = n // 3
+    f = F[..., ::3, ::3]                                            # (..., b, b)
+    xb = x.reshape(x.shape[:-1] + (b, 3))
+    xn = sum(f[..., :, k, None] * xb[..., None, k, :] for k in range(b)).reshape(x.shape)
+    B = P.reshape(P.shape[:-2] + (b, 3, b, 3))                      # (..., block i, axis, block j, axis)
+    T = sum(f[..., :, k, None, None, None] * B[..., None, k, :, :, :] for k in range(b))
+    U = sum(f[..., None, None, :, k, None] * T[..., :, :, k, None, :] for k in range(b))
+    return xn, U.reshape(P.shape)
 
 
 def predict_one(x: Float[Array, " n"], P: Float[Array, "n n"], F: Float[Array, "n n"],
@@ -193,8 +225,8 @@ def predict(x: Float[Array, "M n"], P: Float[Array, "M n n"], dt, fp: FilterPara
         dt = jnp.broadcast_to(jnp.asarray(dt, x.dtype), x.shape[:1])
         if x.shape[-1] == 9:
             F, Q = jax.vmap(lambda t: transition(t, fp, q_model, "ca"))(dt)
-            xn = jnp.einsum("mij,mj->mi", F, x)
-            Pn = jnp.einsum("mij,mjk,mlk->mil", F, P, F) + Q
+            xn, Pn = propagate(F, x, P)
+            Pn = Pn + Q
             return xn, 0.5 * (Pn + jnp.swapaxes(Pn, -1, -2))
         d = dt[:, None, None]
         xn = jnp.concatenate([x[:, :3] + dt[:, None] * x[:, 3:], x[:, 3:]], axis=-1)
@@ -389,28 +421,22 @@ def update(x: Float[Array, "M n"], P: Float[Array, "M n n"], z: Float[Array, "M 
         raise ValueError(f"kalman.update: z must be (M, 3) and mask (M,) for M={m} slots, "
                          f"got z {tuple(jnp.shape(z))} and mask {tuple(jnp.shape(mask))}")
     with jax.named_scope("kalman_update"):
-        # :func:`update_one` with H = [I 0] written out entry by entry: S = P_pp + R (3x3,
-        # closed-form inverse), K = P H^T S^-1 (n x 3), P+ = P - K (P H^T)^T, which equals the
-        # Joseph form for the optimal gain. Every entry is an (M,) array, so XLA:CPU runs
-        # plain vector loops instead of tiny (6,6) contractions: 5.9 -> 1.1 ms for 256 vmapped
-        # settings x 32 tracks on the 2-core CPU (the same maths as batched 6x6 products).
+        # :func:`update_one` with H = [I 0]: S = P_pp + R (3x3, closed-form inverse), K = P H^T
+        # S^-1 (n x 3), P+ = P - K (P H^T)^T, which equals the Joseph form for the optimal
+        # gain. The 3-long contractions are written as sums of broadcast products, which
+        # XLA:CPU fuses into a few vector loops: tiny batched dots run as one library call
+        # each, and an entry-by-entry form (one (M,) array per entry of P) became one
+        # fusion per entry at n = 9 (jaxtrack bench's track stage, README "Benchmark").
         r, cut, full = _noise_terms(fp, mask, x.dtype, noise)
         z_safe = jnp.where(mask[:, None], z, x[:, :3])  # keep NaNs of unused rows out of the maths
         x_in = anchored(x, z, mask, anchor)
-        n = x.shape[-1]
-        e = [[P[:, i, j] for j in range(n)] for i in range(n)]
         _, g, _ = _noise_inverse(P, r, cut, full)
-        k = [[e[i][0] * g[0][j] + e[i][1] * g[1][j] + e[i][2] * g[2][j] for j in range(3)] for i in range(n)]
-        y = [z_safe[:, j] - x_in[:, j] for j in range(3)]
-        xu = jnp.stack([x_in[:, i] + k[i][0] * y[0] + k[i][1] * y[1] + k[i][2] * y[2] for i in range(n)], axis=-1)
-        pu = [[None] * n for _ in range(n)]
-        for i in range(n):
-            for j in range(i, n):
-                v = e[i][j] - (k[i][0] * e[j][0] + k[i][1] * e[j][1] + k[i][2] * e[j][2])
-                if j != i:
-                    v = 0.5 * (v + e[j][i] - (k[j][0] * e[i][0] + k[j][1] * e[i][1] + k[j][2] * e[i][2]))
-                pu[i][j] = pu[j][i] = v
-        Pu = jnp.stack([jnp.stack(row, axis=-1) for row in pu], axis=-2)
+        G = jnp.stack([jnp.stack(row, axis=-1) for row in g], axis=-2)       # (M, 3, 3): S^-1
+        PH = P[:, :, :3]                                                       # (M, n, 3): P H^T
+        K = _mm(PH, G)                                                         # (M, n, 3)
+        xu = x_in + _mv(K, z_safe - x_in[:, :3])
+        KP = _mm(K, jnp.swapaxes(PH, -1, -2))                                  # K (P H^T)^T
+        Pu = 0.5 * ((P - KP) + jnp.swapaxes(P - KP, -1, -2))
         return (jnp.where(mask[:, None], xu, x), jnp.where(mask[:, None, None], Pu, P))
 
 

@@ -16,6 +16,7 @@ measured by its centre instead (:func:`sphere_view`, :mod:`jaxtrack.sphere`).
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import jax
@@ -138,8 +139,14 @@ def with_fragments(meas: Measurement, owner, clusters: ClusterTable) -> Measurem
     one = (owner[:, None] == jnp.arange(m, dtype=jnp.int32)[None, :]) & clusters.valid[:, None]   # (K,M)
     w = one.astype(jnp.float32)
     nk = clusters.n_points.astype(jnp.float32)
-    n_f = w.T @ nk
-    sum_f = w.T @ (nk[:, None] * clusters.centroid)
+    en, ec = _edges(clusters, meas.edge_points.dtype)
+    # every per-track sum over its fragments in one product (one library call on a CPU
+    # instead of one per field); point counts per camera are exact in float32 below 2^24
+    cols = [nk[:, None], nk[:, None] * clusters.centroid, en[:, None], en[:, None] * ec, clusters.volume[:, None],
+            clusters.camera_points.astype(jnp.float32)]
+    sums = w.T @ jnp.concatenate(cols, axis=1)
+    n_f, sum_f, e_f, esum_f, vol_f, cam_f = jnp.split(sums, list(itertools.accumulate(c.shape[1] for c in cols[:-1])), axis=1)
+    n_f, e_f, vol_f = n_f[:, 0], e_f[:, 0], vol_f[:, 0]
     n_b = jnp.where(meas.has, meas.n_points, 0).astype(jnp.float32)
     n = n_b + n_f
     any_f = n_f > 0
@@ -147,8 +154,6 @@ def with_fragments(meas: Measurement, owner, clusters: ClusterTable) -> Measurem
     cen = (n_b[:, None] * meas.centroid + sum_f) / jnp.maximum(n, 1.0)[:, None]
     fmin = jnp.min(jnp.where(one[:, :, None], clusters.bbox_min[:, None, :], jnp.inf), axis=0)
     fmax = jnp.max(jnp.where(one[:, :, None], clusters.bbox_max[:, None, :], -jnp.inf), axis=0)
-    en, ec = _edges(clusters, meas.edge_points.dtype)
-    e_f = w.T @ en
     # the union's spread about its centroid: each part's own plus its offset (parallel axes);
     # unknown (0) where a part's is (the part of a split cluster, a table without covariances)
     d_b = meas.centroid - cen
@@ -162,13 +167,13 @@ def with_fragments(meas: Measurement, owner, clusters: ClusterTable) -> Measurem
         has=meas.has,
         centroid=jnp.where(f3, cen, meas.centroid),
         n_points=(meas.n_points + n_f.astype(jnp.int32)).astype(jnp.int32),
-        volume=meas.volume + w.T @ clusters.volume,
+        volume=meas.volume + vol_f,
         bbox_min=jnp.where(f3, jnp.minimum(meas.bbox_min, fmin), meas.bbox_min),
         bbox_max=jnp.where(f3, jnp.maximum(meas.bbox_max, fmax), meas.bbox_max),
-        camera_points=meas.camera_points + (one.astype(jnp.int32).T @ clusters.camera_points),
+        camera_points=meas.camera_points + jnp.round(cam_f).astype(jnp.int32),
         cluster=meas.cluster,
         edge_points=meas.edge_points + e_f,
-        edge_centroid=(meas.edge_points[:, None] * meas.edge_centroid + w.T @ (en[:, None] * ec))
+        edge_centroid=(meas.edge_points[:, None] * meas.edge_centroid + esum_f)
         / jnp.maximum(meas.edge_points + e_f, 1.0)[:, None],
         covariance=jnp.where(f3[:, :, None], cov, meas.covariance),
         # a fragment is another piece of the object: no sphere is fitted to the union
@@ -201,7 +206,7 @@ SLAB = math.sqrt(3.0)
 
 def _along(n: Float[Array, "M 3"], cov: Float[Array, "M 3 3"]) -> Float[Array, "M"]:
     """(M,) the variance ``n^T cov n`` of each covariance along its unit direction."""
-    return jnp.einsum("mi,mij,mj->m", n, cov, n)
+    return jnp.sum(n * sum(cov[:, :, j] * n[:, None, j] for j in range(3)), axis=-1)
 
 
 def _reach(var: Float[Array, "M"]) -> Float[Array, "M"]:

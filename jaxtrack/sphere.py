@@ -62,6 +62,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
 
 from .kalman import _inv3
+from .kalman import _mv as _mv
 
 __all__ = ["ROUND_VIEWS", "RADIUS_VIEWS", "SLIVER", "eigenvalues", "fit", "fit_known", "is_round", "misfit", "noise", "residual",
            "round_silhouette"]
@@ -89,10 +90,6 @@ ITERATIONS = 4
 #: m^2 added to the normal matrix ``C + c c^T`` before it is inverted: a line of points leaves
 #: the centre free along it (its noise then reaches ~``E[e^2] / (4 n EPS)``), never NaN
 EPS = 1e-6
-
-
-def _mv(A: Float[Array, "K 3 3"], v: Float[Array, "K 3"]) -> Float[Array, "K 3"]:
-    return jnp.einsum("kij,kj->ki", A, v)
 
 
 def _inv(A: Float[Array, "K 3 3"]) -> Float[Array, "K 3 3"]:
@@ -136,7 +133,7 @@ def residual(cov, m3, m4, c, radius) -> Float[Array, "K"]:
     docstring); may come out slightly negative on noise-free moments of a perfect sphere."""
     k = jnp.sum(c * c, axis=-1) - radius * radius
     tr = jnp.trace(cov, axis1=-2, axis2=-1)
-    return (m4 - 4.0 * jnp.sum(c * m3, axis=-1) + 4.0 * jnp.einsum("ki,kij,kj->k", c, cov, c) + 2.0 * k * tr + k * k)
+    return (m4 - 4.0 * jnp.sum(c * m3, axis=-1) + 4.0 * jnp.sum(c * _mv(cov, c), axis=-1) + 2.0 * k * tr + k * k)
 
 
 def misfit(cov, m3, m4, c, radius) -> Float[Array, "K"]:
@@ -176,7 +173,8 @@ def fit_known(seen: Float[Array, "K 3 3"], cov: Float[Array, "K 3 3"], m3: Float
         g = m3 - 2.0 * _mv(cov, c) - c * (tr + jnp.sum(c * c, axis=-1) - r2)[:, None]
         return c + 0.5 * _mv(_inv(_normal(seen, c)), g), None
 
-    return jax.lax.scan(step, c0, None, length=ITERATIONS)[0]
+    # unrolled: the steps fuse with one another instead of running as a loop of small kernels
+    return jax.lax.scan(step, c0, None, length=ITERATIONS, unroll=True)[0]
 
 
 def noise(seen: Float[Array, "K 3 3"], cov, m3, m4, c, radius, n_points) -> Float[Array, "K 3 3"]:
@@ -190,7 +188,7 @@ def noise(seen: Float[Array, "K 3 3"], cov, m3, m4, c, radius, n_points) -> Floa
     n_cov = seen - cov
     n = jnp.maximum(n_points.astype(cov.dtype), 4.0)
     e2 = (jnp.maximum(residual(cov, m3, m4, c, radius), 0.0) + 4.0 * jnp.maximum(
-        jnp.einsum("kij,kji->k", n_cov, a), 0.0)) * n / (n - 3.0)
+        jnp.sum(n_cov * jnp.swapaxes(a, -1, -2), axis=(-2, -1)), 0.0)) * n / (n - 3.0)
     scale = e2 / (4.0 * n)
     inv = _inv(a)
     eye = jnp.eye(3, dtype=cov.dtype)

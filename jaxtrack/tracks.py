@@ -473,45 +473,54 @@ def _births_into(params: Params, state: TrackerState, u: TrackerState, clusters:
     follower = candidates & (lead != jnp.arange(k, dtype=jnp.int32))
     born_cluster, birth_rank, n_born, n_dropped = _births(~alive_after, candidates & ~follower)
     born = born_cluster >= 0
-    b3 = born[:, None]
-    bm = direct(born_cluster, clusters, dtype)
-    if clusters.group is not None:
-        slot_of = jnp.full((k,), -1, jnp.int32).at[jnp.where(born, born_cluster, k)].set(
-            jnp.arange(born.shape[0], dtype=jnp.int32), mode="drop")
-        bm = with_fragments(bm, jnp.where(follower, slot_of[jnp.clip(lead, 0)], -1), clusters)
-    xb, Pb = kalman.init_state(bm.centroid, params.filter, kalman.motion_of(u.x))
-    nb = jnp.maximum(bm.n_points, 1).astype(dtype)[:, None]
-    new_state = TrackerState(
-        x=jnp.where(b3, xb, u.x),
-        P=jnp.where(born[:, None, None], Pb, u.P),
-        z_last=jnp.where(b3, bm.centroid, u.z_last),
-        since_update=jnp.where(born, 0.0, u.since_update),
-        hidden=jnp.where(born | ~alive_after, 0.0, hidden_u),
-        volume=jnp.where(born, bm.volume, u.volume),
-        n_points=jnp.where(born, bm.n_points, u.n_points),
-        n_ref=jnp.where(born, bm.n_points.astype(dtype), u.n_ref),
-        box_lo=jnp.where(b3, box_offsets(bm)[0], u.box_lo),
-        box_hi=jnp.where(b3, box_offsets(bm)[1], u.box_hi),
-        view=jnp.where(b3, bm.camera_points.astype(dtype) / nb, u.view),
-        whole=jnp.where(born, (bm.edge_points <= 0) & spread_known(bm.covariance), u.whole),
-        # born on a whole view: its spread; born cut off (entering a view): none yet
-        spread=jnp.where(born[:, None, None], jnp.where((bm.edge_points <= 0)[:, None, None], bm.covariance, 0.0),
-                         u.spread),
-        round_views=jnp.where(born, 0, u.round_views).astype(jnp.int32),
-        radius=jnp.where(born, 0.0, u.radius),
-        sphered=jnp.where(born, False, u.sphered),
-        offset=jnp.where(b3, 0.0, u.offset),
-        id=jnp.where(born, state.next_id + birth_rank, jnp.where(alive_after, state.id, -1)).astype(jnp.int32),
-        age=jnp.where(born, 0, u.age).astype(jnp.int32),
-        hits=jnp.where(born, 1, u.hits).astype(jnp.int32),
-        missed=jnp.where(born, 0, u.missed).astype(jnp.int32),
-        alive=alive_after | born,
-        has_velocity=jnp.where(born, False, u.has_velocity & alive_after),
-        next_id=(state.next_id + n_born).astype(jnp.int32),
-        frame_index=state.frame_index + 1,
-        last_stamp=stamp,
-        modes=None if u.modes is None else imm.born(u.modes, born, xb, Pb),
-    )
+    # what every slot gets whether or not a track is born this frame
+    kept = dataclasses.replace(
+        u, hidden=jnp.where(~alive_after, 0.0, hidden_u), id=jnp.where(alive_after, state.id, -1).astype(jnp.int32),
+        alive=alive_after, has_velocity=u.has_velocity & alive_after,
+        next_id=(state.next_id + n_born).astype(jnp.int32), frame_index=state.frame_index + 1, last_stamp=stamp)
+
+    def fill(u: TrackerState) -> TrackerState:
+        b3 = born[:, None]
+        bm = direct(born_cluster, clusters, dtype)
+        if clusters.group is not None:
+            slot_of = jnp.full((k,), -1, jnp.int32).at[jnp.where(born, born_cluster, k)].set(
+                jnp.arange(born.shape[0], dtype=jnp.int32), mode="drop")
+            bm = with_fragments(bm, jnp.where(follower, slot_of[jnp.clip(lead, 0)], -1), clusters)
+        xb, Pb = kalman.init_state(bm.centroid, params.filter, kalman.motion_of(u.x))
+        nb = jnp.maximum(bm.n_points, 1).astype(dtype)[:, None]
+        lo, hi = box_offsets(bm)
+        return dataclasses.replace(
+            u,
+            x=jnp.where(b3, xb, u.x),
+            P=jnp.where(born[:, None, None], Pb, u.P),
+            z_last=jnp.where(b3, bm.centroid, u.z_last),
+            since_update=jnp.where(born, 0.0, u.since_update),
+            hidden=jnp.where(born, 0.0, u.hidden),
+            volume=jnp.where(born, bm.volume, u.volume),
+            n_points=jnp.where(born, bm.n_points, u.n_points),
+            n_ref=jnp.where(born, bm.n_points.astype(dtype), u.n_ref),
+            box_lo=jnp.where(b3, lo, u.box_lo),
+            box_hi=jnp.where(b3, hi, u.box_hi),
+            view=jnp.where(b3, bm.camera_points.astype(dtype) / nb, u.view),
+            whole=jnp.where(born, (bm.edge_points <= 0) & spread_known(bm.covariance), u.whole),
+            # born on a whole view: its spread; born cut off (entering a view): none yet
+            spread=jnp.where(born[:, None, None], jnp.where((bm.edge_points <= 0)[:, None, None], bm.covariance, 0.0),
+                             u.spread),
+            round_views=jnp.where(born, 0, u.round_views).astype(jnp.int32),
+            radius=jnp.where(born, 0.0, u.radius),
+            sphered=jnp.where(born, False, u.sphered),
+            offset=jnp.where(b3, 0.0, u.offset),
+            id=jnp.where(born, state.next_id + birth_rank, u.id).astype(jnp.int32),
+            age=jnp.where(born, 0, u.age).astype(jnp.int32),
+            hits=jnp.where(born, 1, u.hits).astype(jnp.int32),
+            missed=jnp.where(born, 0, u.missed).astype(jnp.int32),
+            alive=u.alive | born,
+            has_velocity=u.has_velocity & ~born,
+            modes=None if u.modes is None else imm.born(u.modes, born, xb, Pb),
+        )
+
+    # most frames bear no track: they skip the birth measurement and the ~25 selects
+    new_state = jax.lax.cond(jnp.any(born), fill, lambda u: u, kept)
     return new_state, Births(born, born_cluster, n_born, n_dropped)
 
 

@@ -431,3 +431,28 @@ def test_ca_follows_a_constant_acceleration_without_lag_and_vmaps_over_params(ji
         xi, Pi = jit_update(*jit_predict(x0, P0, np.float32(T), pi), zs[1:2], np.ones(1, bool), pi)
         np.testing.assert_allclose(np.asarray(xv[i]), np.asarray(xi), rtol=KF_TOL, atol=KF_TOL)
         np.testing.assert_allclose(np.asarray(Pv[i]), np.asarray(Pi), rtol=KF_TOL, atol=KF_TOL)
+
+
+# float32 products of O(1) matrices, against numpy's in float64
+PROPAGATE_TOL = 1e-5
+
+
+@pytest.mark.parametrize("motion", ["cv", "ca"])
+def test_propagate_is_the_dense_product_under_jit_and_vmap(motion):
+    """kalman.propagate (the transition written on its 3x3 blocks, F = kron(f, I3)) against the
+    dense F x and F P F^T in float64, for a batch of per-slot dts, under jit and vmap."""
+    rng = np.random.default_rng(7)
+    n = kalman.state_size(motion)
+    dts = rng.uniform(0.0, 0.2, size=5).astype(np.float32)
+    F = np.stack([np.asarray(kalman.transition(jnp.float32(t), PARAMS, "scaled", motion)[0]) for t in dts])
+    A = rng.normal(size=(5, n, n))
+    P = (A @ np.swapaxes(A, 1, 2) / n).astype(np.float32)
+    x = rng.normal(size=(5, n)).astype(np.float32)
+    want_x = np.einsum("mij,mj->mi", F.astype(np.float64), x.astype(np.float64))
+    want_P = F.astype(np.float64) @ P.astype(np.float64) @ np.swapaxes(F, 1, 2).astype(np.float64)
+    xn, Pn = jax.jit(kalman.propagate)(F, x, P)
+    np.testing.assert_allclose(xn, want_x, atol=PROPAGATE_TOL)
+    np.testing.assert_allclose(Pn, want_P, atol=PROPAGATE_TOL)
+    xv, Pv = jax.vmap(kalman.propagate)(F, x, P)   # one slot at a time: no batch axis inside
+    np.testing.assert_allclose(xv, want_x, atol=PROPAGATE_TOL)
+    np.testing.assert_allclose(Pv, want_P, atol=PROPAGATE_TOL)
