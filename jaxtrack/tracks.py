@@ -241,17 +241,17 @@ class Association:
 def _associate(params: Params, state: TrackerState, xp, Pp, since, clusters: ClusterTable, config: Config):
     """Gates, cost and the one-to-one (or paper) assignment (an :class:`Association`)."""
     ap = params.association
+    # a round object's position is its centre, a cluster's its visible centroid: the gates
+    # compare the centroid they predict (the centre less the remembered offset); the box
+    # about the centre stays where it is
+    shift = jnp.where(state.sphered[:, None], state.offset, 0.0)
     if config.gating == "fixed":
         pred = associate.gating_position(state.z_last, xp[:, 3:6], state.has_velocity, since)
-        cost, gate = associate.gate_matrices(pred, state.has_velocity, state.volume, state.n_points,
+        cost, gate = associate.gate_matrices(pred - shift, state.has_velocity, state.volume, state.n_points,
                                              state.alive, clusters, ap)
     else:
         pred = xp[:, :3]
         S_inv, logdet = kalman.innovation_inverse(Pp, params.filter)
-        # a round object's position is its centre, a cluster's its visible centroid: the gate
-        # compares the centroid it predicts (the centre less the remembered offset); the box
-        # about the centre stays where it is
-        shift = jnp.where(state.sphered[:, None], state.offset, 0.0)
         cost, gate = associate.mahalanobis_gates(pred - shift, S_inv, logdet, state.box_lo + shift,
                                                  state.box_hi + shift, state.alive, clusters, ap)
     # the assignment is piecewise constant in the params: no gradient through it (a fit of

@@ -19,6 +19,7 @@ from scipy.optimize import least_squares
 from jaxtrack import cluster, kalman, sphere, tracks
 from jaxtrack.config import load_config
 from jaxtrack.types import Config
+from test_associate import clusters_of
 
 # float32 moments of ~500 points a few cm across: the fitted centre and radius to 0.1 mm
 FIT_TOL = 1e-4
@@ -453,3 +454,39 @@ def test_gradients_through_a_sphere_measured_update_are_finite():
             assert np.all(np.isfinite(np.asarray(getattr(g, name)))), (i, name)
         s, _ = one(DEFAULT.params, s, pts, valid, e, ray, t)
         assert bool(np.asarray(s.sphered)[np.asarray(s.alive)].all())
+
+
+@pytest.mark.parametrize("gating", ["fixed", "mahalanobis"])
+def test_both_gates_compare_a_centred_track_with_the_centroid_it_predicts(gating):
+    """A track measured at its sphere's centre, which lies 8 cm behind the visible centroid
+    (``offset``), at rest: a cluster at that centroid is inside its gate under both gating
+    modes (the paper's fixed d_th1 = 7.5 cm included), a cluster at the centre itself is not
+    under the fixed gate, and the same track without ``sphered`` gates the centre, not the
+    centroid (the oracle: the paper's distance test on ``z_last - offset``)."""
+    centre, offset = np.float32([0.3, 0.0, 1.0]), np.float32([0.0, 0.0, 0.08])
+    params = load_config("paper").params.replace(round_fit=0.1)
+    cfg = Config(num_cameras=0, max_points=64, max_tracks=2, max_clusters=4, gating=gating)
+    s = tracks.empty_state(cfg)
+    n = s.x.shape[1]
+    x = np.zeros((2, n), np.float32)
+    x[0, :3] = centre
+    s = dataclasses.replace(
+        s, x=jnp.asarray(x), P=jnp.tile(1e-4 * jnp.eye(n), (2, 1, 1)), z_last=jnp.asarray(np.stack([centre, centre])),
+        alive=jnp.asarray([True, False]), has_velocity=jnp.asarray([True, False]), hits=jnp.asarray([5, 0], jnp.int32),
+        n_points=jnp.asarray([30, 0], jnp.int32), volume=jnp.asarray([1e-3, 0.0], jnp.float32),
+        box_lo=jnp.full((2, 3), -0.09), box_hi=jnp.full((2, 3), 0.09),
+        sphered=jnp.asarray([True, False]), offset=jnp.asarray(np.stack([offset, offset])))
+    since = jnp.zeros((2,), jnp.float32)
+
+    def gated(state, at):
+        cent = np.tile(at, (4, 1)).astype(np.float32)
+        table = clusters_of(cent, np.full(4, 30), np.full(4, 1e-3), np.array([True, False, False, False]))
+        a = jax.jit(lambda st, tb: tracks._associate(params, st, st.x, st.P, since, tb, cfg))(state, table)
+        return bool(a.gate[0, 0])
+
+    assert gated(s, centre - offset)
+    plain = dataclasses.replace(s, sphered=jnp.asarray([False, False]))
+    assert gated(plain, centre)
+    if gating == "fixed":
+        assert not gated(s, centre)
+        assert not gated(plain, centre - offset)
