@@ -254,11 +254,12 @@ GRAD_ATOL = 2e-3
 FD_EPS = 1e-2
 
 
-@pytest.mark.parametrize("motion, spec", [("cv", "r_diag,q_diag[3:]"), ("imm", "r_diag,q_diag[3:],q_acc,imm_switch")])
+@pytest.mark.parametrize("motion, spec", [("cv", "r_diag,q_diag[3:]"), ("imm", "r_diag,q_diag[3:],q_acc,imm_switch,imm_quiet")])
 def test_fit_objective_gradient_matches_central_differences_under_jit_and_vmap(motion, spec):
     """Also through the IMM's mixing and model probabilities (``motion: imm``), its switch
-    rate fitted with the noise (on these steady toy objects q_acc's and imm_switch's
-    gradients are below GRAD_ATOL; test_imm checks them where they are large)."""
+    rate and its quiet model's noise scale fitted with the noise (on these steady toy objects
+    q_acc's and imm_switch's gradients are below GRAD_ATOL; test_imm checks them where they
+    are large)."""
     import importlib
 
     from jaxtrack.capacity import fit_config

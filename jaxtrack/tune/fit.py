@@ -50,8 +50,9 @@ from .space import _parse_key
 
 __all__ = ["FIT_FIELDS", "DEFAULT_FIT", "FitOptions", "FitResult", "fit", "fit_keys", "nll_objective", "main"]
 
-#: the filter fields a fit may change (all positive: variances, and the IMM's switch rate).
-FIT_FIELDS = ("r_diag", "q_diag", "q_acc", "p0_pos", "p0_vel", "p0_acc", "imm_switch")
+#: the filter fields a fit may change (all positive: variances, the IMM's switch rate and
+#: the scale of its quiet model's velocity noise).
+FIT_FIELDS = ("r_diag", "q_diag", "q_acc", "p0_pos", "p0_vel", "p0_acc", "imm_switch", "imm_quiet")
 #: what ``jaxtrack fit`` fits by default.
 DEFAULT_FIT = ("r_diag", "q_diag")
 
