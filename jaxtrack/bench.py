@@ -24,7 +24,7 @@ from . import pipeline
 from . import tracks as _tracks
 from .config import load_config
 from .dataset import Recording
-from .timing import peak_rss_mb, stats_ms, time_calls
+from .timing import peak_rss_mb, program_size, stats_ms, time_calls
 from .types import Config, Frame, Params
 
 __all__ = ["main", "time_calls", "bench_cases", "bench_read", "stage_functions"]
@@ -143,6 +143,7 @@ def _stages(config: Config, params: Params, robot, tracker, sub: list) -> tuple[
         tr_args.append((params, s, r.table, fr.stamp, vx))
         s = st["track"](params, s, r.table, fr.stamp, vx)[0]
     stages["track"] = time_calls(st["track"], tr_args)
+    stages["track"]["program"] = program_size(st["track"].lower(*tr_args[0]).compile())
     return stages, [kept_points(p, k) for (p, _, _, _), (k, _) in zip(bucket, sf_out)]
 
 
@@ -183,6 +184,7 @@ def _bench_case(name: str, rec: Recording, config: Config, params: Params, robot
         "frames": len(ts),
         "points_per_frame": int(config.total_points),
         "compile_s": {"lower": t1 - t0, "compile": t2 - t1, "total": t2 - t0},
+        "program": program_size(compiled),
         "step": stats_ms(ts),
         "memory": mem,
         "content": {

@@ -10,6 +10,7 @@ real-time loop cares about); a few warm-up calls run first and are not counted.
 
 from __future__ import annotations
 
+import re
 import resource
 import sys
 import time
@@ -18,7 +19,7 @@ from typing import Callable, Sequence
 import jax
 import numpy as np
 
-__all__ = ["peak_rss_mb", "stats_ms", "time_calls", "time_compiled"]
+__all__ = ["peak_rss_mb", "program_size", "stats_ms", "time_calls", "time_compiled"]
 
 
 def peak_rss_mb() -> float:
@@ -62,3 +63,28 @@ def time_compiled(fn: Callable, args: tuple, repeats: int, warmup: int = 1) -> d
     compiled = jax.jit(fn).lower(*args).compile()
     compile_s = time.perf_counter() - t0
     return dict(time_calls(compiled, [args] * max(1, int(repeats)), warmup=warmup), compile_s=compile_s)
+
+
+#: entry-computation instructions that only route buffers (no kernel runs for them)
+_ROUTING = frozenset({"parameter", "get-tuple-element", "tuple", "bitcast", "constant"})
+
+
+def program_size(compiled) -> dict | None:
+    """The size of a compiled program, from its optimised HLO: ``instructions`` (every HLO
+    instruction, fused bodies included: what compile time grows with) and ``kernels`` (the
+    top-level operations that run one after another, fusions, library calls, loops and
+    conditionals: on a CPU each costs a fixed dispatch of about a microsecond whatever its
+    size, which dominates a small stage such as the tracker's). Unlike a time, both are the
+    same on every run of the same code, so a change in them is a change of the program, not
+    of the machine. None where the backend gives no HLO text."""
+    try:
+        text = compiled.as_text()
+    except Exception:  # backend-dependent
+        return None
+    if not text:
+        return None
+    n = sum(1 for line in text.splitlines() if re.match(r"\s+(ROOT )?%?[\w.\-]+ = ", line))
+    start = text.find("\nENTRY")
+    entry = text[start:text.find("\n}", start)] if start >= 0 else ""
+    ops = [m.group(2) for m in re.finditer(r"^\s+(ROOT )?%?[\w.\-]+ = \S+ ([\w\-]+)\(", entry, re.M)]
+    return {"instructions": n, "kernels": sum(1 for op in ops if op not in _ROUTING)}

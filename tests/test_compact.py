@@ -214,6 +214,7 @@ def test_bench_stages_time_the_steps_own_buckets(builtin):
     stages, kept = bench._stages(config, tracker.params, jax.device_put(builtin), tracker, frames)
     assert set(stages) == {"deproject_and_cuts", "self_filter", "cluster", "background", "track"}
     assert all(v["n"] == 4 and v["median_ms"] > 0 for v in stages.values())
+    assert stages["track"]["program"]["kernels"] > 10
     fn = jax.jit(lambda p, f: pipeline.perceive(p, f, config=config.replace(point_labels=True), robot=builtin))
     for fr, pts in zip(frames, kept):
         per = fn(tracker.params, fr)
@@ -221,3 +222,15 @@ def test_bench_stages_time_the_steps_own_buckets(builtin):
         # same points (rows); two compilations of the deprojection may round differently by an ulp
         np.testing.assert_allclose(pts[np.lexsort(pts.T)], want[np.lexsort(want.T)], atol=EXACT_TOL, rtol=0)
         assert len(pts) > 0
+
+
+def test_program_size_counts_instructions_and_the_kernels_that_run():
+    """``timing.program_size`` on programs whose kernels are known: ``x + 1`` is one fused
+    kernel; multiply, sort, add, sort, multiply are five (a sort is never fused), and the
+    instruction count includes the fused bodies and the sorts' comparators."""
+    from jaxtrack.timing import program_size
+
+    one = program_size(jax.jit(lambda x: x + 1).lower(jnp.ones(4)).compile())
+    five = program_size(jax.jit(lambda x: jnp.sort(jnp.sort(x * 2) + 1) * 3).lower(jnp.ones(4)).compile())
+    assert one["kernels"] == 1 and five["kernels"] == 5
+    assert five["instructions"] > one["instructions"] >= 3
