@@ -32,7 +32,7 @@ params:
   q_acc: [0.1, 0.1, 0.1]        # the constant-acceleration model's jerk: (m/s^2)^2 of acceleration gained per dt_nominal
   p0_acc: 4.0                   # newborn acceleration std 2 m/s^2
   imm_switch: 1.0               # model switches per second
-  imm_quiet: 0.001              # the constant-acceleration model's velocity noise: 0.1 % of q_diag's (0.01 m/s per 1/45 s)
+  imm_quiet: 0.001              # the constant-acceleration model's velocity noise: 0.1 % of q_diag's (0.01 m/s per 1/45 s), for tracks whose last view was precise (a round object's centre, a whole view); tracks seen cut or in part keep q_diag in both models
   r_diag: [1.0e-4, 1.0e-4, 1.0e-4]                  # 1 cm on the visible-surface centroid
   p0_pos: 1.0e-4                # newborn position variance = R
   p0_vel: 9.0                   # newborn velocity std 3 m/s: the first gate admits ~12 m/s entries

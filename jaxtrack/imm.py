@@ -38,7 +38,11 @@ constant-acceleration model's velocity noise is ``imm_quiet`` times ``q_diag``'s
 same) and it adds ``q_acc``'s jerk (:func:`jaxtrack.kalman.transition`). With ``imm_quiet``
 well below 1 the constant-acceleration model is the quiet one, which follows smooth
 accelerations, and the constant-velocity model the manoeuvring one, which takes over at a
-jump of the velocity (the classic quiet / manoeuvring pair of the field). The mixing pulls the
+jump of the velocity (the classic quiet / manoeuvring pair of the field). The tracker makes
+the pair quiet only for tracks whose measurement is precise (a round object's centre, the
+centroid of a whole view: ``predict(..., quiet=...)``): the models are weighed by how well
+each predicted the measurement, and the centroid of a cut or partial view moves with the
+view by centimetres, which hides the quiet model's lag, so there it would only add lag. The mixing pulls the
 constant-acceleration model's acceleration towards the other model's 0 by ``mu_cv|ca`` each
 frame: both limit how differently the two can behave. Pure, jittable, vmappable and differentiable in the filter's
 parameters (``jaxtrack fit`` fits ``imm_switch`` like any noise field); tested against
@@ -101,17 +105,19 @@ def switch_matrix(dt: Float[Array, "..."], rate) -> Float[Array, "... 2 2"]:
     return jnp.stack([jnp.stack([stay, p], -1), jnp.stack([p, stay], -1)], -2)
 
 
-def transitions(dt: Float[Array, ""], fp: FilterParams, q_model: str = "scaled"
+def transitions(dt: Float[Array, ""], fp: FilterParams, q_model: str = "scaled", quiet=None
                 ) -> tuple[Float[Array, "2 9 9"], Float[Array, "2 9 9"]]:
     """Transition and process noise of both models over ``dt`` in the shared 9-long state:
     the constant-velocity model's ``Phi``/``Q`` of :func:`jaxtrack.kalman.transition` padded
     with zeros (its acceleration is 0 after every prediction, with no variance), and the
     constant-acceleration model's, whose velocity noise is ``imm_quiet`` times ``q_diag``'s
     (``FilterParams.imm_quiet``; its position noise is ``q_diag``'s, except with ``q_model:
-    cwna``, where the position noise comes from the velocity noise and is scaled with it)."""
+    cwna``, where the position noise comes from the velocity noise and is scaled with it).
+    ``quiet``, optional: that scale instead of ``imm_quiet``."""
     F6, Q6 = kalman.transition(dt, fp, q_model, "cv")
     q = jnp.asarray(fp.q_diag)
-    quiet = jnp.concatenate([jnp.ones((3,), q.dtype), jnp.broadcast_to(jnp.asarray(fp.imm_quiet, q.dtype), (3,))])
+    scale = jnp.asarray(fp.imm_quiet if quiet is None else quiet, q.dtype)
+    quiet = jnp.concatenate([jnp.ones((3,), q.dtype), jnp.broadcast_to(scale, (3,))])
     F9, Q9 = kalman.transition(dt, dataclasses.replace(fp, q_diag=q * quiet), q_model, "ca")
     pad = ((0, 3), (0, 3))
     return jnp.stack([jnp.pad(F6, pad), F9]), jnp.stack([jnp.pad(Q6, pad), Q9])
@@ -145,17 +151,23 @@ def mix(modes: Modes, pi: Float[Array, "M 2 2"]) -> tuple[Float[Array, "M 2 9"],
     return (jnp.where(gone[..., None], modes.x, x0), jnp.where(gone[..., None, None], modes.P, P0), c)
 
 
-def predict(modes: Modes, dt, fp: FilterParams, q_model: str = "scaled"
+def predict(modes: Modes, dt, fp: FilterParams, q_model: str = "scaled", quiet=None
             ) -> tuple[Modes, Float[Array, "M 9"], Float[Array, "M 9 9"]]:
     """Steps 1 and 2: mix, predict both models over ``dt`` (scalar or (M,)), and combine.
-    Returns (the predicted ``Modes`` with ``prob = c``, combined x (M,9), combined P)."""
+    ``quiet`` (M,) bool, optional: the tracks whose constant-acceleration model is the quiet
+    one (velocity noise ``imm_quiet`` times ``q_diag``'s); the others' keeps ``q_diag``'s
+    (None: every track is quiet). Returns (the predicted ``Modes`` with ``prob = c``,
+    combined x (M,9), combined P)."""
     with jax.named_scope("imm_predict"):
         m = modes.prob.shape[0]
         dtype = modes.x.dtype
         dt = jnp.broadcast_to(jnp.asarray(dt, dtype), (m,))
         rate = jnp.asarray(fp.imm_switch, dtype)
         x0, P0, c = mix(modes, switch_matrix(dt, rate))
-        F, Q = jax.vmap(lambda t: transitions(t, fp, q_model))(dt)   # (M, 2, 9, 9)
+        scale = jnp.broadcast_to(jnp.asarray(fp.imm_quiet, dtype), (m,))
+        if quiet is not None:
+            scale = jnp.where(quiet, scale, 1.0)
+        F, Q = jax.vmap(lambda t, a: transitions(t, fp, q_model, a))(dt, scale)   # (M, 2, 9, 9)
         xp, Pp = kalman.propagate(F, x0, P0)
         Pp = Pp + Q
         Pp = 0.5 * (Pp + jnp.swapaxes(Pp, -1, -2))

@@ -431,7 +431,11 @@ def _predict(params: Params, state: TrackerState, stamp, config: Config) -> Pred
     if modes is None:
         xp, Pp = kalman.predict(state.x, state.P, dt, params.filter, config.q_model)
     else:
-        pm, xp, Pp = imm.predict(modes, dt, params.filter, config.q_model)
+        # the quiet model only for tracks whose measurement is precise: a round object's
+        # centre, or the centroid of a whole view; a cut or partial view's centroid moves with
+        # the view by centimetres, which hides the quiet model's lag, so there it would only
+        # add lag (README "Motion model")
+        pm, xp, Pp = imm.predict(modes, dt, params.filter, config.q_model, quiet=state.sphered | state.whole)
         modes = jax.tree.map(lambda new, old: jnp.where(alive.reshape((-1,) + (1,) * (new.ndim - 1)), new, old),
                              pm, modes)
     xp = jnp.where(alive[:, None], xp, state.x)

@@ -264,3 +264,24 @@ def test_innovation_likelihood_gradient_through_the_mixture_matches_central_diff
         fd = (float(vg(theta + e)[0]) - float(vg(theta - e)[0])) / (2 * FD_EPS)
         np.testing.assert_allclose(float(g[i]), fd, rtol=GRAD_RTOL, atol=GRAD_ATOL, err_msg=f"theta[{i}]")
         assert abs(fd) > 10 * GRAD_ATOL, (i, fd)
+
+
+def test_the_quiet_model_is_quiet_only_for_the_tracks_named():
+    """``imm.predict(..., quiet=mask)``: the tracks in the mask predict as with ``imm_quiet``,
+    the others as with ``imm_quiet`` 1 (oracle: the same prediction with the scale set for
+    every track), under jit; None quiets every track."""
+    rng = np.random.default_rng(3)
+    m = 4
+    A = rng.normal(size=(m, 2, 9, 9)) / 3.0
+    modes = imm.Modes(prob=jnp.asarray(rng.dirichlet([1, 1], size=m), jnp.float32),
+                      x=jnp.asarray(rng.normal(size=(m, 2, 9)), jnp.float32),
+                      P=jnp.asarray(A @ np.swapaxes(A, -1, -2) + 0.1 * np.eye(9), jnp.float32))
+    fp = PARAMS.replace(imm_quiet=1e-3)
+    mask = jnp.asarray([True, False, True, False])
+    run = jax.jit(imm.predict, static_argnames="q_model")
+    got = run(modes, np.float32(T), fp, quiet=mask)
+    quiet, loud = run(modes, np.float32(T), fp), run(modes, np.float32(T), fp.replace(imm_quiet=1.0))
+    for g, q, lo in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(quiet), jax.tree_util.tree_leaves(loud)):
+        sel = np.asarray(mask).reshape((-1,) + (1,) * (g.ndim - 1))
+        np.testing.assert_array_equal(np.asarray(g), np.where(sel, np.asarray(q), np.asarray(lo)))
+    assert not np.allclose(np.asarray(quiet[0].P[1]), np.asarray(loud[0].P[1]))   # the scale matters
