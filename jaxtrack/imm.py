@@ -39,8 +39,8 @@ same) and it adds ``q_acc``'s jerk (:func:`jaxtrack.kalman.transition`). With ``
 well below 1 the constant-acceleration model is the quiet one, which follows smooth
 accelerations, and the constant-velocity model the manoeuvring one, which takes over at a
 jump of the velocity (the classic quiet / manoeuvring pair of the field). The tracker makes
-the pair quiet only for tracks whose measurement is precise (a round object's centre, the
-centroid of a whole view: ``predict(..., quiet=...)``): the models are weighed by how well
+the pair quiet only for tracks whose measurement is precise (a round object's centre, or
+a track whose last view of a cluster of its own was whole: ``predict(..., quiet=...)``): the models are weighed by how well
 each predicted the measurement, and the centroid of a cut or partial view moves with the
 view by centimetres, which hides the quiet model's lag, so there it would only add lag. The mixing pulls the
 constant-acceleration model's acceleration towards the other model's 0 by ``mu_cv|ca`` each
@@ -105,7 +105,7 @@ def switch_matrix(dt: Float[Array, "..."], rate) -> Float[Array, "... 2 2"]:
     return jnp.stack([jnp.stack([stay, p], -1), jnp.stack([p, stay], -1)], -2)
 
 
-def transitions(dt: Float[Array, ""], fp: FilterParams, q_model: str = "scaled", quiet=None
+def transitions(dt: Float[Array, ""], fp: FilterParams, q_model: str = "scaled", quiet_scale=None
                 ) -> tuple[Float[Array, "2 9 9"], Float[Array, "2 9 9"]]:
     """Transition and process noise of both models over ``dt`` in the shared 9-long state:
     the constant-velocity model's ``Phi``/``Q`` of :func:`jaxtrack.kalman.transition` padded
@@ -113,10 +113,10 @@ def transitions(dt: Float[Array, ""], fp: FilterParams, q_model: str = "scaled",
     constant-acceleration model's, whose velocity noise is ``imm_quiet`` times ``q_diag``'s
     (``FilterParams.imm_quiet``; its position noise is ``q_diag``'s, except with ``q_model:
     cwna``, where the position noise comes from the velocity noise and is scaled with it).
-    ``quiet``, optional: that scale instead of ``imm_quiet``."""
+    ``quiet_scale``, optional: that scale instead of ``imm_quiet``."""
     F6, Q6 = kalman.transition(dt, fp, q_model, "cv")
     q = jnp.asarray(fp.q_diag)
-    scale = jnp.asarray(fp.imm_quiet if quiet is None else quiet, q.dtype)
+    scale = jnp.asarray(fp.imm_quiet if quiet_scale is None else quiet_scale, q.dtype)
     quiet = jnp.concatenate([jnp.ones((3,), q.dtype), jnp.broadcast_to(scale, (3,))])
     F9, Q9 = kalman.transition(dt, dataclasses.replace(fp, q_diag=q * quiet), q_model, "ca")
     pad = ((0, 3), (0, 3))

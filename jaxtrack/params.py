@@ -150,10 +150,11 @@ class FilterParams(_ParamGroup):
         work: the constant-acceleration model follows smooth accelerations (a swing, a fall)
         with little noise, the constant-velocity one keeps ``q_diag`` and takes over when the
         velocity jumps (a bounce, a hand that reverses) (:func:`jaxtrack.imm.transitions`).
-        The tracker quiets only the tracks whose last measurement was precise: a round
-        object's centre (``sphered``, see ``round_fit``) or the centroid of a whole view
-        (``whole``); a track seen cut or in part keeps ``q_diag`` in both models, because a
-        centroid that moves with the view by centimetres hides the quiet model's lag.
+        The tracker quiets only the tracks whose measurement is precise: those measured by a
+        round object's centre (``sphered``, see ``round_fit``) and those whose last view of a
+        cluster of their own was whole (``TrackerState.whole``); a track seen cut or in part
+        keeps ``q_diag`` in both models, because a centroid that moves with the view by
+        centimetres hides the quiet model's lag.
       view_gain: how much a change of view is allowed for (0 = never, the paper): the share
         of a measurement's jump taken as a change of view rather than motion when the cameras
         that see the object, or the number of its visible points, change sharply

@@ -86,5 +86,22 @@ def program_size(compiled) -> dict | None:
     n = sum(1 for line in text.splitlines() if re.match(r"\s+(ROOT )?%?[\w.\-]+ = ", line))
     start = text.find("\nENTRY")
     entry = text[start:text.find("\n}", start)] if start >= 0 else ""
-    ops = [m.group(2) for m in re.finditer(r"^\s+(ROOT )?%?[\w.\-]+ = \S+ ([\w\-]+)\(", entry, re.M)]
-    return {"instructions": n, "kernels": sum(1 for op in ops if op not in _ROUTING)}
+    ops = [_opcode(m.group(1)) for m in re.finditer(r"^\s+(?:ROOT )?%?[\w.\-]+ = (.*)$", entry, re.M)]
+    return {"instructions": n, "kernels": sum(1 for op in ops if op and op not in _ROUTING)}
+
+
+def _opcode(rhs: str) -> str | None:
+    """The opcode of an HLO instruction's right-hand side ``SHAPE opcode(...)``, where the
+    shape may be a (nested) tuple with spaces inside (a loop's or a conditional's)."""
+    rest = rhs
+    if rhs.startswith("("):
+        depth = 0
+        for i, ch in enumerate(rhs):
+            depth += {"(": 1, ")": -1}.get(ch, 0)
+            if depth == 0:
+                rest = rhs[i + 1:]
+                break
+    else:
+        rest = rhs.split(" ", 1)[1] if " " in rhs else ""
+    m = re.match(r"\s*([\w\-]+)\(", rest)
+    return m.group(1) if m else None

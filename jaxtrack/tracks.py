@@ -432,7 +432,7 @@ def _predict(params: Params, state: TrackerState, stamp, config: Config) -> Pred
         xp, Pp = kalman.predict(state.x, state.P, dt, params.filter, config.q_model)
     else:
         # the quiet model only for tracks whose measurement is precise: a round object's
-        # centre, or the centroid of a whole view; a cut or partial view's centroid moves with
+        # centre, or a whole view (the last of a cluster of its own); a cut or partial view's centroid moves with
         # the view by centimetres, which hides the quiet model's lag, so there it would only
         # add lag (README "Motion model")
         pm, xp, Pp = imm.predict(modes, dt, params.filter, config.q_model, quiet=state.sphered | state.whole)
@@ -523,7 +523,8 @@ def _births_into(params: Params, state: TrackerState, u: TrackerState, clusters:
             modes=None if u.modes is None else imm.born(u.modes, born, xb, Pb),
         )
 
-    # most frames bear no track: they skip the birth measurement and the ~25 selects
+    # most frames bear no track: they skip the birth measurement and the ~25 selects (under
+    # vmap over settings the condition is batched and both branches run, with the same result)
     new_state = jax.lax.cond(jnp.any(born), fill, lambda u: u, kept)
     return new_state, Births(born, born_cluster, n_born, n_dropped)
 

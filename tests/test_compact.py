@@ -228,9 +228,18 @@ def test_program_size_counts_instructions_and_the_kernels_that_run():
     """``timing.program_size`` on programs whose kernels are known: ``x + 1`` is one fused
     kernel; multiply, sort, add, sort, multiply are five (a sort is never fused), and the
     instruction count includes the fused bodies and the sorts' comparators."""
-    from jaxtrack.timing import program_size
+    from jaxtrack.timing import _opcode, program_size
 
     one = program_size(jax.jit(lambda x: x + 1).lower(jnp.ones(4)).compile())
     five = program_size(jax.jit(lambda x: jnp.sort(jnp.sort(x * 2) + 1) * 3).lower(jnp.ones(4)).compile())
     assert one["kernels"] == 1 and five["kernels"] == 5
     assert five["instructions"] > one["instructions"] >= 3
+
+    # a loop over a tuple carry (its shape has spaces in it) is one kernel at the top level
+    def loop(x, n):
+        return jax.lax.while_loop(lambda c: c[0] < n, lambda c: (c[0] + 1, jnp.sort(c[1]) * 2.0), (0, x))[1]
+
+    looped = program_size(jax.jit(loop).lower(jnp.ones(4), 3).compile())
+    assert looped["kernels"] >= 1 and looped["instructions"] > one["instructions"]
+    assert _opcode("(s32[], f32[4]{0}, /*index=2*/(f32[2], s32[])) while(%tuple), condition=%c, body=%b") == "while"
+    assert _opcode("f32[32,9]{1,0} fusion(%a, %b), kind=kLoop") == "fusion"

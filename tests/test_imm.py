@@ -266,6 +266,10 @@ def test_innovation_likelihood_gradient_through_the_mixture_matches_central_diff
         assert abs(fd) > 10 * GRAD_ATOL, (i, fd)
 
 
+#: two compilations of the same float32 prediction (with the scale per track or for all)
+QUIET_RTOL = 1e-6
+
+
 def test_the_quiet_model_is_quiet_only_for_the_tracks_named():
     """``imm.predict(..., quiet=mask)``: the tracks in the mask predict as with ``imm_quiet``,
     the others as with ``imm_quiet`` 1 (oracle: the same prediction with the scale set for
@@ -283,5 +287,5 @@ def test_the_quiet_model_is_quiet_only_for_the_tracks_named():
     quiet, loud = run(modes, np.float32(T), fp), run(modes, np.float32(T), fp.replace(imm_quiet=1.0))
     for g, q, lo in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(quiet), jax.tree_util.tree_leaves(loud)):
         sel = np.asarray(mask).reshape((-1,) + (1,) * (g.ndim - 1))
-        np.testing.assert_array_equal(np.asarray(g), np.where(sel, np.asarray(q), np.asarray(lo)))
+        np.testing.assert_allclose(np.asarray(g), np.where(sel, np.asarray(q), np.asarray(lo)), rtol=QUIET_RTOL, atol=0)
     assert not np.allclose(np.asarray(quiet[0].P[1]), np.asarray(loud[0].P[1]))   # the scale matters
