@@ -437,19 +437,19 @@ def test_gradients_through_a_sphere_measured_update_are_finite():
         pts[:len(p)], ray[:len(p)], e[:len(p)] = p, w, edge
         return pts, valid, e, ray, jnp.float32(t)
 
+    def f(fp, s, table, t):
+        params = dataclasses.replace(DEFAULT.params, filter=fp)
+        s2, _, _ = tracks.step(params, s, table.table, t, cfg, voxels=table.voxels)
+        return jnp.sum(s2.x) + jnp.sum(s2.P)
+
+    grad = jax.jit(jax.grad(f))  # one compilation for both frames
     cut = [i for i, (_, _, e, _, _) in enumerate(frames) if e.any()]
     for i in range(cut[2]):
         s, _ = one(DEFAULT.params, s, *inputs(frames[i]))
     for i in (cut[2], cut[-1]):
         pts, valid, e, ray, t = inputs(frames[i])
         table = cluster.cluster_points(pts, valid, 10, cfg, views=cluster.PointViews(edge=e, ray_noise=ray))
-
-        def f(fp, s=s, table=table, t=t):
-            params = dataclasses.replace(DEFAULT.params, filter=fp)
-            s2, _, _ = tracks.step(params, s, table.table, t, cfg, voxels=table.voxels)
-            return jnp.sum(s2.x) + jnp.sum(s2.P)
-
-        g = jax.jit(jax.grad(f))(DEFAULT.params.filter)
+        g = grad(DEFAULT.params.filter, s, table, t)
         for name in ("r_diag", "q_diag", "q_acc", "imm_quiet"):
             assert np.all(np.isfinite(np.asarray(getattr(g, name)))), (i, name)
         s, _ = one(DEFAULT.params, s, pts, valid, e, ray, t)
