@@ -20,11 +20,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import allocator as _allocator
 from . import pipeline
 from . import tracks as _tracks
 from .config import load_config
 from .dataset import Recording
-from .timing import peak_rss_mb, program_size, stats_ms, time_calls
+from .timing import minor_faults, peak_rss_mb, program_size, stats_ms, time_calls
 from .types import Config, Frame, Params
 
 __all__ = ["main", "time_calls", "bench_cases", "bench_read", "stage_functions"]
@@ -171,12 +172,15 @@ def _bench_case(name: str, rec: Recording, config: Config, params: Params, robot
     # the real-time loop: state carried frame to frame
     ts, counts = [], []
     s = state
+    faults = 0
     for i, fr in enumerate(frames):
+        f0 = minor_faults()
         a = time.perf_counter()
         s, out = compiled(params, s, fr, robot)
         jax.block_until_ready(s)
         dt = time.perf_counter() - a
         if i >= 5:
+            faults += minor_faults() - f0
             ts.append(dt)
             counts.append(out.counts)
     c = jax.tree_util.tree_map(lambda *x: np.asarray(x), *counts)
@@ -185,7 +189,7 @@ def _bench_case(name: str, rec: Recording, config: Config, params: Params, robot
         "points_per_frame": int(config.total_points),
         "compile_s": {"lower": t1 - t0, "compile": t2 - t1, "total": t2 - t0},
         "program": program_size(compiled),
-        "step": stats_ms(ts),
+        "step": dict(stats_ms(ts), page_faults_per_call=faults / max(len(ts), 1)),
         "memory": mem,
         "content": {
             "points_reaching_clustering_median": float(np.median(c.points_in - c.invalid - c.out_of_range - c.outside_crop
@@ -319,6 +323,7 @@ def _where(config: Config) -> dict:
                    "grid_shape": list(config.grid_shape), "voxel_size": config.voxel_size,
                    "assignment": config.assignment, "motion": config.motion, "gating": config.gating},
         "camera_period_ms": 1000.0 / 45.0,
+        "allocator": _allocator.describe(),
         "cases": {},
     }
 
@@ -412,13 +417,17 @@ def _cpus() -> int:
 
 def _print_table(r: dict) -> None:
     print(f"backend {r['backend']} ({', '.join(r['devices'])}), jax {r['jax_version']}, camera period {r['camera_period_ms']:.1f} ms")
+    al = r.get("allocator", {})
+    if al.get("glibc"):
+        print("allocator: glibc " + ("with jaxtrack's real-time settings (jaxtrack.allocator)" if al["tunables_active"]
+                                      else "as started (no jaxtrack.allocator settings: JAXTRACK_MALLOC=system or called from Python)"))
     for name, c in r["cases"].items():
         st = c["step"]
         print(f"\n[{name}] {c['points_per_frame']} px/frame, ~{c['content']['points_reaching_clustering_median']:.0f} points reach clustering")
         if "robot" in c:
             print(f"  filter robot: {c['robot']['filter_robot']}; camera period {c['camera_period_ms']:.1f} ms")
         print(f"  fused step   median {st['median_ms']:7.2f} ms   p99 {st['p99_ms']:7.2f} ms   max {st['max_ms']:7.2f} ms"
-              f"   ({c['frames']} frames)")
+              f"   ({c['frames']} frames, {st['page_faults_per_call']:.0f} page faults per step)")
         print(f"  compile      {c['compile_s']['total']:7.2f} s")
         for k, v in c["stages"].items():
             print(f"  {k:<18} median {v['median_ms']:7.2f} ms   p99 {v['p99_ms']:7.2f} ms   max {v['max_ms']:7.2f} ms")
@@ -427,9 +436,9 @@ def _print_table(r: dict) -> None:
     for name, pr in r.get("peers", {}).items():
         _print_peers(name, pr)
     if "scaling" in r:
-        print("\nscaling: points -> median ms")
+        print("\nscaling: points -> median ms (page faults per step)")
         for row in r["scaling"]["points"]:
-            print(f"  {row['points']:>8}  {row['median_ms']:7.2f}")
+            print(f"  {row['points']:>8}  {row['median_ms']:7.2f}  ({row['page_faults_per_call']:.0f})")
         print("scaling: track slots -> median ms")
         for row in r["scaling"]["tracks"]:
             print(f"  {row['tracks']:>8}  {row['median_ms']:7.2f}")

@@ -14,7 +14,7 @@ import sys
 from .errors import MAX_LINE, JaxtrackError, one_line
 from .interrupts import deferred_interrupts, sigint_handler
 
-__all__ = ["build_parser", "main"]
+__all__ = ["build_parser", "main", "entry"]
 
 
 def _add_common(p: argparse.ArgumentParser) -> None:
@@ -194,5 +194,16 @@ def _main(argv) -> int:
         return 2
 
 
-if __name__ == "__main__":  # pragma: no cover
+def entry() -> None:
+    """The ``jaxtrack`` command (and ``python -m jaxtrack.cli``): the process first restarts
+    itself with the allocator settings of the real-time loop
+    (:func:`jaxtrack.allocator.restart_with_tunables`; ``JAXTRACK_MALLOC=system`` skips it),
+    then runs :func:`main`. ``main(argv)`` called from Python never restarts anything."""
+    from .allocator import restart_with_tunables
+
+    restart_with_tunables()
     sys.exit(main())
+
+
+if __name__ == "__main__":  # pragma: no cover
+    entry()

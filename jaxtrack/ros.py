@@ -29,6 +29,11 @@ advertised within ``--discover`` seconds.
 
 from __future__ import annotations
 
+if __name__ == "__main__":  # pragma: no cover - the allocator's restart before any import (jaxtrack.allocator)
+    from jaxtrack.allocator import restart_with_tunables
+
+    restart_with_tunables()
+
 import argparse
 import json
 import queue

@@ -19,7 +19,7 @@ from typing import Callable, Sequence
 import jax
 import numpy as np
 
-__all__ = ["peak_rss_mb", "program_size", "stats_ms", "time_calls", "time_compiled"]
+__all__ = ["minor_faults", "peak_rss_mb", "program_size", "stats_ms", "time_calls", "time_compiled"]
 
 
 def peak_rss_mb() -> float:
@@ -43,17 +43,26 @@ def stats_ms(samples_s) -> dict:
     }
 
 
+def minor_faults() -> int:
+    """This process's minor page faults so far (``getrusage``'s ``ru_minflt``, all threads):
+    a page the kernel had to map and zero on first touch."""
+    return int(resource.getrusage(resource.RUSAGE_SELF).ru_minflt)
+
+
 def time_calls(fn: Callable, args_list: Sequence, warmup: int = 3) -> dict:
     """:func:`stats_ms` of ``fn(*args)`` over ``args_list`` (each call blocked until ready),
-    after ``warmup`` untimed calls on the first arguments."""
+    after ``warmup`` untimed calls on the first arguments, and ``page_faults_per_call``: the
+    process's minor page faults over the timed calls / their number (memory the allocator
+    took from the kernel again for each call: :mod:`jaxtrack.allocator`)."""
     for args in args_list[:warmup]:
         jax.block_until_ready(fn(*args))
     ts = []
+    f0 = minor_faults()
     for args in args_list:
         t0 = time.perf_counter()
         jax.block_until_ready(fn(*args))
         ts.append(time.perf_counter() - t0)
-    return stats_ms(ts)
+    return dict(stats_ms(ts), page_faults_per_call=(minor_faults() - f0) / max(len(ts), 1))
 
 
 def time_compiled(fn: Callable, args: tuple, repeats: int, warmup: int = 1) -> dict:
