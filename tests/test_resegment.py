@@ -158,7 +158,9 @@ def test_cut_matches_rule(seed, min_points, volume_mode):
             assert float(out.robot_distance[row]) == float(table.robot_distance[k])   # conservative bound
             assert float(out.robot_reach[row]) == float(table.robot_reach[k])
             share = w.sum() / float(table.n_points[k])
-            np.testing.assert_array_equal(out.camera_points[row], np.round(np.asarray(table.camera_points[k]) * share))
+            # a nearest integer of the exact share: at a tie (x.5 exactly) float32 may round either way
+            exact = np.asarray(table.camera_points[k], np.float64) * share
+            assert np.all(np.abs(np.asarray(out.camera_points[row]) - exact) <= 0.5 + TOL * np.maximum(exact, 1.0))
         assert int(out.group[slot]) == slot and int(out.group[k]) == int(table.group[k])
     np.testing.assert_array_equal(vx.cluster, want_cluster)
     np.testing.assert_array_equal(parent, want_parent)
