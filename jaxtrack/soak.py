@@ -15,6 +15,7 @@ import time
 import jax
 import numpy as np
 
+from . import allocator as _allocator
 from . import pipeline
 from .config import load_config
 from .dataset import Recording
@@ -274,7 +275,8 @@ def _soak_report(per_minute: list, minutes: float, k: int, compile_s: float, cas
     paired = (last_m["paired_ratio"] / base_m["paired_ratio"] - 1.0
               if base_m is not None and "paired_ratio" in base_m and "paired_ratio" in last_m else None)
     return {
-        "backend": jax.default_backend(), "seconds": float(minutes * 60.0), "frames": k + 1,
+        "backend": jax.default_backend(), "allocator": _allocator.describe(), "seconds": float(minutes * 60.0),
+        "frames": k + 1,
         "wall_s": float(sum(m.get("wall_s", 0.0) for m in per_minute)), "compile_s": compile_s,
         "cases": cases, "segment_frames": segment, "minutes": per_minute, "first": first_m, "last": last_m,
         "case_drift": case_drift, "step_drift": drift, "cpu_drift": cpu_drift, "rss_growth": growth,
@@ -298,6 +300,10 @@ def _case_drift(first: dict, last: dict) -> dict:
 def print_soak(r: dict) -> None:
     print(f"soak: {r['seconds'] / 60:.1f} min of frames in {r.get('wall_s', 0.0) / 60:.1f} min, {r['frames']} frames ({', '.join(r['cases'])}, segments of "
           f"{r['segment_frames']}), backend {r['backend']}, compile {r['compile_s']:.1f} s")
+    al = r.get("allocator", {})
+    if al.get("glibc"):
+        print("  allocator: " + ("jaxtrack's real-time settings (jaxtrack.allocator): the main heap keeps its peak"
+                                 if al["tunables_active"] else "glibc as started"))
     cases = list(r["cases"])
     print(f"  {'minute':>6} {'frames':>7} {'wall s':>7} {'median ms':>10} {'p99 ms':>8} {'CPU ms':>7} {'RSS MB':>8}"
           + "".join(f" {c + ' ms':>12}" for c in cases) + f" {'aged/fresh':>10}")

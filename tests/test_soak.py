@@ -33,6 +33,9 @@ def test_soak_reports_per_minute_rows_and_drift(capsys):
     # 0.03 minutes of frames on the stamps' clock: 1.8 s at 45 Hz, one frame in 50 skipped
     assert np.isclose(r["seconds"], 1.8) and 1.8 * 45 / 1.1 <= r["frames"] <= 1.8 * 45 + 2
     assert r["wall_s"] > 0 and np.isclose(r["wall_s"], r["minutes"][0]["wall_s"])
+    from jaxtrack.allocator import describe
+
+    assert r["allocator"] == describe()   # which allocator the RSS figures come from
     row = r["minutes"][0]
     assert row["frames"] == r["frames"] - 1 and row["median_ms"] > 0 and row["p99_ms"] >= row["median_ms"]
     assert row["rss_mb"] > 0 and r["step_drift"] == 0.0 and r["rss_growth"] == 0.0
