@@ -48,7 +48,7 @@ from __future__ import annotations
 import os
 import sys
 
-__all__ = ["TUNABLES", "LEGACY", "RESTARTED", "active", "tunables_for", "restart_with_tunables", "describe"]
+__all__ = ["TUNABLES", "LEGACY", "RESTARTED", "active", "tunables_for", "restart_with_tunables", "describe", "summary"]
 
 #: glibc's malloc settings for the real-time loop (see the module docstring)
 TUNABLES: dict[str, str] = {
@@ -131,6 +131,15 @@ def describe() -> dict:
                                                       and all(users.get(k) == v for k, v in TUNABLES.items())),
             "glibc_tunables": os.environ.get("GLIBC_TUNABLES", ""), "ld_preload": preload,
             "switch": os.environ.get(ENV_SWITCH, "")}
+
+
+def summary(described: dict) -> str | None:
+    """One line for a report's table from :func:`describe`'s dict (None off glibc)."""
+    if not described.get("glibc"):
+        return None
+    if described["tunables_active"]:
+        return "allocator: glibc with jaxtrack's real-time settings (jaxtrack.allocator; the main heap keeps its peak)"
+    return "allocator: glibc as started (not jaxtrack.allocator's settings: JAXTRACK_MALLOC=system, or called from Python)"
 
 
 def restart_with_tunables() -> None:

@@ -417,10 +417,9 @@ def _cpus() -> int:
 
 def _print_table(r: dict) -> None:
     print(f"backend {r['backend']} ({', '.join(r['devices'])}), jax {r['jax_version']}, camera period {r['camera_period_ms']:.1f} ms")
-    al = r.get("allocator", {})
-    if al.get("glibc"):
-        print("allocator: glibc " + ("with jaxtrack's real-time settings (jaxtrack.allocator)" if al["tunables_active"]
-                                      else "as started (no jaxtrack.allocator settings: JAXTRACK_MALLOC=system or called from Python)"))
+    line = _allocator.summary(r.get("allocator", {}))
+    if line:
+        print(line)
     for name, c in r["cases"].items():
         st = c["step"]
         print(f"\n[{name}] {c['points_per_frame']} px/frame, ~{c['content']['points_reaching_clustering_median']:.0f} points reach clustering")

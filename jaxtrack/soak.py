@@ -300,10 +300,9 @@ def _case_drift(first: dict, last: dict) -> dict:
 def print_soak(r: dict) -> None:
     print(f"soak: {r['seconds'] / 60:.1f} min of frames in {r.get('wall_s', 0.0) / 60:.1f} min, {r['frames']} frames ({', '.join(r['cases'])}, segments of "
           f"{r['segment_frames']}), backend {r['backend']}, compile {r['compile_s']:.1f} s")
-    al = r.get("allocator", {})
-    if al.get("glibc"):
-        print("  allocator: " + ("jaxtrack's real-time settings (jaxtrack.allocator): the main heap keeps its peak"
-                                 if al["tunables_active"] else "glibc as started"))
+    line = _allocator.summary(r.get("allocator", {}))
+    if line:
+        print("  " + line)
     cases = list(r["cases"])
     print(f"  {'minute':>6} {'frames':>7} {'wall s':>7} {'median ms':>10} {'p99 ms':>8} {'CPU ms':>7} {'RSS MB':>8}"
           + "".join(f" {c + ' ms':>12}" for c in cases) + f" {'aged/fresh':>10}")
